@@ -1,0 +1,158 @@
+//! The crate's one error type.
+//!
+//! Every public entry point that takes user data or options returns [`Result`]. Messages name the
+//! offending value so a user can fix the input without reading the source. See
+//! `docs/error-policy.md` for what panics instead (documented length contracts of hot kernels).
+
+use std::fmt;
+
+/// Errors returned by tomocal's public entry points.
+///
+/// Non-convergence is never an error: solvers report it as a stop reason inside `Ok`.
+#[non_exhaustive]
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Error {
+    /// An option or scalar argument is out of its allowed range.
+    #[error("invalid option `{option}` = {value}: expected {expected}")]
+    InvalidOption {
+        /// The option's name.
+        option: &'static str,
+        /// The value given, formatted.
+        value: String,
+        /// What would have been accepted.
+        expected: &'static str,
+    },
+    /// Two lengths that must agree do not.
+    #[error("dimension mismatch in {what}: expected {expected}, found {found}")]
+    DimensionMismatch {
+        /// Which argument or quantity.
+        what: &'static str,
+        /// The length required.
+        expected: usize,
+        /// The length given.
+        found: usize,
+    },
+    /// A grid, detector or view is impossible (zero size, source inside the image, ...).
+    #[error("invalid geometry{}: {reason}", ViewSuffix(*.view))]
+    InvalidGeometry {
+        /// The offending view, when one view is at fault.
+        view: Option<usize>,
+        /// What is wrong, with the values.
+        reason: String,
+    },
+    /// A box constraint is empty, inverted or not finite.
+    #[error("invalid bounds at index {index}: lower {lower}, upper {upper} (need finite lower <= upper)")]
+    InvalidBounds {
+        /// Index of the offending component.
+        index: usize,
+        /// Its lower bound.
+        lower: f64,
+        /// Its upper bound.
+        upper: f64,
+    },
+    /// A NaN or infinity was found in input data or produced during a computation.
+    #[error("non-finite value {value} in {what} at index {index}")]
+    NonFinite {
+        /// Where it was found (argument name, or stage and iteration).
+        what: String,
+        /// Index of the first offending entry.
+        index: usize,
+        /// The offending value.
+        value: f64,
+    },
+    /// Reading or writing a file failed.
+    #[error("I/O error on `{path}`: {message}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The operating system's or decoder's message.
+        message: String,
+    },
+    /// A file was read but its content is malformed.
+    #[error("malformed file `{path}`: {reason}")]
+    Format {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+struct ViewSuffix(Option<usize>);
+
+impl fmt::Display for ViewSuffix {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self.0 {
+            Some(v) => write!(f, " at view {v}"),
+            None => Ok(()),
+        }
+    }
+}
+
+/// `Result` with tomocal's [`Error`].
+pub type Result<T> = std::result::Result<T, Error>;
+
+/// Returns an error naming the first non-finite entry of `values`.
+///
+/// # Example
+/// ```
+/// use tomocal::error::ensure_finite;
+/// assert!(ensure_finite("b", &[1.0, 2.0]).is_ok());
+/// let err = ensure_finite("b", &[1.0, f64::NAN]).unwrap_err();
+/// assert!(err.to_string().contains("index 1"));
+/// ```
+pub fn ensure_finite(what: &str, values: &[f64]) -> Result<()> {
+    match values.iter().position(|v| !v.is_finite()) {
+        None => Ok(()),
+        Some(index) => Err(Error::NonFinite {
+            what: what.to_string(),
+            index,
+            value: values[index],
+        }),
+    }
+}
+
+/// Returns [`Error::DimensionMismatch`] unless `found == expected`.
+///
+/// # Example
+/// ```
+/// use tomocal::error::ensure_len;
+/// assert!(ensure_len("x", 4, 4).is_ok());
+/// assert!(ensure_len("x", 4, 3).is_err());
+/// ```
+pub fn ensure_len(what: &'static str, expected: usize, found: usize) -> Result<()> {
+    if expected == found {
+        Ok(())
+    } else {
+        Err(Error::DimensionMismatch {
+            what,
+            expected,
+            found,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn error_is_send_sync_and_names_values() {
+        fn assert_send_sync<T: Send + Sync + 'static>() {}
+        assert_send_sync::<Error>();
+        let e = Error::InvalidGeometry {
+            view: Some(3),
+            reason: "source distance 1 inside circle of radius 2".into(),
+        };
+        assert_eq!(
+            e.to_string(),
+            "invalid geometry at view 3: source distance 1 inside circle of radius 2"
+        );
+        let e = Error::InvalidBounds {
+            index: 1,
+            lower: 2.0,
+            upper: 1.0,
+        };
+        assert!(e.to_string().contains("lower 2, upper 1"));
+    }
+}

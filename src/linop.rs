@@ -1,0 +1,272 @@
+//! The [`LinearOperator`] trait, a dense implementation for tests, and the operator-norm estimate.
+//!
+//! Operators work on plain `f64` slices (faer's `ColRef::from_slice` / `ColMut` views convert
+//! without copying), overwrite a caller-provided output, and take faer's [`Par`] as the one
+//! parallelism knob.
+
+use crate::error::{Error, Result};
+use faer::{Mat, Par};
+
+/// A real linear map `A: R^ncols -> R^nrows` with its exact adjoint.
+///
+/// Both calls **overwrite** `out`. Implementations must be deterministic: the same input gives the
+/// same output bit for bit, whatever `par` is.
+///
+/// # Panics
+/// Implementations panic (`#[track_caller]`) when `x`, `y` or `out` do not have the lengths
+/// `ncols`/`nrows` require: this is a hot-kernel length contract (see `docs/error-policy.md`).
+///
+/// # Example
+/// ```
+/// use tomocal::linop::LinearOperator;
+/// use tomocal::Par;
+/// let a = faer::mat![[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]];
+/// let mut y = [0.0; 3];
+/// a.apply(&[1.0, 1.0], &mut y, Par::Seq);
+/// assert_eq!(y, [3.0, 7.0, 11.0]);
+/// let mut z = [0.0; 2];
+/// a.apply_adjoint(&[1.0, 0.0, 0.0], &mut z, Par::Seq);
+/// assert_eq!(z, [1.0, 2.0]);
+/// ```
+pub trait LinearOperator: Sync {
+    /// Number of rows (length of `A x`).
+    fn nrows(&self) -> usize;
+    /// Number of columns (length of `x`).
+    fn ncols(&self) -> usize;
+    /// `out = A x`.
+    fn apply(&self, x: &[f64], out: &mut [f64], par: Par);
+    /// `out = A^T y`.
+    fn apply_adjoint(&self, y: &[f64], out: &mut [f64], par: Par);
+}
+
+impl<T: LinearOperator + ?Sized> LinearOperator for &T {
+    fn nrows(&self) -> usize {
+        (**self).nrows()
+    }
+    fn ncols(&self) -> usize {
+        (**self).ncols()
+    }
+    fn apply(&self, x: &[f64], out: &mut [f64], par: Par) {
+        (**self).apply(x, out, par)
+    }
+    fn apply_adjoint(&self, y: &[f64], out: &mut [f64], par: Par) {
+        (**self).apply_adjoint(y, out, par)
+    }
+}
+
+/// Panics with a clear message unless `found == expected` (length contract of a kernel).
+#[track_caller]
+pub(crate) fn check_len(what: &str, expected: usize, found: usize) {
+    assert!(
+        expected == found,
+        "length contract violated: `{what}` has length {found}, expected {expected}"
+    );
+}
+
+/// Dense matrices are operators (used as oracles in tests and for small problems).
+impl LinearOperator for Mat<f64> {
+    fn nrows(&self) -> usize {
+        Mat::nrows(self)
+    }
+    fn ncols(&self) -> usize {
+        Mat::ncols(self)
+    }
+    #[track_caller]
+    fn apply(&self, x: &[f64], out: &mut [f64], _par: Par) {
+        check_len("x", Mat::ncols(self), x.len());
+        check_len("out", Mat::nrows(self), out.len());
+        for (i, o) in out.iter_mut().enumerate() {
+            *o = (0..x.len()).map(|j| self[(i, j)] * x[j]).sum();
+        }
+    }
+    #[track_caller]
+    fn apply_adjoint(&self, y: &[f64], out: &mut [f64], _par: Par) {
+        check_len("y", Mat::nrows(self), y.len());
+        check_len("out", Mat::ncols(self), out.len());
+        for (j, o) in out.iter_mut().enumerate() {
+            *o = (0..y.len()).map(|i| self[(i, j)] * y[i]).sum();
+        }
+    }
+}
+
+/// Dense copy of an operator, column by column (for tests and small problems only).
+///
+/// # Example
+/// ```
+/// use tomocal::linop::{to_dense, LinearOperator};
+/// use tomocal::Par;
+/// let a = faer::mat![[1.0, 2.0], [3.0, 4.0]];
+/// let d = to_dense(&a, Par::Seq);
+/// assert_eq!(d[(1, 0)], 3.0);
+/// ```
+pub fn to_dense(op: &dyn LinearOperator, par: Par) -> Mat<f64> {
+    let (m, n) = (op.nrows(), op.ncols());
+    let mut dense = Mat::zeros(m, n);
+    let mut e = vec![0.0; n];
+    let mut col = vec![0.0; m];
+    for j in 0..n {
+        e[j] = 1.0;
+        op.apply(&e, &mut col, par);
+        e[j] = 0.0;
+        for i in 0..m {
+            dense[(i, j)] = col[i];
+        }
+    }
+    dense
+}
+
+/// Euclidean inner product.
+pub fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// Euclidean norm.
+pub fn norm2(a: &[f64]) -> f64 {
+    dot(a, a).sqrt()
+}
+
+/// Scale-free adjointness defect `|<Ax, y> - <x, A^T y>| / (||Ax|| ||y|| + ||x|| ||A^T y||)`.
+///
+/// Returns 0 when both sides vanish. An exact adjoint in `f64` gives about `1e-16`.
+///
+/// # Example
+/// ```
+/// use tomocal::linop::adjoint_defect;
+/// use tomocal::Par;
+/// let a = faer::mat![[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]];
+/// assert!(adjoint_defect(&a, &[0.3, -1.0], &[1.0, 2.0, 3.0], Par::Seq) < 1e-15);
+/// ```
+pub fn adjoint_defect(op: &dyn LinearOperator, x: &[f64], y: &[f64], par: Par) -> f64 {
+    let mut ax = vec![0.0; op.nrows()];
+    let mut aty = vec![0.0; op.ncols()];
+    op.apply(x, &mut ax, par);
+    op.apply_adjoint(y, &mut aty, par);
+    let lhs = dot(&ax, y);
+    let rhs = dot(x, &aty);
+    let scale = norm2(&ax) * norm2(y) + norm2(x) * norm2(&aty);
+    if scale == 0.0 {
+        0.0
+    } else {
+        (lhs - rhs).abs() / scale
+    }
+}
+
+/// Result of [`norm_estimate`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NormEstimate {
+    /// Estimate of the largest singular value `||A||_2` (a lower bound that converges to it).
+    pub norm: f64,
+    /// Power iterations used.
+    pub iterations: usize,
+    /// Relative change of the estimate in the last iteration.
+    pub rel_change: f64,
+}
+
+/// Estimates `||A||_2` by power iteration on `A^T A`, from the all-ones start vector.
+///
+/// Stops when the relative change of the estimate is below `tol` or after `max_iter` iterations.
+/// The estimate increases monotonically towards `||A||_2` (a Rayleigh quotient), so FISTA users
+/// should add a small safety margin.
+///
+/// # Errors
+/// [`Error::InvalidOption`] for `max_iter == 0` or a `tol` that is not positive and finite, and
+/// [`Error::InvalidGeometry`]-free: an operator with zero columns gives an `InvalidOption` too.
+///
+/// # Example
+/// ```
+/// use tomocal::linop::norm_estimate;
+/// use tomocal::Par;
+/// let a = faer::mat![[3.0, 0.0], [0.0, 1.0]];
+/// let est = norm_estimate(&a, 100, 1e-12, Par::Seq).unwrap();
+/// assert!((est.norm - 3.0).abs() < 1e-6);
+/// ```
+pub fn norm_estimate(
+    op: &dyn LinearOperator,
+    max_iter: usize,
+    tol: f64,
+    par: Par,
+) -> Result<NormEstimate> {
+    if max_iter == 0 {
+        return Err(Error::InvalidOption {
+            option: "max_iter",
+            value: "0".into(),
+            expected: "at least 1",
+        });
+    }
+    if !(tol.is_finite() && tol > 0.0) {
+        return Err(Error::InvalidOption {
+            option: "tol",
+            value: tol.to_string(),
+            expected: "a positive finite number",
+        });
+    }
+    if op.ncols() == 0 || op.nrows() == 0 {
+        return Err(Error::InvalidOption {
+            option: "operator",
+            value: format!("{} x {}", op.nrows(), op.ncols()),
+            expected: "a non-empty operator",
+        });
+    }
+    let mut v = vec![1.0 / (op.ncols() as f64).sqrt(); op.ncols()];
+    let mut av = vec![0.0; op.nrows()];
+    let mut estimate = 0.0;
+    let mut rel_change = f64::INFINITY;
+    for it in 1..=max_iter {
+        op.apply(&v, &mut av, par);
+        op.apply_adjoint(&av, &mut v, par);
+        // v now holds A^T A v_old with ||v_old|| = 1, so ||A v_old||^2 = <v_old, A^T A v_old>.
+        let new = norm2(&av);
+        let nv = norm2(&v);
+        if nv == 0.0 {
+            return Ok(NormEstimate {
+                norm: new,
+                iterations: it,
+                rel_change: 0.0,
+            });
+        }
+        v.iter_mut().for_each(|e| *e /= nv);
+        rel_change = (new - estimate).abs() / new.max(f64::MIN_POSITIVE);
+        estimate = new;
+        if rel_change < tol {
+            return Ok(NormEstimate {
+                norm: estimate,
+                iterations: it,
+                rel_change,
+            });
+        }
+    }
+    Ok(NormEstimate {
+        norm: estimate,
+        iterations: max_iter,
+        rel_change,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn norm_estimate_matches_dense_svd() {
+        let a = Mat::<f64>::from_fn(7, 5, |i, j| ((i * 5 + j) as f64 * 0.37).sin());
+        let s = a.singular_values().unwrap();
+        let est = norm_estimate(&a, 500, 1e-14, Par::Seq).unwrap();
+        assert!((est.norm - s[0]).abs() < 1e-8 * s[0], "{} vs {}", est.norm, s[0]);
+    }
+
+    #[test]
+    fn norm_estimate_rejects_bad_options() {
+        let a = Mat::<f64>::identity(2, 2);
+        assert!(norm_estimate(&a, 0, 1e-6, Par::Seq).is_err());
+        assert!(norm_estimate(&a, 10, f64::NAN, Par::Seq).is_err());
+        assert!(norm_estimate(&a, 10, -1.0, Par::Seq).is_err());
+    }
+
+    #[test]
+    #[should_panic(expected = "length contract violated")]
+    fn dense_apply_checks_lengths() {
+        let a = Mat::<f64>::identity(2, 2);
+        let mut out = [0.0; 2];
+        a.apply(&[1.0], &mut out, Par::Seq);
+    }
+}

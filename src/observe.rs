@@ -1,0 +1,91 @@
+//! Observers: live access to each iteration's record, with the power to cancel a run.
+//!
+//! Solvers record their full history whether or not an observer is attached; an observer only does
+//! live work (printing, plotting, early cancellation). The record an observer sees is the same value
+//! that ends up in the history.
+
+use std::fmt::{Debug, Display};
+
+/// What an observer asks the solver to do after seeing a record.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Control {
+    /// Keep iterating.
+    Continue,
+    /// Stop now; the solver ends with its `Cancelled` stop reason and the state so far.
+    Stop,
+}
+
+/// Receives each iteration's record `R` as it happens.
+///
+/// All methods have no-op defaults.
+///
+/// # Example
+/// ```
+/// use tomocal::observe::{Control, Observer};
+/// struct StopAfter(usize);
+/// impl Observer<usize> for StopAfter {
+///     fn on_iter(&mut self, rec: &usize) -> Control {
+///         if *rec >= self.0 { Control::Stop } else { Control::Continue }
+///     }
+/// }
+/// let mut obs = StopAfter(3);
+/// assert_eq!(obs.on_iter(&3), Control::Stop);
+/// ```
+pub trait Observer<R> {
+    /// Called once before the first iteration with the solver's name.
+    fn on_start(&mut self, _solver: &str) {}
+    /// Called after each iteration; return [`Control::Stop`] to cancel.
+    fn on_iter(&mut self, _record: &R) -> Control {
+        Control::Continue
+    }
+    /// Called once at the end with the stop reason.
+    fn on_finish(&mut self, _stop: &dyn Display) {}
+}
+
+/// The observer that does nothing.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct NoObserver;
+
+impl<R> Observer<R> for NoObserver {}
+
+/// An observer from a closure over the record.
+///
+/// # Example
+/// ```
+/// use tomocal::observe::{from_fn, Control, Observer};
+/// let mut seen = Vec::new();
+/// {
+///     let mut obs = from_fn(|r: &u32| { seen.push(*r); Control::Continue });
+///     obs.on_iter(&7);
+/// }
+/// assert_eq!(seen, [7]);
+/// ```
+pub fn from_fn<R, F: FnMut(&R) -> Control>(f: F) -> FnObserver<F> {
+    FnObserver(f)
+}
+
+/// See [`from_fn`].
+pub struct FnObserver<F>(F);
+
+impl<R, F: FnMut(&R) -> Control> Observer<R> for FnObserver<F> {
+    fn on_iter(&mut self, record: &R) -> Control {
+        (self.0)(record)
+    }
+}
+
+/// Prints one line per iteration (the record's `Debug` form) to standard error.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Printer;
+
+impl<R: Debug> Observer<R> for Printer {
+    fn on_start(&mut self, solver: &str) {
+        eprintln!("[{solver}] start");
+    }
+    fn on_iter(&mut self, record: &R) -> Control {
+        eprintln!("{record:?}");
+        Control::Continue
+    }
+    fn on_finish(&mut self, stop: &dyn Display) {
+        eprintln!("stop: {stop}");
+    }
+}

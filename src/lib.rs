@@ -2,11 +2,14 @@
 #![warn(missing_docs)]
 #![deny(rustdoc::broken_intra_doc_links)]
 
+pub mod accel;
 pub mod bounds;
 pub mod error;
 pub mod geometry;
 pub mod io;
+pub mod linear;
 pub mod linop;
+pub mod nonlinear;
 pub mod observe;
 pub mod phantom;
 pub mod problem;

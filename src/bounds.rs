@@ -106,8 +106,7 @@ impl Bounds {
     /// True when every component of `p` lies in the closed box (and `p` has the right length).
     pub fn contains(&self, p: &[f64]) -> bool {
         p.len() == self.len()
-            && p
-                .iter()
+            && p.iter()
                 .zip(&self.lower)
                 .zip(&self.upper)
                 .all(|((v, l), u)| l <= v && v <= u)

@@ -1,1 +1,374 @@
-//! (in progress)
+//! Reading and writing images and arrays: PGM, PNG and NumPy `.npy`.
+//!
+//! Images are row-major with row 0 at the top, the crate's pixel order. PNG and NPY use the `png`
+//! and `npyz` crates; PGM (a few lines of header) is parsed here.
+
+use crate::error::{Error, Result};
+use std::fs::File;
+use std::io::{BufReader, BufWriter, Read};
+use std::path::Path;
+
+/// A grayscale image or 2D array: `rows x cols`, row-major, row 0 at the top.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GrayImage {
+    /// Number of rows (image height).
+    pub rows: usize,
+    /// Number of columns (image width).
+    pub cols: usize,
+    /// Row-major values.
+    pub data: Vec<f64>,
+}
+
+fn io_err(path: &Path, e: impl std::fmt::Display) -> Error {
+    Error::Io {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    }
+}
+
+fn format_err(path: &Path, reason: impl Into<String>) -> Error {
+    Error::Format {
+        path: path.display().to_string(),
+        reason: reason.into(),
+    }
+}
+
+/// Reads a grayscale image by extension: `.pgm` (P2/P5), `.png` (gray, gray+alpha, RGB(A) turned
+/// to luminance; 8 or 16 bit, values as stored) or `.npy` (a 2D array).
+///
+/// # Errors
+/// [`Error::Io`] if the file cannot be read, [`Error::Format`] for an unknown extension or a
+/// malformed file, [`Error::NonFinite`] for NaN/Inf values in an `.npy`.
+///
+/// # Example
+/// ```no_run
+/// let img = tomocal::io::read_image("../shared/data/spine.pgm").unwrap();
+/// assert_eq!((img.rows, img.cols), (367, 490));
+/// ```
+pub fn read_image(path: impl AsRef<Path>) -> Result<GrayImage> {
+    let path = path.as_ref();
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(|e| e.to_ascii_lowercase());
+    match ext.as_deref() {
+        Some("pgm") => read_pgm(path),
+        Some("png") => read_png(path),
+        Some("npy") => {
+            let a = read_npy(path)?;
+            if a.shape.len() != 2 {
+                return Err(format_err(
+                    path,
+                    format!("expected a 2D array, found shape {:?}", a.shape),
+                ));
+            }
+            Ok(GrayImage {
+                rows: a.shape[0],
+                cols: a.shape[1],
+                data: a.data,
+            })
+        }
+        _ => Err(format_err(
+            path,
+            "unknown extension (expected pgm, png or npy)",
+        )),
+    }
+}
+
+/// Reads a binary (P5) or ASCII (P2) PGM file.
+///
+/// # Errors
+/// As [`read_image`].
+pub fn read_pgm(path: impl AsRef<Path>) -> Result<GrayImage> {
+    let path = path.as_ref();
+    let mut bytes = Vec::new();
+    File::open(path)
+        .and_then(|mut f| f.read_to_end(&mut bytes))
+        .map_err(|e| io_err(path, e))?;
+    parse_pgm(&bytes).map_err(|r| format_err(path, r))
+}
+
+fn parse_pgm(bytes: &[u8]) -> std::result::Result<GrayImage, String> {
+    let mut pos = 0;
+    // header tokens: magic, width, height, maxval; '#' starts a comment to end of line
+    let mut token = || -> std::result::Result<String, String> {
+        loop {
+            while pos < bytes.len() && bytes[pos].is_ascii_whitespace() {
+                pos += 1;
+            }
+            if pos < bytes.len() && bytes[pos] == b'#' {
+                while pos < bytes.len() && bytes[pos] != b'\n' {
+                    pos += 1;
+                }
+                continue;
+            }
+            break;
+        }
+        let start = pos;
+        while pos < bytes.len() && !bytes[pos].is_ascii_whitespace() {
+            pos += 1;
+        }
+        if start == pos {
+            return Err("truncated header".into());
+        }
+        Ok(String::from_utf8_lossy(&bytes[start..pos]).into_owned())
+    };
+    let magic = token()?;
+    let num = |t: String| t.parse::<usize>().map_err(|_| format!("bad number `{t}`"));
+    let cols = num(token()?)?;
+    let rows = num(token()?)?;
+    let maxval = num(token()?)?;
+    if cols == 0 || rows == 0 || maxval == 0 || maxval > 65535 {
+        return Err(format!("bad size {cols} x {rows} or maxval {maxval}"));
+    }
+    let n = rows * cols;
+    let data: Vec<f64> = match magic.as_str() {
+        "P5" => {
+            let start = pos + 1; // exactly one whitespace after maxval
+            let width = if maxval < 256 { 1 } else { 2 };
+            let body = bytes
+                .get(start..start + n * width)
+                .ok_or_else(|| format!("expected {} data bytes", n * width))?;
+            if width == 1 {
+                body.iter().map(|&b| b as f64).collect()
+            } else {
+                body.chunks(2)
+                    .map(|c| u16::from_be_bytes([c[0], c[1]]) as f64)
+                    .collect()
+            }
+        }
+        "P2" => {
+            let text = String::from_utf8_lossy(&bytes[pos..]);
+            let vals: std::result::Result<Vec<f64>, String> = text
+                .split_ascii_whitespace()
+                .take(n)
+                .map(|t| t.parse::<f64>().map_err(|_| format!("bad value `{t}`")))
+                .collect();
+            let vals = vals?;
+            if vals.len() != n {
+                return Err(format!("expected {n} values, found {}", vals.len()));
+            }
+            vals
+        }
+        m => return Err(format!("unsupported magic `{m}` (expected P2 or P5)")),
+    };
+    Ok(GrayImage { rows, cols, data })
+}
+
+/// Reads a PNG file as gray values (0..255 or 0..65535 as stored; colour turned to luminance
+/// `0.299 R + 0.587 G + 0.114 B`, alpha ignored).
+///
+/// # Errors
+/// As [`read_image`].
+pub fn read_png(path: impl AsRef<Path>) -> Result<GrayImage> {
+    let path = path.as_ref();
+    let file = File::open(path).map_err(|e| io_err(path, e))?;
+    let mut decoder = png::Decoder::new(BufReader::new(file));
+    decoder.set_transformations(png::Transformations::EXPAND);
+    let mut reader = decoder
+        .read_info()
+        .map_err(|e| format_err(path, e.to_string()))?;
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader
+        .next_frame(&mut buf)
+        .map_err(|e| format_err(path, e.to_string()))?;
+    let (w, h) = (info.width as usize, info.height as usize);
+    let channels = info.color_type.samples();
+    let sample = |i: usize| -> f64 {
+        match info.bit_depth {
+            png::BitDepth::Sixteen => u16::from_be_bytes([buf[2 * i], buf[2 * i + 1]]) as f64,
+            _ => buf[i] as f64,
+        }
+    };
+    let data = (0..w * h)
+        .map(|p| {
+            let b = p * channels;
+            match channels {
+                1 | 2 => sample(b),
+                _ => 0.299 * sample(b) + 0.587 * sample(b + 1) + 0.114 * sample(b + 2),
+            }
+        })
+        .collect();
+    Ok(GrayImage {
+        rows: h,
+        cols: w,
+        data,
+    })
+}
+
+/// Writes `data` (`rows x cols`, row-major) as an 8-bit grayscale PNG, mapping `window.0` to black
+/// and `window.1` to white (values outside are clipped). With `window = None` the data's own
+/// minimum and maximum are used.
+///
+/// # Errors
+/// [`Error::DimensionMismatch`] if `data.len() != rows * cols`, [`Error::NonFinite`] for NaN/Inf,
+/// [`Error::Io`] if the file cannot be written.
+///
+/// # Example
+/// ```
+/// let dir = std::env::temp_dir().join("tomocal_doc_png");
+/// std::fs::create_dir_all(&dir).unwrap();
+/// let p = dir.join("ramp.png");
+/// tomocal::io::write_png(&p, 2, 3, &[0.0, 1.0, 2.0, 3.0, 4.0, 5.0], None).unwrap();
+/// let back = tomocal::io::read_png(&p).unwrap();
+/// assert_eq!(back.data, [0.0, 51.0, 102.0, 153.0, 204.0, 255.0]);
+/// ```
+pub fn write_png(
+    path: impl AsRef<Path>,
+    rows: usize,
+    cols: usize,
+    data: &[f64],
+    window: Option<(f64, f64)>,
+) -> Result<()> {
+    let path = path.as_ref();
+    crate::error::ensure_len("image data", rows * cols, data.len())?;
+    crate::error::ensure_finite("image data", data)?;
+    let (lo, hi) = window.unwrap_or_else(|| {
+        data.iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+                (a.min(v), b.max(v))
+            })
+    });
+    let span = if hi > lo { hi - lo } else { 1.0 };
+    let bytes: Vec<u8> = data
+        .iter()
+        .map(|&v| (((v - lo) / span).clamp(0.0, 1.0) * 255.0).round() as u8)
+        .collect();
+    let file = File::create(path).map_err(|e| io_err(path, e))?;
+    let mut enc = png::Encoder::new(BufWriter::new(file), cols as u32, rows as u32);
+    enc.set_color(png::ColorType::Grayscale);
+    enc.set_depth(png::BitDepth::Eight);
+    let mut w = enc.write_header().map_err(|e| io_err(path, e))?;
+    w.write_image_data(&bytes).map_err(|e| io_err(path, e))?;
+    w.finish().map_err(|e| io_err(path, e))
+}
+
+/// An n-dimensional array of `f64` in C (row-major) order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NpyArray {
+    /// Shape, slowest index first.
+    pub shape: Vec<usize>,
+    /// Values in C order.
+    pub data: Vec<f64>,
+}
+
+/// Reads a `.npy` file of any real numeric dtype (converted to `f64`), C or Fortran order
+/// (Fortran order is transposed to C order).
+///
+/// # Errors
+/// [`Error::Io`], [`Error::Format`] for a malformed header or unsupported dtype,
+/// [`Error::NonFinite`] for NaN/Inf values.
+///
+/// # Example
+/// ```
+/// let p = std::env::temp_dir().join("tomocal_doc_npy.npy");
+/// tomocal::io::write_npy(&p, &[2, 2], &[1.0, 2.0, 3.0, 4.0]).unwrap();
+/// let a = tomocal::io::read_npy(&p).unwrap();
+/// assert_eq!(a.shape, [2, 2]);
+/// assert_eq!(a.data, [1.0, 2.0, 3.0, 4.0]);
+/// ```
+pub fn read_npy(path: impl AsRef<Path>) -> Result<NpyArray> {
+    let path = path.as_ref();
+    let mut bytes = Vec::new();
+    File::open(path)
+        .and_then(|mut f| f.read_to_end(&mut bytes))
+        .map_err(|e| io_err(path, e))?;
+    let npy = npyz::NpyFile::new(&bytes[..]).map_err(|e| format_err(path, e.to_string()))?;
+    let shape: Vec<usize> = npy.shape().iter().map(|&s| s as usize).collect();
+    let fortran = npy.order() == npyz::Order::Fortran;
+    let descr = match npy.dtype() {
+        npyz::DType::Plain(ts) => ts.to_string(),
+        other => return Err(format_err(path, format!("unsupported dtype {other:?}"))),
+    };
+    let bad = |e: std::io::Error| format_err(path, e.to_string());
+    // the first character is the byte order, which npyz handles
+    let data: Vec<f64> = match descr.get(1..) {
+        Some("f8") => npy.into_vec::<f64>().map_err(bad)?,
+        Some("f4") => convert(npy.into_vec::<f32>().map_err(bad)?, f64::from),
+        Some("i8") => convert(npy.into_vec::<i64>().map_err(bad)?, |v| v as f64),
+        Some("i4") => convert(npy.into_vec::<i32>().map_err(bad)?, f64::from),
+        Some("i2") => convert(npy.into_vec::<i16>().map_err(bad)?, f64::from),
+        Some("i1") => convert(npy.into_vec::<i8>().map_err(bad)?, f64::from),
+        Some("u8") => convert(npy.into_vec::<u64>().map_err(bad)?, |v| v as f64),
+        Some("u4") => convert(npy.into_vec::<u32>().map_err(bad)?, f64::from),
+        Some("u2") => convert(npy.into_vec::<u16>().map_err(bad)?, f64::from),
+        Some("u1") => convert(npy.into_vec::<u8>().map_err(bad)?, f64::from),
+        _ => {
+            return Err(format_err(
+                path,
+                format!("unsupported dtype `{descr}` (expected a real float or integer type)"),
+            ))
+        }
+    };
+    finish(path, shape, fortran, data)
+}
+
+fn convert<T>(v: Vec<T>, f: impl Fn(T) -> f64) -> Vec<f64> {
+    v.into_iter().map(f).collect()
+}
+
+fn finish(path: &Path, shape: Vec<usize>, fortran: bool, data: Vec<f64>) -> Result<NpyArray> {
+    let expected: usize = shape.iter().product();
+    if data.len() != expected {
+        return Err(format_err(
+            path,
+            format!(
+                "shape {shape:?} needs {expected} values, found {}",
+                data.len()
+            ),
+        ));
+    }
+    crate::error::ensure_finite(&path.display().to_string(), &data)?;
+    let data = if fortran && shape.len() == 2 {
+        let (r, c) = (shape[0], shape[1]);
+        (0..r * c).map(|k| data[(k % c) * r + k / c]).collect()
+    } else if fortran && shape.len() > 2 {
+        return Err(format_err(
+            path,
+            "Fortran order with more than 2 dimensions",
+        ));
+    } else {
+        data
+    };
+    Ok(NpyArray { shape, data })
+}
+
+/// Writes `data` with `shape` (C order) as a little-endian `f64` `.npy` file.
+///
+/// # Errors
+/// [`Error::DimensionMismatch`] if the shape does not match the data length, [`Error::Io`].
+pub fn write_npy(path: impl AsRef<Path>, shape: &[usize], data: &[f64]) -> Result<()> {
+    use npyz::WriterBuilder;
+    let path = path.as_ref();
+    crate::error::ensure_len("npy data", shape.iter().product(), data.len())?;
+    let file = File::create(path).map_err(|e| io_err(path, e))?;
+    let shape64: Vec<u64> = shape.iter().map(|&s| s as u64).collect();
+    let mut w = npyz::WriteOptions::new()
+        .default_dtype()
+        .shape(&shape64)
+        .writer(BufWriter::new(file))
+        .begin_nd()
+        .map_err(|e| io_err(path, e))?;
+    w.extend(data.iter().copied())
+        .map_err(|e| io_err(path, e))?;
+    w.finish().map_err(|e| io_err(path, e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pgm_p2_and_p5_parse() {
+        let p2 = b"P2\n# comment\n3 2\n255\n0 1 2\n3 4 5\n";
+        let img = parse_pgm(p2).unwrap();
+        assert_eq!((img.rows, img.cols), (2, 3));
+        assert_eq!(img.data, [0.0, 1.0, 2.0, 3.0, 4.0, 5.0]);
+        let mut p5 = b"P5 2 2 255\n".to_vec();
+        p5.extend([9u8, 8, 7, 6]);
+        assert_eq!(parse_pgm(&p5).unwrap().data, [9.0, 8.0, 7.0, 6.0]);
+        assert!(parse_pgm(b"P5 2 2 255\n\x01").is_err());
+        assert!(parse_pgm(b"P7 2 2 255\n").is_err());
+        assert!(parse_pgm(b"P2 0 2 255\n").is_err());
+    }
+}

@@ -251,7 +251,12 @@ mod tests {
         let a = Mat::<f64>::from_fn(7, 5, |i, j| ((i * 5 + j) as f64 * 0.37).sin());
         let s = a.singular_values().unwrap();
         let est = norm_estimate(&a, 500, 1e-14, Par::Seq).unwrap();
-        assert!((est.norm - s[0]).abs() < 1e-8 * s[0], "{} vs {}", est.norm, s[0]);
+        assert!(
+            (est.norm - s[0]).abs() < 1e-8 * s[0],
+            "{} vs {}",
+            est.norm,
+            s[0]
+        );
     }
 
     #[test]

@@ -1,1 +1,428 @@
-//! (in progress)
+//! Analytic phantoms: rasterized images **and** exact line integrals of the continuous object.
+//!
+//! A phantom lives in normalized coordinates `(u, v)` where the image square is `[-1, 1]^2`
+//! (for [`Frame::ImageSquare`]). Because each shape is an ellipse or a Gaussian, the line integral
+//! of the continuous phantom along any ray has a closed form: that is the oracle the projector is
+//! tested against.
+
+use crate::error::{Error, Result};
+use crate::geometry::{ImageGrid, Ray};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// How normalized phantom coordinates map onto an image grid (one uniform scale `s`:
+/// `x = s u`, `y = s v`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Frame {
+    /// `[-1, 1]^2` is the image square (for non-square grids, the smaller side): `s = min(W, H)/2`.
+    /// Use this for oracles: the continuous object does not change with the resolution.
+    #[default]
+    ImageSquare,
+    /// AIR Tools' convention: the outermost pixel **centres** sit at `+-1`, `s = (min(nx, ny) - 1) h / 2`.
+    /// This reproduces the paper's phantoms pixel for pixel.
+    PixelCentres,
+}
+
+impl Frame {
+    /// The scale `s` (world units per normalized unit) on `grid`.
+    pub fn scale(&self, grid: &ImageGrid) -> f64 {
+        match self {
+            Frame::ImageSquare => grid.width().min(grid.height()) / 2.0,
+            Frame::PixelCentres => {
+                let n = grid.nx().min(grid.ny()) as f64;
+                ((n - 1.0) / 2.0).max(0.5) * grid.pixel_size()
+            }
+        }
+    }
+}
+
+/// A filled ellipse of constant value (normalized coordinates; `angle` in radians, counter-clockwise).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Ellipse {
+    /// Added value inside the ellipse.
+    pub value: f64,
+    /// Semi-axis along the ellipse's own x axis.
+    pub a: f64,
+    /// Semi-axis along the ellipse's own y axis.
+    pub b: f64,
+    /// Centre, u.
+    pub x0: f64,
+    /// Centre, v.
+    pub y0: f64,
+    /// Rotation in radians, counter-clockwise.
+    pub angle: f64,
+}
+
+/// An isotropic Gaussian blob `value * exp(-|p - c|^2 / (2 sigma^2))` (normalized coordinates).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Gaussian {
+    /// Peak value.
+    pub value: f64,
+    /// Standard deviation.
+    pub sigma: f64,
+    /// Centre, u.
+    pub x0: f64,
+    /// Centre, v.
+    pub y0: f64,
+}
+
+/// One analytic shape.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Shape {
+    /// A filled ellipse.
+    Ellipse(Ellipse),
+    /// A Gaussian blob.
+    Gaussian(Gaussian),
+}
+
+impl Shape {
+    fn value(&self, u: f64, v: f64) -> f64 {
+        match *self {
+            Shape::Ellipse(e) => {
+                let (s, c) = e.angle.sin_cos();
+                let (du, dv) = (u - e.x0, v - e.y0);
+                let p = (du * c + dv * s) / e.a;
+                let q = (dv * c - du * s) / e.b;
+                if p * p + q * q <= 1.0 {
+                    e.value
+                } else {
+                    0.0
+                }
+            }
+            Shape::Gaussian(g) => {
+                let r2 = (u - g.x0).powi(2) + (v - g.y0).powi(2);
+                g.value * (-r2 / (2.0 * g.sigma * g.sigma)).exp()
+            }
+        }
+    }
+
+    /// Integral along the line `o + t d` (normalized coordinates, `d` a unit vector).
+    fn line_integral(&self, o: [f64; 2], d: [f64; 2]) -> f64 {
+        match *self {
+            Shape::Ellipse(e) => {
+                let (s, c) = e.angle.sin_cos();
+                let (du, dv) = (o[0] - e.x0, o[1] - e.y0);
+                // rotate into the ellipse frame and scale to the unit circle
+                let ox = (du * c + dv * s) / e.a;
+                let oy = (dv * c - du * s) / e.b;
+                let dx = (d[0] * c + d[1] * s) / e.a;
+                let dy = (d[1] * c - d[0] * s) / e.b;
+                let alpha = dx * dx + dy * dy;
+                let beta = ox * dx + oy * dy;
+                let gamma = ox * ox + oy * oy - 1.0;
+                let disc = beta * beta - alpha * gamma;
+                if disc > 0.0 {
+                    e.value * 2.0 * disc.sqrt() / alpha
+                } else {
+                    0.0
+                }
+            }
+            Shape::Gaussian(g) => {
+                let (du, dv) = (g.x0 - o[0], g.y0 - o[1]);
+                let dist = du * d[1] - dv * d[0];
+                g.value
+                    * g.sigma
+                    * (2.0 * std::f64::consts::PI).sqrt()
+                    * (-dist * dist / (2.0 * g.sigma * g.sigma)).exp()
+            }
+        }
+    }
+}
+
+/// A sum of analytic shapes, optionally clipped to a value range when rasterized.
+///
+/// # Example
+/// ```
+/// use tomocal::geometry::{ImageGrid, Ray};
+/// use tomocal::phantom::{Frame, Phantom};
+/// let p = Phantom::modified_shepp_logan();
+/// let grid = ImageGrid::square(64).unwrap();
+/// let img = p.rasterize(&grid, Frame::ImageSquare, 1);
+/// assert_eq!(img.len(), 64 * 64);
+/// assert!(img.iter().all(|v| (0.0..=1.0).contains(v)));
+/// // the vertical line through the centre crosses the outer skull ellipse (value 1, b = 0.92)
+/// let ray = Ray { origin: [0.0, 100.0], direction: [0.0, -1.0] };
+/// assert!(p.line_integral(&ray, &grid, Frame::ImageSquare) > 0.0);
+/// ```
+#[derive(Debug, Clone, PartialEq)]
+pub struct Phantom {
+    shapes: Vec<Shape>,
+    clip: Option<(f64, f64)>,
+}
+
+impl Phantom {
+    /// A phantom from shapes, without clipping.
+    ///
+    /// # Errors
+    /// [`Error::InvalidOption`] for a non-finite parameter, a non-positive semi-axis or sigma.
+    pub fn new(shapes: Vec<Shape>) -> Result<Self> {
+        for (i, s) in shapes.iter().enumerate() {
+            let ok = match s {
+                Shape::Ellipse(e) => {
+                    [e.value, e.a, e.b, e.x0, e.y0, e.angle]
+                        .iter()
+                        .all(|v| v.is_finite())
+                        && e.a > 0.0
+                        && e.b > 0.0
+                }
+                Shape::Gaussian(g) => {
+                    [g.value, g.sigma, g.x0, g.y0].iter().all(|v| v.is_finite()) && g.sigma > 0.0
+                }
+            };
+            if !ok {
+                return Err(Error::InvalidOption {
+                    option: "shape",
+                    value: format!("#{i}: {s:?}"),
+                    expected: "finite parameters and positive semi-axes / sigma",
+                });
+            }
+        }
+        Ok(Self { shapes, clip: None })
+    }
+
+    /// The modified Shepp-Logan phantom (Toft's higher-contrast table, as AIR Tools and IR Tools),
+    /// values clipped to `[0, 1]`.
+    ///
+    /// No two ellipses with negative values overlap, so clipping never changes a value and the
+    /// line integrals of the ellipses are exact for the clipped phantom too (a test checks this).
+    pub fn modified_shepp_logan() -> Self {
+        // (value, a, b, x0, y0, angle in degrees)
+        const TABLE: [[f64; 6]; 10] = [
+            [1.0, 0.69, 0.92, 0.0, 0.0, 0.0],
+            [-0.8, 0.6624, 0.874, 0.0, -0.0184, 0.0],
+            [-0.2, 0.11, 0.31, 0.22, 0.0, -18.0],
+            [-0.2, 0.16, 0.41, -0.22, 0.0, 18.0],
+            [0.1, 0.21, 0.25, 0.0, 0.35, 0.0],
+            [0.1, 0.046, 0.046, 0.0, 0.1, 0.0],
+            [0.1, 0.046, 0.046, 0.0, -0.1, 0.0],
+            [0.1, 0.046, 0.023, -0.08, -0.605, 0.0],
+            [0.1, 0.023, 0.023, 0.0, -0.606, 0.0],
+            [0.1, 0.023, 0.046, 0.06, -0.605, 0.0],
+        ];
+        let shapes = TABLE
+            .iter()
+            .map(|r| {
+                Shape::Ellipse(Ellipse {
+                    value: r[0],
+                    a: r[1],
+                    b: r[2],
+                    x0: r[3],
+                    y0: r[4],
+                    angle: r[5].to_radians(),
+                })
+            })
+            .collect();
+        Self {
+            shapes,
+            clip: Some((0.0, 1.0)),
+        }
+    }
+
+    /// A smooth phantom: four Gaussian blobs, peak values up to about 1.
+    pub fn smooth() -> Self {
+        let g = |value, sigma, x0, y0| {
+            Shape::Gaussian(Gaussian {
+                value,
+                sigma,
+                x0,
+                y0,
+            })
+        };
+        Self {
+            shapes: vec![
+                g(1.0, 0.25, 0.3, 0.25),
+                g(0.8, 0.2, -0.35, 0.3),
+                g(0.6, 0.3, 0.0, -0.35),
+                g(0.5, 0.12, -0.3, -0.2),
+            ],
+            clip: None,
+        }
+    }
+
+    /// `count` random ellipses inside the unit disc with positive values in `[0.1, 0.5]`,
+    /// reproducible from `seed` (ChaCha8).
+    pub fn random_ellipses(count: usize, seed: u64) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let shapes = (0..count)
+            .map(|_| {
+                let r: f64 = rng.random_range(0.0..0.6);
+                let phi: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+                let a = rng.random_range(0.05..0.3);
+                let b = rng.random_range(0.05..0.3);
+                Shape::Ellipse(Ellipse {
+                    value: rng.random_range(0.1..0.5),
+                    a,
+                    b,
+                    x0: r * phi.cos(),
+                    y0: r * phi.sin(),
+                    angle: rng.random_range(0.0..std::f64::consts::PI),
+                })
+            })
+            .collect();
+        Self { shapes, clip: None }
+    }
+
+    /// The shapes.
+    pub fn shapes(&self) -> &[Shape] {
+        &self.shapes
+    }
+
+    /// Value of the continuous phantom at normalized `(u, v)`, clipped if the phantom clips.
+    pub fn value(&self, u: f64, v: f64) -> f64 {
+        let s: f64 = self.shapes.iter().map(|sh| sh.value(u, v)).sum();
+        match self.clip {
+            Some((lo, hi)) => s.clamp(lo, hi),
+            None => s,
+        }
+    }
+
+    /// The image on `grid`: the mean of `supersampling^2` point samples per pixel
+    /// (`supersampling = 1` samples the pixel centre, as AIR Tools does). Row-major, row 0 on top.
+    ///
+    /// A `supersampling` of 0 is treated as 1.
+    pub fn rasterize(&self, grid: &ImageGrid, frame: Frame, supersampling: usize) -> Vec<f64> {
+        let k = supersampling.max(1);
+        let s = frame.scale(grid);
+        let h = grid.pixel_size();
+        let mut img = Vec::with_capacity(grid.len());
+        for row in 0..grid.ny() {
+            for col in 0..grid.nx() {
+                let (xc, yc) = grid.pixel_centre(row, col);
+                let mut acc = 0.0;
+                for a in 0..k {
+                    for b in 0..k {
+                        let dx = ((a as f64 + 0.5) / k as f64 - 0.5) * h;
+                        let dy = ((b as f64 + 0.5) / k as f64 - 0.5) * h;
+                        acc += self.value((xc + dx) / s, (yc + dy) / s);
+                    }
+                }
+                img.push(acc / (k * k) as f64);
+            }
+        }
+        img
+    }
+
+    /// Exact line integral (world units) of the continuous, unclipped phantom along `ray`, with the
+    /// phantom placed on `grid` by `frame`. The line is infinite, like the projector's rays.
+    pub fn line_integral(&self, ray: &Ray, grid: &ImageGrid, frame: Frame) -> f64 {
+        let s = frame.scale(grid);
+        let o = [ray.origin[0] / s, ray.origin[1] / s];
+        let n = ray.direction[0].hypot(ray.direction[1]);
+        let d = [ray.direction[0] / n, ray.direction[1] / n];
+        s * self
+            .shapes
+            .iter()
+            .map(|sh| sh.line_integral(o, d))
+            .sum::<f64>()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ellipse_chord_matches_closed_form() {
+        // unit circle: the line y = 0.6 has chord 2 * 0.8
+        let c = Shape::Ellipse(Ellipse {
+            value: 2.0,
+            a: 1.0,
+            b: 1.0,
+            x0: 0.0,
+            y0: 0.0,
+            angle: 0.3,
+        });
+        assert!((c.line_integral([-5.0, 0.6], [1.0, 0.0]) - 2.0 * 1.6).abs() < 1e-14);
+        // axis-aligned ellipse a = 2, b = 1 along its major axis: chord 4
+        let e = Shape::Ellipse(Ellipse {
+            value: 1.0,
+            a: 2.0,
+            b: 1.0,
+            x0: 0.5,
+            y0: 0.0,
+            angle: 0.0,
+        });
+        assert!((e.line_integral([-9.0, 0.0], [1.0, 0.0]) - 4.0).abs() < 1e-14);
+        // the same ellipse rotated by 90 degrees, probed along y
+        let r = Shape::Ellipse(Ellipse {
+            angle: std::f64::consts::FRAC_PI_2,
+            x0: 0.0,
+            ..match e {
+                Shape::Ellipse(e) => e,
+                _ => unreachable!(),
+            }
+        });
+        assert!((r.line_integral([0.0, 9.0], [0.0, -1.0]) - 4.0).abs() < 1e-13);
+        assert_eq!(r.line_integral([3.0, 9.0], [0.0, -1.0]), 0.0);
+    }
+
+    #[test]
+    fn gaussian_line_integral_matches_quadrature() {
+        let g = Shape::Gaussian(Gaussian {
+            value: 1.5,
+            sigma: 0.2,
+            x0: 0.1,
+            y0: -0.2,
+        });
+        let (o, d) = ([-3.0, 0.05], [0.8f64, 0.6f64]);
+        // trapezoid rule along the line, fine enough for 1e-10
+        let n = 200_000;
+        let (t0, t1) = (0.0, 8.0);
+        let dt = (t1 - t0) / n as f64;
+        let mut q = 0.0;
+        for i in 0..=n {
+            let t = t0 + i as f64 * dt;
+            let w = if i == 0 || i == n { 0.5 } else { 1.0 };
+            q += w * g.value(o[0] + t * d[0], o[1] + t * d[1]);
+        }
+        q *= dt;
+        assert!(
+            (g.line_integral(o, d) - q).abs() < 1e-10,
+            "{} vs {q}",
+            g.line_integral(o, d)
+        );
+    }
+
+    #[test]
+    fn shepp_logan_clipping_is_inactive() {
+        // Dense sampling of the normalized square: the unclipped sum never leaves [0, 1].
+        let p = Phantom::modified_shepp_logan();
+        let n = 801;
+        for i in 0..n {
+            for j in 0..n {
+                let u = -1.0 + 2.0 * i as f64 / (n - 1) as f64;
+                let v = -1.0 + 2.0 * j as f64 / (n - 1) as f64;
+                let s: f64 = p.shapes.iter().map(|sh| sh.value(u, v)).sum();
+                assert!(
+                    (-1e-12..=1.0 + 1e-12).contains(&s),
+                    "unclipped value {s} at ({u}, {v})"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn random_ellipses_are_reproducible_and_inside() {
+        let a = Phantom::random_ellipses(12, 7);
+        assert_eq!(a, Phantom::random_ellipses(12, 7));
+        assert_ne!(a, Phantom::random_ellipses(12, 8));
+        let grid = ImageGrid::square(32).unwrap();
+        let img = a.rasterize(&grid, Frame::ImageSquare, 1);
+        assert!(img.iter().any(|&v| v > 0.0));
+        assert!(Phantom::new(vec![Shape::Gaussian(Gaussian {
+            value: 1.0,
+            sigma: 0.0,
+            x0: 0.0,
+            y0: 0.0
+        })])
+        .is_err());
+    }
+
+    #[test]
+    fn pixel_centres_frame_puts_end_pixels_at_one() {
+        let grid = ImageGrid::square(5).unwrap();
+        let s = Frame::PixelCentres.scale(&grid);
+        let (x, _) = grid.pixel_centre(0, 4);
+        assert!((x / s - 1.0).abs() < 1e-15);
+    }
+}

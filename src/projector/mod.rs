@@ -1,0 +1,235 @@
+//! Projectors: the fan-beam system matrix `A(p)` as a matrix-free operator and as a sparse matrix.
+//!
+//! Both share one exact ray kernel ([`siddon`]): entry `(i * n_rays + j, pixel)` of `A` is the
+//! length (world units) of ray `j` of view `i` inside `pixel`, the line-intersection model of AIR
+//! Tools and ASTRA's `line_fanflat`. Rows are view-major, columns follow the image's row-major
+//! pixel order ([`crate::geometry::ImageGrid`]).
+//!
+//! - [`MatrixFreeProjector`]: forward and exact adjoint traced on the fly, rayon-parallel over
+//!   views, deterministic. The default for reconstruction, since geometry changes cost nothing.
+//! - [`SparseProjector`]: the same matrix assembled once in CSR (sprs), for repeated solves with a
+//!   fixed geometry or for export.
+//! - [`ViewProjector`]: the projection of one view with any [`ViewParams`], no matrix: the call the
+//!   geometry fits make tens of thousands of times per sweep.
+
+pub mod siddon;
+
+mod matrix_free;
+mod sparse;
+
+pub use matrix_free::MatrixFreeProjector;
+pub use sparse::SparseProjector;
+
+use crate::error::Result;
+use crate::geometry::{check_source_outside, rotate_snap, Detector, ImageGrid, Ray, ViewParams};
+use crate::linop::check_len;
+use faer::Par;
+use rayon::prelude::*;
+use siddon::GridFrame;
+
+/// Projection of single views with arbitrary parameters on a fixed grid and detector.
+///
+/// # Example
+/// ```
+/// use tomocal::geometry::{Detector, ImageGrid, ViewParams};
+/// use tomocal::projector::ViewProjector;
+/// let grid = ImageGrid::square(8).unwrap();
+/// let vp = ViewProjector::new(grid, Detector::arc(11, 0.8).unwrap()).unwrap();
+/// let x = vec![1.0; 64];
+/// let mut row = vec![0.0; 11];
+/// vp.forward_view(&ViewParams::from_degrees(0.0, 20.0), &x, &mut row).unwrap();
+/// // the central ray of a view at 0 degrees crosses the 8 x 8 image vertically: chord 8
+/// assert!((row[5] - 8.0).abs() < 1e-12);
+/// ```
+#[derive(Debug, Clone)]
+pub struct ViewProjector {
+    grid: ImageGrid,
+    detector: Detector,
+    frame: GridFrame,
+    reference: Vec<[f64; 2]>,
+}
+
+impl ViewProjector {
+    /// A projector for `grid` and `detector`.
+    ///
+    /// # Errors
+    /// As [`Detector::validate`].
+    pub fn new(grid: ImageGrid, detector: Detector) -> Result<Self> {
+        detector.validate()?;
+        Ok(Self {
+            grid,
+            detector,
+            frame: GridFrame::new(&grid),
+            reference: detector.reference_directions(),
+        })
+    }
+
+    /// The image grid.
+    pub fn grid(&self) -> &ImageGrid {
+        &self.grid
+    }
+
+    /// The detector.
+    pub fn detector(&self) -> &Detector {
+        &self.detector
+    }
+
+    /// Rays per view.
+    pub fn n_rays(&self) -> usize {
+        self.reference.len()
+    }
+
+    /// The rays of a view with parameters `view`.
+    pub fn rays(&self, view: &ViewParams) -> Vec<Ray> {
+        crate::geometry::view_rays(view, &self.reference)
+    }
+
+    /// `out[j] = (A(view) x)_j`: the projection of image `x` by one view (sequential).
+    ///
+    /// # Errors
+    /// [`crate::Error::InvalidGeometry`] when the view's distance or angle is not finite or its
+    /// source is not outside the image's circumscribed circle (the check costs a comparison).
+    ///
+    /// # Panics
+    /// If `x.len() != grid.len()` or `out.len() != n_rays()`.
+    #[track_caller]
+    pub fn forward_view(&self, view: &ViewParams, x: &[f64], out: &mut [f64]) -> Result<()> {
+        check_len("x", self.grid.len(), x.len());
+        check_len("out", self.n_rays(), out.len());
+        self.check_view(0, view)?;
+        self.forward_view_unchecked(view, x, out);
+        Ok(())
+    }
+
+    pub(crate) fn check_view(&self, index: usize, view: &ViewParams) -> Result<()> {
+        if !view.angle.is_finite() {
+            return Err(crate::Error::InvalidGeometry {
+                view: Some(index),
+                reason: format!("source angle {} is not finite", view.angle),
+            });
+        }
+        check_source_outside(index, view.distance, self.grid.circumradius())
+    }
+
+    #[inline]
+    pub(crate) fn forward_view_unchecked(&self, view: &ViewParams, x: &[f64], out: &mut [f64]) {
+        let (s, c) = view.angle.sin_cos();
+        let origin = view.source();
+        for (o, &d) in out.iter_mut().zip(&self.reference) {
+            let ray = Ray {
+                origin,
+                direction: rotate_snap(d, s, c),
+            };
+            *o = siddon::ray_sum(&self.frame, &ray, x);
+        }
+    }
+
+    /// `out += A(view)^T y` for one view (sequential, accumulating).
+    #[inline]
+    pub(crate) fn adjoint_view_acc(&self, view: &ViewParams, y: &[f64], out: &mut [f64]) {
+        let (s, c) = view.angle.sin_cos();
+        let origin = view.source();
+        for (&w, &d) in y.iter().zip(&self.reference) {
+            if w != 0.0 {
+                let ray = Ray {
+                    origin,
+                    direction: rotate_snap(d, s, c),
+                };
+                siddon::ray_scatter(&self.frame, &ray, w, out);
+            }
+        }
+    }
+
+    /// Row `(view, ray)` entries as (pixel, length) pairs in traversal order.
+    pub(crate) fn trace_ray(&self, ray: &Ray, mut emit: impl FnMut(usize, f64)) {
+        let h = self.frame.h;
+        siddon::trace(&self.frame, ray, |p, l| emit(p, l * h));
+    }
+}
+
+/// Number of view chunks for the deterministic adjoint: fixed by the problem (never by the thread
+/// count), so sequential and parallel runs add the same numbers in the same order.
+pub(crate) fn adjoint_chunks(n_views: usize, n_pixels: usize) -> usize {
+    // At most 16 partial images and at most ~256 MiB of them.
+    let memory_cap = (32 * 1024 * 1024 / n_pixels.max(1)).max(1);
+    n_views.clamp(1, 16).min(memory_cap)
+}
+
+/// `out = sum_views A_view^T y_view`, where `scatter(view, out)` adds one view's contribution.
+///
+/// Views are split into [`adjoint_chunks`] contiguous chunks; each chunk accumulates into its own
+/// partial image and the partials are summed in chunk order, for `Seq` and `Rayon` alike.
+pub(crate) fn deterministic_adjoint(
+    n_views: usize,
+    out: &mut [f64],
+    par: Par,
+    scatter: impl Fn(usize, &mut [f64]) + Sync,
+) {
+    let n_pixels = out.len();
+    let chunks = adjoint_chunks(n_views, n_pixels);
+    let per = n_views.div_ceil(chunks);
+    let range = |k: usize| k * per..((k + 1) * per).min(n_views);
+    out.fill(0.0);
+    if chunks == 1 {
+        for v in 0..n_views {
+            scatter(v, out);
+        }
+        return;
+    }
+    match par {
+        Par::Seq => {
+            let mut partial = vec![0.0; n_pixels];
+            for v in range(0) {
+                scatter(v, out);
+            }
+            for k in 1..chunks {
+                partial.fill(0.0);
+                for v in range(k) {
+                    scatter(v, &mut partial);
+                }
+                out.iter_mut().zip(&partial).for_each(|(o, p)| *o += p);
+            }
+        }
+        Par::Rayon(_) => {
+            let partials: Vec<Vec<f64>> = (0..chunks)
+                .into_par_iter()
+                .map(|k| {
+                    let mut buf = vec![0.0; n_pixels];
+                    for v in range(k) {
+                        scatter(v, &mut buf);
+                    }
+                    buf
+                })
+                .collect();
+            out.par_chunks_mut(4096).enumerate().for_each(|(c, block)| {
+                let start = c * 4096;
+                for (i, o) in block.iter_mut().enumerate() {
+                    let mut acc = partials[0][start + i];
+                    for p in &partials[1..] {
+                        acc += p[start + i];
+                    }
+                    *o = acc;
+                }
+            });
+        }
+    }
+}
+
+/// Runs `f(view, out_view)` for each view's slice of a view-major output.
+pub(crate) fn for_each_view(
+    out: &mut [f64],
+    n_rays: usize,
+    par: Par,
+    f: impl Fn(usize, &mut [f64]) + Sync,
+) {
+    match par {
+        Par::Seq => out
+            .chunks_mut(n_rays)
+            .enumerate()
+            .for_each(|(i, o)| f(i, o)),
+        Par::Rayon(_) => out
+            .par_chunks_mut(n_rays)
+            .enumerate()
+            .for_each(|(i, o)| f(i, o)),
+    }
+}

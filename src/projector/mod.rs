@@ -233,3 +233,30 @@ pub(crate) fn for_each_view(
             .for_each(|(i, o)| f(i, o)),
     }
 }
+
+/// The nonzeros of one row of `A`: `(pixel, length)` pairs (world units) of `ray` on `grid`,
+/// sorted by pixel index.
+///
+/// # Example
+/// ```
+/// use tomocal::geometry::{ImageGrid, Ray};
+/// use tomocal::projector::ray_weights;
+/// let grid = ImageGrid::square(2).unwrap();
+/// // the diagonal from bottom-left to top-right crosses pixels 1 and 2, sqrt(2) each
+/// let ray = Ray { origin: [-5.0, -5.0], direction: [0.5f64.sqrt(), 0.5f64.sqrt()] };
+/// let w = ray_weights(&grid, &ray);
+/// assert_eq!(w.iter().map(|p| p.0).collect::<Vec<_>>(), [1, 2]);
+/// assert!((w[0].1 - 2f64.sqrt()).abs() < 1e-14);
+/// ```
+pub fn ray_weights(grid: &ImageGrid, ray: &Ray) -> Vec<(usize, f64)> {
+    let frame = GridFrame::new(grid);
+    let n = ray.direction[0].hypot(ray.direction[1]);
+    let unit = Ray {
+        origin: ray.origin,
+        direction: [ray.direction[0] / n, ray.direction[1] / n],
+    };
+    let mut out = Vec::new();
+    siddon::trace(&frame, &unit, |p, l| out.push((p, l * frame.h)));
+    out.sort_by_key(|p| p.0);
+    out
+}

@@ -1,0 +1,95 @@
+//! Property tests: both projectors are exact adjoints, agree with each other, and give the same
+//! numbers sequentially and in parallel.
+
+mod common;
+
+use common::{random_scan, random_vec, rel_diff};
+use proptest::prelude::*;
+use tomocal::geometry::ImageGrid;
+use tomocal::linop::adjoint_defect;
+use tomocal::projector::{MatrixFreeProjector, SparseProjector};
+use tomocal::{LinearOperator, Par};
+
+#[derive(Debug, Clone)]
+struct Case {
+    nx: usize,
+    ny: usize,
+    pixel_size: f64,
+    n_views: usize,
+    n_rays: usize,
+    flat: bool,
+    seed: u64,
+}
+
+fn cases() -> impl Strategy<Value = Case> {
+    (
+        1usize..=12,
+        1usize..=12,
+        0.25f64..3.0,
+        1usize..=6,
+        1usize..=12,
+        any::<bool>(),
+        any::<u64>(),
+    )
+        .prop_map(|(nx, ny, pixel_size, n_views, n_rays, flat, seed)| Case {
+            nx,
+            ny,
+            pixel_size,
+            n_views,
+            n_rays,
+            flat,
+            seed,
+        })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(256))]
+
+    #[test]
+    fn projectors_are_adjoint_and_agree(c in cases()) {
+        let grid = ImageGrid::new(c.nx, c.ny, c.pixel_size).unwrap();
+        let scan = random_scan(&grid, c.n_views, c.n_rays, c.flat, c.seed);
+        let mf = MatrixFreeProjector::new(grid, scan.clone()).unwrap();
+        let sp = SparseProjector::build(grid, &scan, Par::rayon(0)).unwrap();
+        let x = random_vec(grid.len(), c.seed ^ 1);
+        let y = random_vec(scan.data_len(), c.seed ^ 2);
+        for par in [Par::Seq, Par::rayon(0)] {
+            prop_assert!(adjoint_defect(&mf, &x, &y, par) <= 1e-12);
+            prop_assert!(adjoint_defect(&sp, &x, &y, par) <= 1e-12);
+        }
+        let (mut f1, mut f2, mut f3) = (vec![0.0; y.len()], vec![0.0; y.len()], vec![0.0; y.len()]);
+        mf.apply(&x, &mut f1, Par::Seq);
+        mf.apply(&x, &mut f2, Par::rayon(0));
+        sp.apply(&x, &mut f3, Par::rayon(0));
+        prop_assert_eq!(&f1, &f2);
+        prop_assert!(rel_diff(&f1, &f3) <= 1e-12);
+        let (mut b1, mut b2, mut b3) = (vec![0.0; x.len()], vec![0.0; x.len()], vec![0.0; x.len()]);
+        mf.apply_adjoint(&y, &mut b1, Par::Seq);
+        mf.apply_adjoint(&y, &mut b2, Par::rayon(0));
+        sp.apply_adjoint(&y, &mut b3, Par::Seq);
+        prop_assert_eq!(&b1, &b2);
+        prop_assert!(rel_diff(&b1, &b3) <= 1e-12);
+    }
+}
+
+#[test]
+fn adjoint_is_deterministic_at_realistic_size() {
+    // 180 views split into 16 chunks: Seq and Rayon must add in the same order.
+    let p = tomocal::problem::TestProblemOptions {
+        n: 48,
+        ..Default::default()
+    }
+    .build()
+    .unwrap();
+    let a = p.nominal_operator().unwrap();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(3)
+        .build()
+        .unwrap();
+    let mut seq = vec![0.0; a.ncols()];
+    let mut par = vec![0.0; a.ncols()];
+    a.apply_adjoint(&p.b, &mut seq, Par::Seq);
+    pool.install(|| a.apply_adjoint(&p.b, &mut par, Par::rayon(0)));
+    assert_eq!(seq, par);
+    assert!(adjoint_defect(&a, &p.x_true, &p.b, Par::rayon(0)) < 1e-13);
+}

@@ -40,11 +40,14 @@ impl FiniteDifference {
     }
 }
 
+/// A residual evaluation closure.
+pub(crate) type EvalFn<'a> = dyn FnMut(&[f64], &mut [f64]) -> Result<()> + 'a;
+
 /// Difference Jacobian of `eval` at `x` (with `f0 = F(x)`) inside `[lower, upper]`, written into
 /// `jac`. `work` must have length `m`; `x` is restored on return.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn fd_jacobian(
-    eval: &mut dyn FnMut(&[f64], &mut [f64]) -> Result<()>,
+    eval: &mut EvalFn<'_>,
     x: &mut [f64],
     f0: &[f64],
     lower: &[f64],

@@ -306,9 +306,9 @@ impl Run<'_, '_> {
         if self.prob.evaluations >= self.budget {
             return Ok(None);
         }
-        for i in 0..z.len() {
-            self.x[i] = (self.lower[i] + z[i] * self.width[i])
-                .clamp(self.prob.lower[i], self.prob.upper[i]);
+        for (i, (xi, zi)) in self.x.iter_mut().zip(z).enumerate() {
+            *xi =
+                (self.lower[i] + zi * self.width[i]).clamp(self.prob.lower[i], self.prob.upper[i]);
         }
         let k = self.hist.len();
         self.hist.z.extend_from_slice(z);

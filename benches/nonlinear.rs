@@ -57,6 +57,75 @@ fn bench(c: &mut Criterion) {
         });
     }
     g.finish();
+
+    // The real per-view fit: one view of an N = 256 test problem (362 rays), exact Siddon
+    // projection of the phantom through `ViewProjector::forward_view` for every evaluation.
+    let prob = tomocal::problem::TestProblemOptions {
+        n: 256,
+        angles_deg: vec![40.0],
+        n_blocks: 1,
+        noise_level: 0.0,
+        seed: 3,
+        ..Default::default()
+    }
+    .build()
+    .unwrap();
+    let vp =
+        tomocal::projector::ViewProjector::new(prob.grid.clone(), prob.nominal.detector().clone())
+            .unwrap();
+    let mut b = vec![0.0; vp.n_rays()];
+    vp.forward_view(&prob.truth.views()[0], &prob.x_true, &mut b)
+        .unwrap();
+    let view = OneView {
+        vp,
+        nominal: prob.nominal.views()[0],
+        x: prob.x_true.clone(),
+        b,
+    };
+    let bounds = prob.bounds.clone();
+    let mut g = c.benchmark_group("nonlinear_view_fit_n256");
+    g.sample_size(10)
+        .warm_up_time(Duration::from_millis(300))
+        .measurement_time(Duration::from_secs(2));
+    let mut r = vec![0.0; view.b.len()];
+    g.bench_function("forward_view_eval", |bch| {
+        bch.iter(|| view.eval(black_box(&[0.001, 0.5]), &mut r).unwrap())
+    });
+    for (name, s) in &solvers {
+        let res = s.minimize(&view, &[0.0, 0.0], &bounds).unwrap();
+        eprintln!(
+            "N=256 {name}: {} evaluations, stop: {}, p {:?} vs true {:?}",
+            res.evaluations, res.stop, res.p, prob.true_offsets
+        );
+        g.bench_with_input(BenchmarkId::new("fit", name), s, |bch, s| {
+            bch.iter(|| s.minimize(black_box(&view), &[0.0, 0.0], &bounds).unwrap())
+        });
+    }
+    g.finish();
+}
+
+struct OneView {
+    vp: tomocal::projector::ViewProjector,
+    nominal: tomocal::geometry::ViewParams,
+    x: Vec<f64>,
+    b: Vec<f64>,
+}
+
+impl Residuals for OneView {
+    fn dims(&self) -> (usize, usize) {
+        (2, self.b.len())
+    }
+    fn eval(&self, p: &[f64], r: &mut [f64]) -> tomocal::Result<()> {
+        let v = tomocal::geometry::ViewParams::new(
+            self.nominal.angle + p[0],
+            self.nominal.distance + p[1],
+        );
+        self.vp.forward_view(&v, &self.x, r)?;
+        for (ri, bi) in r.iter_mut().zip(&self.b) {
+            *ri -= bi;
+        }
+        Ok(())
+    }
 }
 
 criterion_group!(benches, bench);

@@ -1136,3 +1136,92 @@ fn difference_jacobian_at_the_bounds_matches_the_analytic_one() {
         }
     }
 }
+
+// ---------------------------------------------------------------------------------------------
+// The real CT case: one view of a test problem, projected with `tomocal::projector`.
+
+struct OneView {
+    vp: tomocal::projector::ViewProjector,
+    nominal: tomocal::geometry::ViewParams,
+    x: Vec<f64>,
+    b: Vec<f64>,
+}
+
+impl Residuals for OneView {
+    fn dims(&self) -> (usize, usize) {
+        (2, self.b.len())
+    }
+    fn eval(&self, p: &[f64], r: &mut [f64]) -> tomocal::Result<()> {
+        let v = tomocal::geometry::ViewParams::new(
+            self.nominal.angle + p[0],
+            self.nominal.distance + p[1],
+        );
+        self.vp.forward_view(&v, &self.x, r)?;
+        for (ri, bi) in r.iter_mut().zip(&self.b) {
+            *ri -= bi;
+        }
+        Ok(())
+    }
+}
+
+#[test]
+fn ct_view_of_a_test_problem_recovers_the_true_offset() {
+    use tomocal::problem::TestProblemOptions;
+    let prob = TestProblemOptions {
+        n: 32,
+        angles_deg: vec![40.0],
+        n_blocks: 1,
+        noise_level: 0.0,
+        seed: 3,
+        ..Default::default()
+    }
+    .build()
+    .unwrap();
+    let vp =
+        tomocal::projector::ViewProjector::new(prob.grid.clone(), prob.nominal.detector().clone())
+            .unwrap();
+    let truth = prob.truth.views()[0];
+    let mut b = vec![0.0; vp.n_rays()];
+    vp.forward_view(&truth, &prob.x_true, &mut b).unwrap();
+    let view = OneView {
+        vp,
+        nominal: prob.nominal.views()[0],
+        x: prob.x_true.clone(),
+        b,
+    };
+    let bounds = prob.bounds.clone();
+    let t = prob.true_offsets.clone();
+    let centre: Vec<f64> = (0..2)
+        .map(|i| 0.5 * (bounds.lower()[i] + bounds.upper()[i]))
+        .collect();
+    let ri = ImplicitFiltering::default()
+        .minimize(&view, &centre, &bounds)
+        .unwrap();
+    let rt_tiny = TrustRegionReflective::default()
+        .minimize(&view, &centre, &bounds)
+        .unwrap();
+    let rt = TrustRegionReflective::new(TrustRegionReflectiveOptions {
+        jacobian: FiniteDifference::Central,
+        rel_step: Some(1e-3),
+        ..Default::default()
+    })
+    .minimize(&view, &centre, &bounds)
+    .unwrap();
+    eprintln!("true offset {t:?}, bounds {bounds:?}\nimfil        {ri}\ntrf default  {rt_tiny}\ntrf step 1e-3 {rt}");
+    for i in 0..2 {
+        let w = bounds.upper()[i] - bounds.lower()[i];
+        assert!(
+            (ri.p[i] - t[i]).abs() < 0.5f64.powi(7) * w,
+            "imfil [{i}]: {ri}"
+        );
+        assert!(
+            (rt.p[i] - t[i]).abs() < 0.5f64.powi(7) * w,
+            "trf [{i}]: {rt}"
+        );
+        // On this noise-free view the default (1.5e-8) step also converges.
+        assert!(
+            (rt_tiny.p[i] - t[i]).abs() < 0.5f64.powi(7) * w,
+            "trf default [{i}]: {rt_tiny}"
+        );
+    }
+}

@@ -70,9 +70,7 @@ fn bench(c: &mut Criterion) {
     }
     .build()
     .unwrap();
-    let vp =
-        tomocal::projector::ViewProjector::new(prob.grid.clone(), prob.nominal.detector().clone())
-            .unwrap();
+    let vp = tomocal::projector::ViewProjector::new(prob.grid, *prob.nominal.detector()).unwrap();
     let mut b = vec![0.0; vp.n_rays()];
     vp.forward_view(&prob.truth.views()[0], &prob.x_true, &mut b)
         .unwrap();

@@ -1177,9 +1177,7 @@ fn ct_view_of_a_test_problem_recovers_the_true_offset() {
     }
     .build()
     .unwrap();
-    let vp =
-        tomocal::projector::ViewProjector::new(prob.grid.clone(), prob.nominal.detector().clone())
-            .unwrap();
+    let vp = tomocal::projector::ViewProjector::new(prob.grid, *prob.nominal.detector()).unwrap();
     let truth = prob.truth.views()[0];
     let mut b = vec![0.0; vp.n_rays()];
     vp.forward_view(&truth, &prob.x_true, &mut b).unwrap();
@@ -1208,6 +1206,7 @@ fn ct_view_of_a_test_problem_recovers_the_true_offset() {
     .minimize(&view, &centre, &bounds)
     .unwrap();
     eprintln!("true offset {t:?}, bounds {bounds:?}\nimfil        {ri}\ntrf default  {rt_tiny}\ntrf step 1e-3 {rt}");
+    #[allow(clippy::needless_range_loop)]
     for i in 0..2 {
         let w = bounds.upper()[i] - bounds.lower()[i];
         assert!(

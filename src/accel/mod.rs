@@ -1,1 +1,370 @@
-//! (in progress)
+//! Fixed-point accelerators: Anderson, crossed secant, Irons-Tuck and plain iteration behind one
+//! trait.
+//!
+//! One BCD sweep is a map `g: x -> g(x)` whose fixed point `x* = g(x*)` is sought. Plain iteration
+//! `x_{k+1} = g(x_k)` converges linearly, at the rate of the spectral radius of `g'(x*)`; the
+//! accelerators here combine the current and earlier evaluations of `g` into a better next iterate.
+//! Throughout, `f_k = g(x_k) - x_k` is the residual at `x_k`.
+//!
+//! | type | evaluations per step | memory | formula |
+//! |---|---|---|---|
+//! | [`NoAcceleration`] | 1 | none | `x_{k+1} = g(x_k)` |
+//! | [`Anderson`] | 1 | `depth` difference pairs | `x_{k+1} = g(x_k) - ΔG_k γ_k`, `γ_k = argmin ‖f_k - ΔF_k γ‖` |
+//! | [`CrossedSecant`] | 1 | the previous pair | `x_{k+1} = g(x_k) - [(g(x_k) - g(x_{k-1}))·(f_k - f_{k-1}) / ‖f_k - f_{k-1}‖²] f_k` |
+//! | [`IronsTuck`] | 2 | none | `x_{k+1} = g(g(x_k)) - [ΔG·Δ²x / ‖Δ²x‖²] ΔG` |
+//!
+//! The accelerator calls `g` itself ([`FixedPointAccelerator::step`]), so the number of
+//! evaluations in [`AccelStep::g_evals`] is honest (Irons-Tuck pays two per step, which matters
+//! when one evaluation of `g` is a full BCD sweep). Nothing here knows about CT: vectors are plain
+//! `&[f64]` of any length, so the same accelerator can be applied to the image alone (the paper's
+//! recommended choice) or to a stacked (image, geometry) vector.
+//!
+//! # Contract
+//! * Call [`step`](FixedPointAccelerator::step) with the iterate the previous step returned;
+//!   call [`reset`](FixedPointAccelerator::reset) before restarting from another point or with
+//!   vectors of another length.
+//! * A non-finite entry in `x` or in the output of `g` is [`Error::NonFinite`] naming the step and
+//!   evaluation; an error from `g` is passed through. On any error the accelerator's memory is left
+//!   as it was before the call. The returned iterate is always finite: an extrapolation that
+//!   overflows falls back to the plain step.
+//! * Safeguards (tiny denominators, residual growth, non-finite extrapolation) never produce an
+//!   error: they fall back to the plain step and are reported in [`AccelStep::safeguard`].
+//! * Deterministic: all reductions run in a fixed order.
+//!
+//! # References
+//! * H. F. Walker and P. Ni, *Anderson acceleration for fixed-point iterations*, SIAM J. Numer.
+//!   Anal. 49(4), 1715-1735, 2011.
+//! * B. M. Irons and R. C. Tuck, *A version of the Aitken accelerator for computer iteration*,
+//!   Int. J. Numer. Meth. Eng. 1, 275-277, 1969.
+//! * I. Ramière and T. Helfer, *Iterative residual-based vector methods to accelerate fixed point
+//!   iterations*, Comput. Math. Appl. 70, 2210-2226, 2015 (crossed secant).
+//! * The paper this crate follows (section 3, "fixed point acceleration"): BCD for CT with
+//!   uncertain view geometry, TomoREU 2021.
+
+mod anderson;
+mod crossed_secant;
+mod irons_tuck;
+mod qr;
+
+pub use anderson::{Anderson, AndersonOptions, MAX_DEPTH};
+pub use crossed_secant::{CrossedSecant, CrossedSecantOptions};
+pub use irons_tuck::{IronsTuck, IronsTuckOptions};
+
+use crate::error::{Error, Result};
+use std::fmt;
+
+/// The map `g` as the accelerators see it: `g(x, out)` writes `g(x)` into `out`
+/// (`out.len() == x.len()`; its previous content is unspecified).
+pub type FixedPointMap<'a> = dyn FnMut(&[f64], &mut [f64]) -> Result<()> + 'a;
+
+/// A fixed-point accelerator: owns its memory and is stepped with the map itself.
+///
+/// Object safe; implementors are `Send + Sync` so a driver can hold them generically or as
+/// `Box<dyn FixedPointAccelerator>`.
+///
+/// # Example
+/// ```
+/// use tomocal::accel::{Anderson, FixedPointAccelerator, NoAcceleration};
+/// // g(x) = 0.5 x + 1 (per component) has the fixed point 2.
+/// let mut g = |x: &[f64], out: &mut [f64]| {
+///     for (o, v) in out.iter_mut().zip(x) {
+///         *o = 0.5 * v + 1.0;
+///     }
+///     Ok(())
+/// };
+/// let mut accs: Vec<Box<dyn FixedPointAccelerator>> =
+///     vec![Box::new(NoAcceleration::new()), Box::new(Anderson::default())];
+/// for acc in &mut accs {
+///     let mut x = vec![0.0, 10.0];
+///     for _ in 0..60 {
+///         x = acc.step(&mut g, &x)?.x;
+///     }
+///     assert!(x.iter().all(|v| (v - 2.0).abs() < 1e-12), "{}", acc.name());
+/// }
+/// # Ok::<(), tomocal::Error>(())
+/// ```
+pub trait FixedPointAccelerator: Send + Sync {
+    /// Short name for reports (`"none"`, `"anderson"`, `"crossed secant"`, `"irons-tuck"`).
+    fn name(&self) -> &'static str;
+
+    /// Forgets all memory (stored differences, the previous iterate, the step counter).
+    fn reset(&mut self);
+
+    /// One accelerated step from `x`: evaluates `g` (once, or twice for Irons-Tuck) and returns
+    /// the next iterate with its diagnostics.
+    ///
+    /// # Errors
+    /// * [`Error::NonFinite`] when `x` or an output of `g` has a NaN or infinity; the message names
+    ///   the accelerator, the step (counted from 1 after [`reset`](Self::reset)) and the evaluation.
+    /// * [`Error::DimensionMismatch`] when `x.len()` differs from the length of the vectors in the
+    ///   accelerator's memory (call `reset` first to change it).
+    /// * Any error returned by `g`, unchanged.
+    fn step(&mut self, g: &mut FixedPointMap<'_>, x: &[f64]) -> Result<AccelStep>;
+}
+
+/// What one accelerator step produced.
+#[non_exhaustive]
+#[derive(Debug, Clone, PartialEq)]
+pub struct AccelStep {
+    /// The next iterate `x_{k+1}` (always finite).
+    pub x: Vec<f64>,
+    /// Evaluations of `g` made by this step (2 for Irons-Tuck, 1 otherwise).
+    pub g_evals: usize,
+    /// `‖g(x_k) - x_k‖₂` at the input `x_k`.
+    pub residual_norm: f64,
+    /// `Some(reason)` when a safeguard replaced the accelerated iterate by the plain step.
+    pub safeguard: Option<Safeguard>,
+    /// Number of stored difference pairs the extrapolation used (Anderson: the columns `m_k`;
+    /// crossed secant and Irons-Tuck: 1); 0 for a plain step.
+    pub history_used: usize,
+    /// Anderson only: columns dropped in this step because `cond(R)` exceeded `drop_tol`.
+    pub columns_dropped: usize,
+}
+
+/// Why a safeguard replaced the accelerated iterate by the plain step.
+#[non_exhaustive]
+#[derive(Debug, Clone, PartialEq)]
+pub enum Safeguard {
+    /// The extrapolation's denominator `‖d‖` was at most `threshold` (zero, or tiny relative to
+    /// the differences it is built from): the plain step was taken.
+    SmallDenominator {
+        /// `‖d‖₂`, the norm of the second difference.
+        denominator: f64,
+        /// The limit it had to exceed.
+        threshold: f64,
+    },
+    /// Anderson: the residual at the (extrapolated) input grew by more than the safeguard factor
+    /// over the previous residual; the input was rejected, the memory cleared and the plain step
+    /// taken from the previous iterate.
+    ResidualGrowth {
+        /// Residual norm at the previous iterate.
+        previous: f64,
+        /// Residual norm at the rejected input.
+        current: f64,
+    },
+    /// The extrapolated iterate overflowed to a non-finite value; the memory was cleared and the
+    /// plain step taken.
+    NonFiniteExtrapolation,
+}
+
+impl fmt::Display for Safeguard {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Safeguard::SmallDenominator {
+                denominator,
+                threshold,
+            } => write!(
+                f,
+                "denominator {denominator:e} <= {threshold:e}: plain step taken"
+            ),
+            Safeguard::ResidualGrowth { previous, current } => write!(
+                f,
+                "residual grew from {previous:e} to {current:e}: iterate rejected, memory cleared"
+            ),
+            Safeguard::NonFiniteExtrapolation => {
+                write!(f, "extrapolated iterate not finite: plain step taken")
+            }
+        }
+    }
+}
+
+/// Plain fixed-point iteration `x_{k+1} = g(x_k)`, the reference every accelerator is measured
+/// against (MATLAB `accel = 'none'`).
+///
+/// # Example
+/// ```
+/// use tomocal::accel::{FixedPointAccelerator, NoAcceleration};
+/// let mut acc = NoAcceleration::new();
+/// let mut g = |x: &[f64], out: &mut [f64]| { out[0] = 0.5 * x[0] + 1.0; Ok(()) };
+/// let s = acc.step(&mut g, &[0.0])?;
+/// assert_eq!(s.x, vec![1.0]);
+/// assert_eq!((s.g_evals, s.residual_norm), (1, 1.0));
+/// # Ok::<(), tomocal::Error>(())
+/// ```
+#[doc(alias = "NAbcd")]
+#[derive(Debug, Clone, Default)]
+pub struct NoAcceleration {
+    steps: usize,
+}
+
+impl NoAcceleration {
+    /// A plain iteration.
+    pub fn new() -> Self {
+        Self::default()
+    }
+}
+
+impl FixedPointAccelerator for NoAcceleration {
+    fn name(&self) -> &'static str {
+        "none"
+    }
+
+    fn reset(&mut self) {
+        self.steps = 0;
+    }
+
+    fn step(&mut self, g: &mut FixedPointMap<'_>, x: &[f64]) -> Result<AccelStep> {
+        let step = self.steps + 1;
+        check_input(self.name(), step, x, None)?;
+        let mut gx = vec![0.0; x.len()];
+        evaluate(g, x, &mut gx, self.name(), step, 1)?;
+        let mut rr = 0.0;
+        for (a, b) in gx.iter().zip(x) {
+            rr += (a - b) * (a - b);
+        }
+        let residual_norm = checked_norm(rr, self.name(), step)?;
+        self.steps = step;
+        Ok(AccelStep {
+            x: gx,
+            g_evals: 1,
+            residual_norm,
+            safeguard: None,
+            history_used: 0,
+            columns_dropped: 0,
+        })
+    }
+}
+
+/// Runtime choice of accelerator (the MATLAB `accel` string as an enum).
+///
+/// # Example
+/// ```
+/// use tomocal::accel::{AccelMethod, AndersonOptions};
+/// let acc = AccelMethod::Anderson(AndersonOptions { depth: 5, ..Default::default() }).build()?;
+/// assert_eq!(acc.name(), "anderson");
+/// assert!(AccelMethod::Anderson(AndersonOptions { depth: 0, ..Default::default() })
+///     .build()
+///     .is_err());
+/// # Ok::<(), tomocal::Error>(())
+/// ```
+#[derive(Debug, Clone, PartialEq, Default)]
+pub enum AccelMethod {
+    /// [`NoAcceleration`].
+    #[default]
+    None,
+    /// [`Anderson`] with these options.
+    Anderson(AndersonOptions),
+    /// [`CrossedSecant`] with these options.
+    CrossedSecant(CrossedSecantOptions),
+    /// [`IronsTuck`] with these options.
+    IronsTuck(IronsTuckOptions),
+}
+
+impl AccelMethod {
+    /// Validates the options and builds the accelerator.
+    ///
+    /// # Errors
+    /// [`Error::InvalidOption`] from the options' `validate()`.
+    pub fn build(&self) -> Result<Box<dyn FixedPointAccelerator>> {
+        Ok(match self {
+            AccelMethod::None => Box::new(NoAcceleration::new()),
+            AccelMethod::Anderson(o) => Box::new(Anderson::new(o.clone())?),
+            AccelMethod::CrossedSecant(o) => Box::new(CrossedSecant::new(o.clone())?),
+            AccelMethod::IronsTuck(o) => Box::new(IronsTuck::new(o.clone())?),
+        })
+    }
+}
+
+/// Checks `x` for finiteness and, when the memory holds vectors, their length.
+pub(crate) fn check_input(
+    name: &str,
+    step: usize,
+    x: &[f64],
+    expected_len: Option<usize>,
+) -> Result<()> {
+    if let Some(n) = expected_len {
+        if n != x.len() {
+            return Err(Error::DimensionMismatch {
+                what:
+                    "accelerator input x (the memory holds vectors of another length; call reset())",
+                expected: n,
+                found: x.len(),
+            });
+        }
+    }
+    match x.iter().position(|v| !v.is_finite()) {
+        None => Ok(()),
+        Some(index) => Err(Error::NonFinite {
+            what: format!("input x of {name} step {step}"),
+            index,
+            value: x[index],
+        }),
+    }
+}
+
+/// Calls `g(x, out)` and checks the output for finiteness.
+pub(crate) fn evaluate(
+    g: &mut FixedPointMap<'_>,
+    x: &[f64],
+    out: &mut [f64],
+    name: &str,
+    step: usize,
+    evaluation: usize,
+) -> Result<()> {
+    g(x, out)?;
+    match out.iter().position(|v| !v.is_finite()) {
+        None => Ok(()),
+        Some(index) => Err(Error::NonFinite {
+            what: format!("output of g (evaluation {evaluation}) in {name} step {step}"),
+            index,
+            value: out[index],
+        }),
+    }
+}
+
+/// `sqrt(sum_sq)`, or [`Error::NonFinite`] when the residual `g(x) - x` overflowed.
+pub(crate) fn checked_norm(sum_sq: f64, name: &str, step: usize) -> Result<f64> {
+    if sum_sq.is_finite() {
+        Ok(sum_sq.sqrt())
+    } else {
+        Err(Error::NonFinite {
+            what: format!("residual norm ‖g(x) - x‖ in {name} step {step} (overflow)"),
+            index: 0,
+            value: sum_sq,
+        })
+    }
+}
+
+/// Shared validation of a denominator tolerance.
+pub(crate) fn validate_denominator_tol(option: &'static str, tol: f64) -> Result<()> {
+    if tol.is_finite() && (0.0..1.0).contains(&tol) {
+        Ok(())
+    } else {
+        Err(Error::InvalidOption {
+            option,
+            value: format!("{tol}"),
+            expected: "a finite number in [0, 1)",
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn accelerators_are_send_sync_and_object_safe() {
+        fn assert_send_sync<T: Send + Sync>() {}
+        assert_send_sync::<NoAcceleration>();
+        assert_send_sync::<Anderson>();
+        assert_send_sync::<CrossedSecant>();
+        assert_send_sync::<IronsTuck>();
+        assert_send_sync::<Box<dyn FixedPointAccelerator>>();
+        assert_send_sync::<AccelStep>();
+        assert_send_sync::<AccelMethod>();
+    }
+
+    #[test]
+    fn safeguard_display_names_values() {
+        let s = Safeguard::ResidualGrowth {
+            previous: 1.0,
+            current: 5.0,
+        };
+        assert!(s.to_string().contains("1e0 to 5e0"));
+        let s = Safeguard::SmallDenominator {
+            denominator: 0.0,
+            threshold: 1e-8,
+        };
+        assert!(s.to_string().contains("1e-8"));
+    }
+}

@@ -1,0 +1,506 @@
+//! Anderson acceleration (type II, Walker and Ni 2011) with an updated/downdated thin QR.
+
+use super::qr::{axpy, UpdatableQr, BLOCK};
+use super::{
+    check_input, checked_norm, evaluate, AccelStep, FixedPointAccelerator, FixedPointMap, Safeguard,
+};
+use crate::error::{Error, Result};
+use std::collections::VecDeque;
+
+/// Largest accepted [`AndersonOptions::depth`].
+pub const MAX_DEPTH: usize = 1000;
+
+/// Options of [`Anderson`].
+///
+/// | Name | Default | Meaning | Range |
+/// |---|---|---|---|
+/// | `depth` | 3 | memory `m`: difference pairs kept (MATLAB `maxRes`) | `1..=`[`MAX_DEPTH`] |
+/// | `drop_tol` | 1e6 | oldest columns are dropped while `cond₂(R) > drop_tol` (MATLAB `dropTol`; the docs say 1e6, the code used 1e7) | finite, `> 1` |
+/// | `damping` | 1 | mixing parameter `β`; 1 is undamped | `(0, 1]` |
+/// | `safeguard` | `None` | residual growth factor `c`: an extrapolated input whose residual exceeds `c` times the previous residual is rejected | `None` or finite `> 0` |
+///
+/// # Example
+/// ```
+/// use tomocal::accel::AndersonOptions;
+/// let o = AndersonOptions::default().with_depth(5).with_safeguard(Some(10.0));
+/// assert!(o.validate().is_ok());
+/// let err = AndersonOptions { damping: 1.5, ..Default::default() }.validate().unwrap_err();
+/// assert!(err.to_string().contains("damping"));
+/// ```
+#[derive(Debug, Clone, PartialEq)]
+pub struct AndersonOptions {
+    /// Number of difference pairs kept, `m`.
+    pub depth: usize,
+    /// Condition-number limit for `R`.
+    pub drop_tol: f64,
+    /// Mixing (damping) parameter `β` in `(0, 1]`.
+    pub damping: f64,
+    /// Residual growth factor that triggers the safeguard; `None` turns it off (the paper's code).
+    pub safeguard: Option<f64>,
+}
+
+impl Default for AndersonOptions {
+    fn default() -> Self {
+        Self {
+            depth: 3,
+            drop_tol: 1e6,
+            damping: 1.0,
+            safeguard: None,
+        }
+    }
+}
+
+impl AndersonOptions {
+    /// Sets `depth`.
+    pub fn with_depth(mut self, depth: usize) -> Self {
+        self.depth = depth;
+        self
+    }
+
+    /// Sets `drop_tol`.
+    pub fn with_drop_tol(mut self, drop_tol: f64) -> Self {
+        self.drop_tol = drop_tol;
+        self
+    }
+
+    /// Sets `damping`.
+    pub fn with_damping(mut self, damping: f64) -> Self {
+        self.damping = damping;
+        self
+    }
+
+    /// Sets `safeguard`.
+    pub fn with_safeguard(mut self, safeguard: Option<f64>) -> Self {
+        self.safeguard = safeguard;
+        self
+    }
+
+    /// Checks every option against its range.
+    ///
+    /// # Errors
+    /// [`Error::InvalidOption`] naming the first option out of range.
+    pub fn validate(&self) -> Result<()> {
+        if !(1..=MAX_DEPTH).contains(&self.depth) {
+            return Err(Error::InvalidOption {
+                option: "AndersonOptions.depth",
+                value: self.depth.to_string(),
+                expected: "an integer in 1..=1000",
+            });
+        }
+        if !(self.drop_tol.is_finite() && self.drop_tol > 1.0) {
+            return Err(Error::InvalidOption {
+                option: "AndersonOptions.drop_tol",
+                value: format!("{}", self.drop_tol),
+                expected: "a finite number > 1",
+            });
+        }
+        if !(self.damping > 0.0 && self.damping <= 1.0) {
+            return Err(Error::InvalidOption {
+                option: "AndersonOptions.damping",
+                value: format!("{}", self.damping),
+                expected: "a number in (0, 1]",
+            });
+        }
+        if let Some(c) = self.safeguard {
+            if !(c.is_finite() && c > 0.0) {
+                return Err(Error::InvalidOption {
+                    option: "AndersonOptions.safeguard",
+                    value: format!("Some({c})"),
+                    expected: "None or a finite growth factor > 0",
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Anderson acceleration, type II (Anderson 1965; Walker and Ni 2011), MATLAB `AAbcd`.
+///
+/// With `f_k = g(x_k) - x_k`, the differences `Δf_i = f_{i+1} - f_i`, `Δg_i = g(x_{i+1}) - g(x_i)`
+/// and the matrices `ΔF_k = [Δf_{k-m_k} … Δf_{k-1}]`, `ΔG_k = [Δg_{k-m_k} … Δg_{k-1}]` of the
+/// `m_k <= depth` most recent pairs, each step solves
+///
+/// ```text
+///     γ_k = argmin_γ ‖f_k - ΔF_k γ‖₂                       (via ΔF_k = Q R:  γ_k = R⁻¹ Qᵀ f_k)
+///     x_{k+1} = g(x_k) - ΔG_k γ_k - (1 - β) (f_k - ΔF_k γ_k)
+/// ```
+///
+/// which for `β = 1` is Walker and Ni's `x_{k+1} = g(x_k) - ΔG_k γ_k` and in general their damped
+/// form `x_{k+1} = (1-β)(x_k - ΔX_k γ_k) + β(g(x_k) - ΔG_k γ_k)`. Only `Q`, `R` and `ΔG_k` are
+/// stored (`ΔF_k γ_k = Q Qᵀ f_k`).
+///
+/// * **QR updating.** A new column `Δf` is appended by Gram-Schmidt with reorthogonalisation; when
+///   the memory is full the oldest column is removed first by Givens rotations. Nothing is
+///   refactored: a step costs `O(n · depth)`.
+/// * **Conditioning.** The oldest columns are dropped while `cond₂(R) > drop_tol` (and more than
+///   one column remains). A new column whose component orthogonal to the kept ones is at most
+///   `‖Δf‖ / drop_tol` (which would make `cond₂(R) > drop_tol`) is appended only after dropping the
+///   oldest columns until it fits. A zero `Δf` is not stored. Unlike the paper's code (which
+///   flattened `ΔG` when dropping, bug B3) `ΔG` loses exactly the columns `ΔF` loses.
+/// * **Safeguard** (option `safeguard = Some(c)`): if the input `x_k` was an extrapolated iterate
+///   and `‖f_k‖ > c ‖f_{k-1}‖`, `x_k` is rejected: the memory is cleared and the plain (damped)
+///   step from the previous iterate, `x_{k-1} + β f_{k-1}`, is returned (the evaluation at `x_k`
+///   still counts). Off by default, as in the paper.
+/// * **First step** (and after [`reset`](FixedPointAccelerator::reset) or a safeguard restart):
+///   no pairs are stored, so the step is the plain (damped) one, `x_1 = x_0 + β f_0`.
+///
+/// On a linear map `g(x) = M x + c` with unlimited memory, no drops and `β = 1`, the iterates
+/// satisfy `x_{k+1} = g(x_k^GMRES)` where `x_k^GMRES` is the `k`-th GMRES iterate for
+/// `(I - M) x = c` from the same `x_0` (Walker and Ni 2011, theorem 2.2); `tests/accel.rs` checks
+/// this.
+///
+/// # Example
+/// ```
+/// use tomocal::accel::{Anderson, AndersonOptions, FixedPointAccelerator};
+/// // A 2 x 2 linear contraction with fixed point (1, -1).
+/// let mut g = |x: &[f64], out: &mut [f64]| {
+///     out[0] = 0.9 * x[0] + 0.05 * x[1] + 0.15;
+///     out[1] = 0.05 * x[0] + 0.8 * x[1] - 0.25;
+///     Ok(())
+/// };
+/// let mut aa = Anderson::new(AndersonOptions::default())?;
+/// let mut x = vec![0.0, 0.0];
+/// for _ in 0..5 {
+///     x = aa.step(&mut g, &x)?.x;
+/// }
+/// assert!((x[0] - 1.0).abs() < 1e-12 && (x[1] + 1.0).abs() < 1e-12);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
+///
+/// # References
+/// Walker and Ni 2011 (algorithm AA and theorem 2.2); D. G. Anderson, *Iterative procedures for
+/// nonlinear integral equations*, J. ACM 12, 547-560, 1965; the paper's section 3.
+#[doc(alias = "AAbcd")]
+#[doc(alias = "anderson mixing")]
+#[derive(Debug, Clone)]
+pub struct Anderson {
+    options: AndersonOptions,
+    qr: UpdatableQr,
+    /// `ΔG` columns, oldest first (always as many as `qr.len()`).
+    dg: VecDeque<Vec<f64>>,
+    spare: Vec<Vec<f64>>,
+    /// `g(x_{k-1})` and `f_{k-1}` when `have_prev`.
+    g_prev: Vec<f64>,
+    f_prev: Vec<f64>,
+    have_prev: bool,
+    r_prev: f64,
+    prev_extrapolated: bool,
+    /// Scratch.
+    g_cur: Vec<f64>,
+    f_cur: Vec<f64>,
+    df: Vec<f64>,
+    h: Vec<f64>,
+    steps: usize,
+}
+
+impl Default for Anderson {
+    fn default() -> Self {
+        Self::new(AndersonOptions::default()).expect("default options are valid")
+    }
+}
+
+impl Anderson {
+    /// Validates `options` and builds an accelerator with empty memory.
+    ///
+    /// # Errors
+    /// [`Error::InvalidOption`] from [`AndersonOptions::validate`].
+    pub fn new(options: AndersonOptions) -> Result<Self> {
+        options.validate()?;
+        let depth = options.depth;
+        Ok(Self {
+            options,
+            qr: UpdatableQr::new(0, depth),
+            dg: VecDeque::with_capacity(depth),
+            spare: Vec::new(),
+            g_prev: Vec::new(),
+            f_prev: Vec::new(),
+            have_prev: false,
+            r_prev: 0.0,
+            prev_extrapolated: false,
+            g_cur: Vec::new(),
+            f_cur: Vec::new(),
+            df: Vec::new(),
+            h: Vec::with_capacity(depth),
+            steps: 0,
+        })
+    }
+
+    /// The options in use.
+    pub fn options(&self) -> &AndersonOptions {
+        &self.options
+    }
+
+    /// Number of difference pairs currently stored.
+    pub fn stored(&self) -> usize {
+        self.qr.len()
+    }
+
+    fn clear_columns(&mut self) {
+        let n = self.qr.nrows();
+        self.qr.clear(n);
+        while let Some(col) = self.dg.pop_front() {
+            self.spare.push(col);
+        }
+    }
+
+    fn drop_oldest(&mut self) {
+        self.qr.remove_first();
+        if let Some(col) = self.dg.pop_front() {
+            self.spare.push(col);
+        }
+    }
+
+    /// Appends the pair (Δf = f_cur - f_prev, Δg = g_cur - g_prev), dropping old columns as needed.
+    /// Returns the number of columns dropped for conditioning.
+    fn push_pair(&mut self) -> usize {
+        let n = self.qr.nrows();
+        let mut df = std::mem::take(&mut self.df);
+        df.resize(n, 0.0);
+        let mut nonzero = false;
+        for i in 0..n {
+            df[i] = self.f_cur[i] - self.f_prev[i];
+            nonzero |= df[i] != 0.0;
+        }
+        let mut dropped = 0;
+        if nonzero && df.iter().all(|v| v.is_finite()) {
+            if self.qr.len() == self.options.depth {
+                self.drop_oldest();
+            }
+            let min_ratio = 1.0 / self.options.drop_tol;
+            while !self.qr.try_append(&df, min_ratio) {
+                // The new column is (numerically) in the span of the kept ones: cond(R) would
+                // exceed drop_tol, so drop the oldest and try again. With no column left the
+                // append cannot fail (ratio 1 > 1/drop_tol), so this terminates.
+                if self.qr.len() == 0 {
+                    break;
+                }
+                self.drop_oldest();
+                dropped += 1;
+            }
+            if self.dg.len() < self.qr.len() {
+                let mut dg = self.spare.pop().unwrap_or_default();
+                dg.resize(n, 0.0);
+                for i in 0..n {
+                    dg[i] = self.g_cur[i] - self.g_prev[i];
+                }
+                self.dg.push_back(dg);
+            }
+            while self.qr.len() > 1 && self.qr.cond() > self.options.drop_tol {
+                self.drop_oldest();
+                dropped += 1;
+            }
+        }
+        self.df = df;
+        dropped
+    }
+
+    /// Accepts the current evaluation as the new "previous" one.
+    fn commit(&mut self, residual: f64, extrapolated: bool) {
+        std::mem::swap(&mut self.g_prev, &mut self.g_cur);
+        std::mem::swap(&mut self.f_prev, &mut self.f_cur);
+        self.have_prev = true;
+        self.r_prev = residual;
+        self.prev_extrapolated = extrapolated;
+    }
+}
+
+impl FixedPointAccelerator for Anderson {
+    fn name(&self) -> &'static str {
+        "anderson"
+    }
+
+    fn reset(&mut self) {
+        self.clear_columns();
+        self.have_prev = false;
+        self.prev_extrapolated = false;
+        self.r_prev = 0.0;
+        self.steps = 0;
+    }
+
+    fn step(&mut self, g: &mut FixedPointMap<'_>, x: &[f64]) -> Result<AccelStep> {
+        let step = self.steps + 1;
+        let n = x.len();
+        let expected = self.have_prev.then_some(self.qr.nrows());
+        check_input(self.name(), step, x, expected)?;
+        self.g_cur.resize(n, 0.0);
+        evaluate(g, x, &mut self.g_cur, "anderson", step, 1)?;
+        self.f_cur.resize(n, 0.0);
+        let mut rr = 0.0;
+        for i in 0..n {
+            let f = self.g_cur[i] - x[i];
+            self.f_cur[i] = f;
+            rr += f * f;
+        }
+        let residual_norm = checked_norm(rr, self.name(), step)?;
+        // From here on nothing can fail.
+        self.steps = step;
+        if !self.have_prev {
+            self.clear_columns();
+            self.qr.clear(n);
+        }
+        let beta = self.options.damping;
+
+        if self.have_prev && self.prev_extrapolated {
+            if let Some(c) = self.options.safeguard {
+                if residual_norm > c * self.r_prev {
+                    // Reject x: plain step from the previous iterate x_prev = g_prev - f_prev.
+                    let xn: Vec<f64> = self
+                        .g_prev
+                        .iter()
+                        .zip(&self.f_prev)
+                        .map(|(gp, fp)| gp - fp + beta * fp)
+                        .collect();
+                    self.clear_columns();
+                    self.prev_extrapolated = false;
+                    return Ok(AccelStep {
+                        x: xn,
+                        g_evals: 1,
+                        residual_norm,
+                        safeguard: Some(Safeguard::ResidualGrowth {
+                            previous: self.r_prev,
+                            current: residual_norm,
+                        }),
+                        history_used: 0,
+                        columns_dropped: 0,
+                    });
+                }
+            }
+        }
+
+        let columns_dropped = if self.have_prev { self.push_pair() } else { 0 };
+        let m = self.qr.len();
+        let mut xn = vec![0.0; n];
+        if m == 0 {
+            for i in 0..n {
+                xn[i] = x[i] + beta * self.f_cur[i];
+            }
+            self.commit(residual_norm, false);
+            return Ok(AccelStep {
+                x: xn,
+                g_evals: 1,
+                residual_norm,
+                safeguard: None,
+                history_used: 0,
+                columns_dropped,
+            });
+        }
+
+        // h = Qᵀ f, γ = R⁻¹ h.
+        self.h.resize(m, 0.0);
+        self.qr.project(&self.f_cur, &mut self.h);
+        let mut gamma = self.h.clone();
+        self.qr.solve_r(&mut gamma);
+        // x_new = g - ΔG γ - (1 - β)(f - Q h), blocked over rows.
+        let mut w = if beta < 1.0 {
+            vec![0.0; BLOCK]
+        } else {
+            Vec::new()
+        };
+        let mut finite = gamma.iter().all(|v| v.is_finite());
+        if finite {
+            for start in (0..n).step_by(BLOCK) {
+                let end = (start + BLOCK).min(n);
+                let xb = &mut xn[start..end];
+                xb.copy_from_slice(&self.g_cur[start..end]);
+                for (&gj, dgj) in gamma.iter().zip(&self.dg) {
+                    axpy(-gj, &dgj[start..end], xb);
+                }
+                if beta < 1.0 {
+                    let wb = &mut w[..end - start];
+                    wb.copy_from_slice(&self.f_cur[start..end]);
+                    for (j, &hj) in self.h.iter().enumerate() {
+                        axpy(-hj, &self.qr.q_col(j)[start..end], wb);
+                    }
+                    axpy(-(1.0 - beta), wb, xb);
+                }
+            }
+            finite = xn.iter().all(|v| v.is_finite());
+        }
+        if !finite {
+            for i in 0..n {
+                xn[i] = x[i] + beta * self.f_cur[i];
+            }
+            self.clear_columns();
+            self.commit(residual_norm, false);
+            return Ok(AccelStep {
+                x: xn,
+                g_evals: 1,
+                residual_norm,
+                safeguard: Some(Safeguard::NonFiniteExtrapolation),
+                history_used: 0,
+                columns_dropped,
+            });
+        }
+        self.commit(residual_norm, true);
+        Ok(AccelStep {
+            x: xn,
+            g_evals: 1,
+            residual_norm,
+            safeguard: None,
+            history_used: m,
+            columns_dropped,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn validate_rejects_each_bad_option() {
+        let bad = [
+            (AndersonOptions::default().with_depth(0), "depth"),
+            (
+                AndersonOptions::default().with_depth(MAX_DEPTH + 1),
+                "depth",
+            ),
+            (AndersonOptions::default().with_drop_tol(1.0), "drop_tol"),
+            (
+                AndersonOptions::default().with_drop_tol(f64::NAN),
+                "drop_tol",
+            ),
+            (
+                AndersonOptions::default().with_drop_tol(f64::INFINITY),
+                "drop_tol",
+            ),
+            (AndersonOptions::default().with_damping(0.0), "damping"),
+            (AndersonOptions::default().with_damping(1.0001), "damping"),
+            (AndersonOptions::default().with_damping(f64::NAN), "damping"),
+            (
+                AndersonOptions::default().with_safeguard(Some(0.0)),
+                "safeguard",
+            ),
+            (
+                AndersonOptions::default().with_safeguard(Some(f64::INFINITY)),
+                "safeguard",
+            ),
+        ];
+        for (o, name) in bad {
+            let e = Anderson::new(o.clone()).unwrap_err();
+            match &e {
+                Error::InvalidOption { option, .. } => assert!(option.contains(name), "{e}"),
+                other => panic!("unexpected {other:?}"),
+            }
+        }
+        assert!(AndersonOptions::default().validate().is_ok());
+    }
+
+    #[test]
+    fn stored_columns_never_exceed_depth() {
+        let mut aa = Anderson::new(AndersonOptions::default().with_depth(2)).unwrap();
+        let mut g = |x: &[f64], out: &mut [f64]| {
+            out[0] = 0.9 * x[0] + 0.1 * x[1] * x[1];
+            out[1] = 0.5 * x[1] + 0.3 * x[0] + 1.0;
+            out[2] = 0.7 * x[2].sin() + 0.2;
+            Ok(())
+        };
+        let mut x = vec![1.0, 2.0, 3.0];
+        for _ in 0..10 {
+            let s = aa.step(&mut g, &x).unwrap();
+            assert!(aa.stored() <= 2);
+            assert!(s.history_used <= 2);
+            x = s.x;
+        }
+    }
+}

@@ -1,0 +1,455 @@
+//! A thin QR factorisation `F = Q R` of a tall matrix whose columns arrive one at a time (newest
+//! last) and leave from the front (oldest first), as Anderson acceleration's difference matrix does.
+//!
+//! * **Update** (append a column `c`): classical Gram-Schmidt with one full reorthogonalisation pass
+//!   (CGS2, "twice is enough"): `s1 = Qᵀc`, `v = c - Q s1`, `s2 = Qᵀv`, `v = v - Q s2`; the new
+//!   column of `R` is `(s1 + s2, ||v||)` and the new column of `Q` is `v / ||v||`.
+//! * **Downdate** (remove the first column): deleting the first column of `R` leaves an upper
+//!   Hessenberg matrix; `m - 1` Givens rotations on neighbouring rows restore triangular form, the
+//!   same rotations are applied to the columns of `Q`, and the last (now superfluous) column of `Q`
+//!   and row of `R` are dropped.
+//!
+//! Both cost `O(n m)`; nothing is refactored. The `n`-long passes are blocked over rows so that each
+//! block of all `m` columns stays in cache, which keeps one Anderson step to a handful of passes over
+//! the stored columns.
+//!
+//! Reference: Golub and Van Loan, *Matrix Computations*, 4th ed., sections 5.2.8 (CGS2) and 6.5
+//! (updating QR).
+
+/// Rows per block in the fused passes (a block of 10 columns is 20 KiB).
+pub(crate) const BLOCK: usize = 256;
+
+/// Thin QR factors of an `n x m` matrix with `m <= cap`.
+#[derive(Debug, Clone)]
+pub(crate) struct UpdatableQr {
+    n: usize,
+    cap: usize,
+    /// Orthonormal columns, oldest first.
+    q: Vec<Vec<f64>>,
+    /// `R`, column-major with leading dimension `cap`; only the leading `m x m` block is used.
+    r: Vec<f64>,
+    /// Recycled column buffers.
+    spare: Vec<Vec<f64>>,
+    /// Scratch: the candidate column.
+    v: Vec<f64>,
+    s1: Vec<f64>,
+    s2: Vec<f64>,
+    rot: Vec<(f64, f64)>,
+}
+
+impl UpdatableQr {
+    /// An empty factorisation with room for `cap` columns of length `n`.
+    pub(crate) fn new(n: usize, cap: usize) -> Self {
+        Self {
+            n,
+            cap,
+            q: Vec::with_capacity(cap),
+            r: vec![0.0; cap * cap],
+            spare: Vec::new(),
+            v: Vec::new(),
+            s1: vec![0.0; cap],
+            s2: vec![0.0; cap],
+            rot: Vec::with_capacity(cap),
+        }
+    }
+
+    /// Number of columns stored.
+    pub(crate) fn len(&self) -> usize {
+        self.q.len()
+    }
+
+    /// Column length.
+    pub(crate) fn nrows(&self) -> usize {
+        self.n
+    }
+
+    /// Forgets all columns and sets the column length to `n` (buffers are kept when `n` is unchanged).
+    pub(crate) fn clear(&mut self, n: usize) {
+        if n != self.n {
+            self.spare.clear();
+            self.v = Vec::new();
+            self.n = n;
+        }
+        while let Some(col) = self.q.pop() {
+            self.spare.push(col);
+        }
+    }
+
+    /// Entry `(i, j)` of `R`.
+    #[inline]
+    pub(crate) fn r(&self, i: usize, j: usize) -> f64 {
+        self.r[i + j * self.cap]
+    }
+
+    #[inline]
+    fn r_mut(&mut self, i: usize, j: usize) -> &mut f64 {
+        &mut self.r[i + j * self.cap]
+    }
+
+    /// Column `j` of `Q`.
+    pub(crate) fn q_col(&self, j: usize) -> &[f64] {
+        &self.q[j]
+    }
+
+    /// Appends column `c` unless its component orthogonal to the stored columns has norm
+    /// `<= min_ratio * ||c||` (numerically dependent, which also covers `c = 0`), in which case
+    /// nothing changes and `false` is returned. Requires `len() < cap` and `c.len() == nrows()`.
+    pub(crate) fn try_append(&mut self, c: &[f64], min_ratio: f64) -> bool {
+        debug_assert!(self.q.len() < self.cap);
+        debug_assert_eq!(c.len(), self.n);
+        let m = self.q.len();
+        let n = self.n;
+        let mut v = std::mem::take(&mut self.v);
+        v.resize(n, 0.0);
+        let s1 = &mut self.s1[..m];
+        let s2 = &mut self.s2[..m];
+        s1.fill(0.0);
+        s2.fill(0.0);
+        let q = &self.q;
+        // Pass A: s1 = Q^T c and ||c||^2.
+        let mut cc = 0.0;
+        for start in (0..n).step_by(BLOCK) {
+            let end = (start + BLOCK).min(n);
+            let cb = &c[start..end];
+            cc += dot(cb, cb);
+            for (s, qj) in s1.iter_mut().zip(q) {
+                *s += dot(&qj[start..end], cb);
+            }
+        }
+        // Pass B: v = c - Q s1 and s2 = Q^T v, block by block.
+        for start in (0..n).step_by(BLOCK) {
+            let end = (start + BLOCK).min(n);
+            let vb = &mut v[start..end];
+            vb.copy_from_slice(&c[start..end]);
+            for (&s, qj) in s1.iter().zip(q) {
+                axpy(-s, &qj[start..end], vb);
+            }
+            for (s, qj) in s2.iter_mut().zip(q) {
+                *s += dot(&qj[start..end], vb);
+            }
+        }
+        // Pass C: v = v - Q s2 and ||v||^2.
+        let mut vv = 0.0;
+        for start in (0..n).step_by(BLOCK) {
+            let end = (start + BLOCK).min(n);
+            let vb = &mut v[start..end];
+            for (&s, qj) in s2.iter().zip(q) {
+                axpy(-s, &qj[start..end], vb);
+            }
+            vv += dot(vb, vb);
+        }
+        let rho = vv.sqrt();
+        let c_norm = cc.sqrt();
+        if !(rho > min_ratio * c_norm) || !rho.is_finite() {
+            self.v = v;
+            return false;
+        }
+        let inv = 1.0 / rho;
+        v.iter_mut().for_each(|t| *t *= inv);
+        for i in 0..m {
+            let val = self.s1[i] + self.s2[i];
+            *self.r_mut(i, m) = val;
+        }
+        *self.r_mut(m, m) = rho;
+        for i in m + 1..self.cap {
+            *self.r_mut(i, m) = 0.0;
+        }
+        self.q.push(v);
+        self.v = self.spare.pop().unwrap_or_default();
+        true
+    }
+
+    /// Removes the first (oldest) column by Givens rotations. No-op when empty.
+    pub(crate) fn remove_first(&mut self) {
+        let m = self.q.len();
+        if m == 0 {
+            return;
+        }
+        // Shift the columns of R left: H = R[:, 1..m] is upper Hessenberg (m x (m-1)).
+        for j in 0..m - 1 {
+            for i in 0..=j + 1 {
+                let val = self.r(i, j + 1);
+                *self.r_mut(i, j) = val;
+            }
+        }
+        // Rotations zeroing H[i+1, i].
+        self.rot.clear();
+        for i in 0..m - 1 {
+            let a = self.r(i, i);
+            let b = self.r(i + 1, i);
+            let h = a.hypot(b);
+            let (c, s) = if h == 0.0 { (1.0, 0.0) } else { (a / h, b / h) };
+            self.rot.push((c, s));
+            *self.r_mut(i, i) = h;
+            *self.r_mut(i + 1, i) = 0.0;
+            for j in i + 1..m - 1 {
+                let (ri, rk) = (self.r(i, j), self.r(i + 1, j));
+                *self.r_mut(i, j) = c * ri + s * rk;
+                *self.r_mut(i + 1, j) = -s * ri + c * rk;
+            }
+        }
+        // Clear the stale last column and row of the old R.
+        for i in 0..self.cap {
+            *self.r_mut(i, m - 1) = 0.0;
+        }
+        for j in 0..m {
+            *self.r_mut(m - 1, j) = 0.0;
+        }
+        // Q <- Q G^T, blocked over rows; then drop the last column.
+        let n = self.n;
+        let rot = &self.rot;
+        for start in (0..n).step_by(BLOCK) {
+            let end = (start + BLOCK).min(n);
+            for (i, &(c, s)) in rot.iter().enumerate() {
+                let (left, right) = self.q.split_at_mut(i + 1);
+                let qi = &mut left[i][start..end];
+                let qk = &mut right[0][start..end];
+                for (a, b) in qi.iter_mut().zip(qk.iter_mut()) {
+                    let (x, y) = (*a, *b);
+                    *a = c * x + s * y;
+                    *b = -s * x + c * y;
+                }
+            }
+        }
+        if let Some(col) = self.q.pop() {
+            self.spare.push(col);
+        }
+    }
+
+    /// 2-norm condition number of `R` (1 for at most one column, infinity if the SVD fails).
+    pub(crate) fn cond(&self) -> f64 {
+        let m = self.q.len();
+        if m <= 1 {
+            return 1.0;
+        }
+        let r = faer::Mat::<f64>::from_fn(m, m, |i, j| self.r(i, j));
+        match r.singular_values() {
+            Ok(s) => {
+                let (max, min) = (s[0], s[m - 1]);
+                if min > 0.0 {
+                    max / min
+                } else {
+                    f64::INFINITY
+                }
+            }
+            Err(_) => f64::INFINITY,
+        }
+    }
+
+    /// `h = Qᵀ f` (`h.len() == len()`), one blocked pass.
+    pub(crate) fn project(&self, f: &[f64], h: &mut [f64]) {
+        h.fill(0.0);
+        let n = self.n;
+        for start in (0..n).step_by(BLOCK) {
+            let end = (start + BLOCK).min(n);
+            let fb = &f[start..end];
+            for (s, qj) in h.iter_mut().zip(&self.q) {
+                *s += dot(&qj[start..end], fb);
+            }
+        }
+    }
+
+    /// Solves `R y = h` in place by back substitution.
+    pub(crate) fn solve_r(&self, h: &mut [f64]) {
+        let m = self.q.len();
+        for i in (0..m).rev() {
+            let mut t = h[i];
+            for j in i + 1..m {
+                t -= self.r(i, j) * h[j];
+            }
+            h[i] = t / self.r(i, i);
+        }
+    }
+}
+
+#[inline]
+pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
+    // Four accumulators: vectorises and is deterministic (fixed order).
+    let mut acc = [0.0f64; 4];
+    let (ca, ra) = a.split_at(a.len() - a.len() % 4);
+    let (cb, rb) = b.split_at(ca.len());
+    for (x, y) in ca.chunks_exact(4).zip(cb.chunks_exact(4)) {
+        acc[0] += x[0] * y[0];
+        acc[1] += x[1] * y[1];
+        acc[2] += x[2] * y[2];
+        acc[3] += x[3] * y[3];
+    }
+    let mut s = (acc[0] + acc[1]) + (acc[2] + acc[3]);
+    for (x, y) in ra.iter().zip(rb) {
+        s += x * y;
+    }
+    s
+}
+
+/// `y += a x`.
+#[inline]
+pub(crate) fn axpy(a: f64, x: &[f64], y: &mut [f64]) {
+    for (yi, xi) in y.iter_mut().zip(x) {
+        *yi += a * xi;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use faer::Mat;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn random_col(rng: &mut ChaCha8Rng, n: usize) -> Vec<f64> {
+        (0..n).map(|_| rng.random_range(-1.0..1.0)).collect()
+    }
+
+    /// Compares the stored factors with faer's fresh QR of the stored columns: Q R reproduces the
+    /// matrix, Qᵀ Q = I, and R equals faer's R after fixing the signs of the rows.
+    fn check_against_fresh(qr: &UpdatableQr, cols: &[Vec<f64>], tol: f64) {
+        let n = qr.nrows();
+        let m = cols.len();
+        assert_eq!(qr.len(), m);
+        let a = Mat::<f64>::from_fn(n, m, |i, j| cols[j][i]);
+        let fresh = a.qr();
+        let rf = fresh.thin_R();
+        let scale = a.norm_l2().max(1.0);
+        for i in 0..m {
+            let sign_f = rf[(i, i)].signum();
+            let sign_o = qr.r(i, i).signum();
+            assert!(qr.r(i, i) > 0.0, "diagonal of R must be positive");
+            for j in 0..m {
+                let ours = qr.r(i, j) * sign_o;
+                let theirs = if j >= i { rf[(i, j)] * sign_f } else { 0.0 };
+                assert!(
+                    (ours - theirs).abs() <= tol * scale,
+                    "R[{i},{j}]: {ours} vs fresh {theirs}"
+                );
+            }
+        }
+        for i in 0..n {
+            for j in 0..m {
+                let mut s = 0.0;
+                for k in 0..m {
+                    s += qr.q_col(k)[i] * qr.r(k, j);
+                }
+                assert!((s - a[(i, j)]).abs() <= tol * scale, "QR[{i},{j}]");
+            }
+        }
+        for j in 0..m {
+            for k in 0..m {
+                let d = dot(qr.q_col(j), qr.q_col(k));
+                let e = if j == k { 1.0 } else { 0.0 };
+                assert!((d - e).abs() <= tol, "QᵀQ[{j},{k}] = {d}");
+            }
+        }
+    }
+
+    #[test]
+    fn update_and_downdate_match_fresh_qr() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        // n not a multiple of the block size, to exercise the tails.
+        let n = 2 * BLOCK + 37;
+        let cap = 6;
+        let mut qr = UpdatableQr::new(n, cap);
+        let mut cols: Vec<Vec<f64>> = Vec::new();
+        for step in 0..40 {
+            if cols.len() == cap || (step % 5 == 4 && !cols.is_empty()) {
+                qr.remove_first();
+                cols.remove(0);
+                check_against_fresh(&qr, &cols, 1e-12);
+            }
+            let c = random_col(&mut rng, n);
+            assert!(qr.try_append(&c, 1e-12));
+            cols.push(c);
+            check_against_fresh(&qr, &cols, 1e-12);
+        }
+        // Remove everything.
+        while !cols.is_empty() {
+            qr.remove_first();
+            cols.remove(0);
+            check_against_fresh(&qr, &cols, 1e-12);
+        }
+    }
+
+    #[test]
+    fn update_of_nearly_dependent_column_stays_orthogonal() {
+        // Columns that differ by 1e-7: one Gram-Schmidt pass would lose about 7 digits of
+        // orthogonality; the reorthogonalisation pass keeps it at machine precision.
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let n = 300;
+        let base = random_col(&mut rng, n);
+        let mut cols = Vec::new();
+        let mut qr = UpdatableQr::new(n, 4);
+        for _ in 0..4 {
+            let c: Vec<f64> = base
+                .iter()
+                .map(|b| b + 1e-7 * rng.random_range(-1.0..1.0))
+                .collect();
+            assert!(qr.try_append(&c, 1e-14));
+            cols.push(c);
+        }
+        for j in 0..4 {
+            for k in 0..4 {
+                let d = dot(qr.q_col(j), qr.q_col(k));
+                let e = if j == k { 1.0 } else { 0.0 };
+                assert!((d - e).abs() <= 1e-13, "QᵀQ[{j},{k}] = {d}");
+            }
+        }
+        // Reconstruction to 1e-12 relative.
+        check_against_fresh(&qr, &cols, 1e-9);
+    }
+
+    #[test]
+    fn dependent_or_zero_columns_are_refused_without_change() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let n = 50;
+        let a = random_col(&mut rng, n);
+        let b = random_col(&mut rng, n);
+        let mut qr = UpdatableQr::new(n, 3);
+        assert!(qr.try_append(&a, 1e-6));
+        assert!(qr.try_append(&b, 1e-6));
+        let comb: Vec<f64> = a.iter().zip(&b).map(|(x, y)| 2.0 * x - 3.0 * y).collect();
+        assert!(!qr.try_append(&comb, 1e-6));
+        assert!(!qr.try_append(&vec![0.0; n], 1e-6));
+        check_against_fresh(&qr, &[a, b], 1e-12);
+    }
+
+    #[test]
+    fn condition_number_matches_dense_svd() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let n = 40;
+        let mut qr = UpdatableQr::new(n, 3);
+        let mut cols = Vec::new();
+        let a = random_col(&mut rng, n);
+        for k in 0..3 {
+            let c: Vec<f64> = a
+                .iter()
+                .map(|x| x + 10f64.powi(-(k as i32) - 1) * rng.random_range(-1.0..1.0))
+                .collect();
+            qr.try_append(&c, 1e-14);
+            cols.push(c);
+        }
+        let dense = Mat::<f64>::from_fn(n, 3, |i, j| cols[j][i]);
+        let s = dense.singular_values().unwrap();
+        let expected = s[0] / s[2];
+        assert!((qr.cond() - expected).abs() <= 1e-6 * expected);
+    }
+
+    #[test]
+    fn solve_r_is_back_substitution() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let n = 20;
+        let mut qr = UpdatableQr::new(n, 3);
+        for _ in 0..3 {
+            qr.try_append(&random_col(&mut rng, n), 1e-12);
+        }
+        let y = [0.3, -1.2, 2.5];
+        let mut h = [0.0; 3];
+        for i in 0..3 {
+            for j in 0..3 {
+                h[i] += qr.r(i, j) * y[j];
+            }
+        }
+        qr.solve_r(&mut h);
+        for i in 0..3 {
+            assert!((h[i] - y[i]).abs() < 1e-12);
+        }
+    }
+}

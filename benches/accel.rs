@@ -1,1 +1,117 @@
-fn main() {}
+//! One accelerator step on vectors of length 65536 (a 256 x 256 image).
+//!
+//! `g` is a cheap diagonal affine map `g(x) = d .* x + c` (one fused pass, benched alone as
+//! `g_only` so it can be subtracted). Each measured step starts from the same warmed-up state
+//! (the accelerator is cloned outside the timing), so Anderson always has a full memory and does a
+//! downdate, an update and the solve.
+
+use criterion::{criterion_group, criterion_main, BatchSize, BenchmarkId, Criterion};
+use std::hint::black_box;
+use std::time::Duration;
+use tomocal::accel::{
+    Anderson, AndersonOptions, CrossedSecant, FixedPointAccelerator, FixedPointMap, IronsTuck,
+    NoAcceleration,
+};
+use tomocal::Result;
+
+const N: usize = 256 * 256;
+
+/// Deterministic pseudo-random numbers in [0, 1) (SplitMix64).
+fn uniform(seed: u64, n: usize) -> Vec<f64> {
+    let mut s = seed;
+    (0..n)
+        .map(|_| {
+            s = s.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = s;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            z ^= z >> 31;
+            (z >> 11) as f64 / (1u64 << 53) as f64
+        })
+        .collect()
+}
+
+fn warmed<A: FixedPointAccelerator + Clone>(
+    mut acc: A,
+    g: &mut FixedPointMap<'_>,
+    steps: usize,
+) -> (A, Vec<f64>) {
+    let mut x = uniform(3, N);
+    for _ in 0..steps {
+        x = acc.step(g, &x).expect("warm-up step").x;
+    }
+    (acc, x)
+}
+
+fn bench(c: &mut Criterion) {
+    let d: Vec<f64> = uniform(1, N).iter().map(|u| 0.99 * u).collect();
+    let cc = uniform(2, N);
+    let mut g = |x: &[f64], out: &mut [f64]| -> Result<()> {
+        for i in 0..x.len() {
+            out[i] = d[i] * x[i] + cc[i];
+        }
+        Ok(())
+    };
+    let mut group = c.benchmark_group("accel_step_n65536");
+    group
+        .sample_size(10)
+        .warm_up_time(Duration::from_millis(300))
+        .measurement_time(Duration::from_secs(1));
+
+    let x0 = uniform(4, N);
+    let mut out = vec![0.0; N];
+    group.bench_function("g_only", |b| {
+        b.iter(|| {
+            g(black_box(&x0), &mut out).unwrap();
+            black_box(&out);
+        })
+    });
+
+    let (plain, x) = warmed(NoAcceleration::new(), &mut g, 2);
+    group.bench_function("none", |b| {
+        b.iter_batched_ref(
+            || plain.clone(),
+            |a| black_box(a.step(&mut g, &x).unwrap()),
+            BatchSize::LargeInput,
+        )
+    });
+
+    for depth in [3, 5, 10] {
+        let aa = Anderson::new(AndersonOptions::default().with_depth(depth)).unwrap();
+        let (aa, x) = warmed(aa, &mut g, depth + 3);
+        assert_eq!(aa.stored(), depth, "warm-up must fill the memory");
+        group.bench_with_input(BenchmarkId::new("anderson", depth), &depth, |b, _| {
+            b.iter_batched_ref(
+                || aa.clone(),
+                |a| {
+                    let s = a.step(&mut g, &x).unwrap();
+                    debug_assert_eq!(s.history_used, depth);
+                    black_box(s)
+                },
+                BatchSize::LargeInput,
+            )
+        });
+    }
+
+    let (cs, x) = warmed(CrossedSecant::default(), &mut g, 3);
+    group.bench_function("crossed_secant", |b| {
+        b.iter_batched_ref(
+            || cs.clone(),
+            |a| black_box(a.step(&mut g, &x).unwrap()),
+            BatchSize::LargeInput,
+        )
+    });
+
+    let (it, x) = warmed(IronsTuck::default(), &mut g, 1);
+    group.bench_function("irons_tuck", |b| {
+        b.iter_batched_ref(
+            || it.clone(),
+            |a| black_box(a.step(&mut g, &x).unwrap()),
+            BatchSize::LargeInput,
+        )
+    });
+    group.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

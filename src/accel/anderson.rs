@@ -190,6 +190,7 @@ pub struct Anderson {
     f_cur: Vec<f64>,
     df: Vec<f64>,
     h: Vec<f64>,
+    s1: Vec<f64>,
     steps: usize,
 }
 
@@ -220,7 +221,8 @@ impl Anderson {
             g_cur: Vec::new(),
             f_cur: Vec::new(),
             df: Vec::new(),
-            h: Vec::with_capacity(depth),
+            h: Vec::with_capacity(depth + 1),
+            s1: Vec::with_capacity(depth),
             steps: 0,
         })
     }
@@ -250,48 +252,70 @@ impl Anderson {
         }
     }
 
-    /// Appends the pair (Δf = f_cur - f_prev, Δg = g_cur - g_prev), dropping old columns as needed.
-    /// Returns the number of columns dropped for conditioning.
-    fn push_pair(&mut self) -> usize {
-        let n = self.qr.nrows();
-        let mut df = std::mem::take(&mut self.df);
-        df.resize(n, 0.0);
-        let mut nonzero = false;
-        for i in 0..n {
-            df[i] = self.f_cur[i] - self.f_prev[i];
-            nonzero |= df[i] != 0.0;
+    /// Appends the pair (Δf in `self.df`, Δg in `dg_new`), dropping old columns as needed.
+    /// Returns the number of columns dropped for conditioning and whether `self.h = Qᵀ f_cur`
+    /// was obtained on the way (the fast path: downdate, dot products and Gram-Schmidt share
+    /// their passes over `Q`).
+    fn push_pair(&mut self, dg_new: Vec<f64>, usable: bool) -> (usize, bool) {
+        if !usable {
+            self.spare.push(dg_new);
+            return (0, false);
         }
+        let depth = self.options.depth;
+        let min_ratio = 1.0 / self.options.drop_tol;
+        let remove = self.qr.len() == depth;
+        if remove {
+            if let Some(col) = self.dg.pop_front() {
+                self.spare.push(col);
+            }
+        }
+        let mut s1 = std::mem::take(&mut self.s1);
+        s1.resize(depth, 0.0);
+        self.h.resize(depth, 0.0);
+        self.qr
+            .downdate_and_dots(remove, &self.df, &self.f_cur, &mut s1, &mut self.h);
+        let kept = self.qr.len();
         let mut dropped = 0;
-        if nonzero && df.iter().all(|v| v.is_finite()) {
-            if self.qr.len() == self.options.depth {
-                self.drop_oldest();
-            }
-            let min_ratio = 1.0 / self.options.drop_tol;
-            while !self.qr.try_append(&df, min_ratio) {
-                // The new column is (numerically) in the span of the kept ones: cond(R) would
-                // exceed drop_tol, so drop the oldest and try again. With no column left the
-                // append cannot fail (ratio 1 > 1/drop_tol), so this terminates.
-                if self.qr.len() == 0 {
-                    break;
+        let mut h_valid = false;
+        let appended =
+            match self
+                .qr
+                .try_append_projected(&self.df, &s1[..kept], min_ratio, &self.f_cur)
+            {
+                Some(qf) => {
+                    self.h.truncate(kept);
+                    self.h.push(qf);
+                    h_valid = true;
+                    true
                 }
-                self.drop_oldest();
-                dropped += 1;
-            }
-            if self.dg.len() < self.qr.len() {
-                let mut dg = self.spare.pop().unwrap_or_default();
-                dg.resize(n, 0.0);
-                for i in 0..n {
-                    dg[i] = self.g_cur[i] - self.g_prev[i];
+                None => {
+                    // The new column is (numerically) in the span of the kept ones: cond(R) would
+                    // exceed drop_tol, so drop the oldest and try again. Alone, a nonzero column
+                    // always fits (ratio 1 > 1/drop_tol).
+                    let mut ok = false;
+                    while self.qr.len() > 0 {
+                        self.drop_oldest();
+                        dropped += 1;
+                        if self.qr.try_append(&self.df, min_ratio) {
+                            ok = true;
+                            break;
+                        }
+                    }
+                    ok || self.qr.try_append(&self.df, min_ratio)
                 }
-                self.dg.push_back(dg);
-            }
-            while self.qr.len() > 1 && self.qr.cond() > self.options.drop_tol {
-                self.drop_oldest();
-                dropped += 1;
-            }
+            };
+        self.s1 = s1;
+        if appended {
+            self.dg.push_back(dg_new);
+        } else {
+            self.spare.push(dg_new);
         }
-        self.df = df;
-        dropped
+        while self.qr.len() > 1 && self.qr.cond() > self.options.drop_tol {
+            self.drop_oldest();
+            dropped += 1;
+            h_valid = false;
+        }
+        (dropped, h_valid)
     }
 
     /// Accepts the current evaluation as the new "previous" one.
@@ -325,11 +349,38 @@ impl FixedPointAccelerator for Anderson {
         self.g_cur.resize(n, 0.0);
         evaluate(g, x, &mut self.g_cur, "anderson", step, 1)?;
         self.f_cur.resize(n, 0.0);
+        // One fused pass: f = g - x, ‖f‖², and (with a previous pair) Δf and Δg.
         let mut rr = 0.0;
-        for i in 0..n {
-            let f = self.g_cur[i] - x[i];
-            self.f_cur[i] = f;
-            rr += f * f;
+        let mut dg_new = Vec::new();
+        let mut df_nonzero = false;
+        let mut df_finite = true;
+        if self.have_prev {
+            dg_new = self.spare.pop().unwrap_or_default();
+            dg_new.resize(n, 0.0);
+            self.df.resize(n, 0.0);
+            let it = self
+                .f_cur
+                .iter_mut()
+                .zip(&mut self.df)
+                .zip(&mut dg_new)
+                .zip(self.g_cur.iter().zip(x))
+                .zip(self.g_prev.iter().zip(&self.f_prev));
+            for ((((f, df), dg), (&gc, &xi)), (&gp, &fp)) in it {
+                let fv = gc - xi;
+                *f = fv;
+                rr += fv * fv;
+                let d = fv - fp;
+                *df = d;
+                df_nonzero |= d != 0.0;
+                df_finite &= d.is_finite();
+                *dg = gc - gp;
+            }
+        } else {
+            for ((f, &gc), &xi) in self.f_cur.iter_mut().zip(&self.g_cur).zip(x) {
+                let fv = gc - xi;
+                *f = fv;
+                rr += fv * fv;
+            }
         }
         let residual_norm = checked_norm(rr, self.name(), step)?;
         // From here on nothing can fail.
@@ -350,6 +401,7 @@ impl FixedPointAccelerator for Anderson {
                         .zip(&self.f_prev)
                         .map(|(gp, fp)| gp - fp + beta * fp)
                         .collect();
+                    self.spare.push(dg_new);
                     self.clear_columns();
                     self.prev_extrapolated = false;
                     return Ok(AccelStep {
@@ -367,13 +419,18 @@ impl FixedPointAccelerator for Anderson {
             }
         }
 
-        let columns_dropped = if self.have_prev { self.push_pair() } else { 0 };
+        let (columns_dropped, h_valid) = if self.have_prev {
+            self.push_pair(dg_new, df_nonzero && df_finite)
+        } else {
+            (0, false)
+        };
         let m = self.qr.len();
-        let mut xn = vec![0.0; n];
         if m == 0 {
-            for i in 0..n {
-                xn[i] = x[i] + beta * self.f_cur[i];
-            }
+            let xn = x
+                .iter()
+                .zip(&self.f_cur)
+                .map(|(xi, fi)| xi + beta * fi)
+                .collect();
             self.commit(residual_norm, false);
             return Ok(AccelStep {
                 x: xn,
@@ -385,11 +442,14 @@ impl FixedPointAccelerator for Anderson {
             });
         }
 
-        // h = Qᵀ f, γ = R⁻¹ h.
-        self.h.resize(m, 0.0);
-        self.qr.project(&self.f_cur, &mut self.h);
+        // h = Qᵀ f (already known on the fast path), γ = R⁻¹ h.
+        if !h_valid {
+            self.h.resize(m, 0.0);
+            self.qr.project(&self.f_cur, &mut self.h);
+        }
         let mut gamma = self.h.clone();
         self.qr.solve_r(&mut gamma);
+        let mut xn: Vec<f64> = Vec::with_capacity(n);
         // x_new = g - ΔG γ - (1 - β)(f - Q h), blocked over rows.
         let mut w = if beta < 1.0 {
             vec![0.0; BLOCK]
@@ -400,8 +460,8 @@ impl FixedPointAccelerator for Anderson {
         if finite {
             for start in (0..n).step_by(BLOCK) {
                 let end = (start + BLOCK).min(n);
+                xn.extend_from_slice(&self.g_cur[start..end]);
                 let xb = &mut xn[start..end];
-                xb.copy_from_slice(&self.g_cur[start..end]);
                 for (&gj, dgj) in gamma.iter().zip(&self.dg) {
                     axpy(-gj, &dgj[start..end], xb);
                 }
@@ -417,9 +477,8 @@ impl FixedPointAccelerator for Anderson {
             finite = xn.iter().all(|v| v.is_finite());
         }
         if !finite {
-            for i in 0..n {
-                xn[i] = x[i] + beta * self.f_cur[i];
-            }
+            xn.clear();
+            xn.extend(x.iter().zip(&self.f_cur).map(|(xi, fi)| xi + beta * fi));
             self.clear_columns();
             self.commit(residual_norm, false);
             return Ok(AccelStep {

@@ -142,20 +142,24 @@ impl FixedPointAccelerator for CrossedSecant {
         // One fused pass: f, ‖f‖², ‖Δf‖², ‖f_prev‖², Δg·Δf.
         let (mut ff, mut dd, mut pp, mut num) = (0.0, 0.0, 0.0, 0.0);
         if self.have_prev {
-            for i in 0..n {
-                let f = self.g_cur[i] - x[i];
-                self.f_cur[i] = f;
-                let fp = self.f_prev[i];
+            let it = self
+                .f_cur
+                .iter_mut()
+                .zip(self.g_cur.iter().zip(x))
+                .zip(self.g_prev.iter().zip(&self.f_prev));
+            for ((f_out, (&gc, &xi)), (&gp, &fp)) in it {
+                let f = gc - xi;
+                *f_out = f;
                 let d = f - fp;
                 ff += f * f;
                 dd += d * d;
                 pp += fp * fp;
-                num += (self.g_cur[i] - self.g_prev[i]) * d;
+                num += (gc - gp) * d;
             }
         } else {
-            for i in 0..n {
-                let f = self.g_cur[i] - x[i];
-                self.f_cur[i] = f;
+            for (f_out, (&gc, &xi)) in self.f_cur.iter_mut().zip(self.g_cur.iter().zip(x)) {
+                let f = gc - xi;
+                *f_out = f;
                 ff += f * f;
             }
         }
@@ -166,7 +170,7 @@ impl FixedPointAccelerator for CrossedSecant {
         if self.have_prev && residual_norm > 0.0 {
             let den = dd.sqrt();
             let threshold = self.options.denominator_tol * residual_norm.max(pp.sqrt());
-            if !(den > threshold) || !dd.is_finite() {
+            if den <= threshold || !den.is_finite() {
                 safeguard = Some(Safeguard::SmallDenominator {
                     denominator: den,
                     threshold,

@@ -151,7 +151,7 @@ impl FixedPointAccelerator for IronsTuck {
         if residual_norm > 0.0 {
             let den = dd.sqrt();
             let threshold = self.options.denominator_tol * residual_norm.max(gg.sqrt());
-            if !(den > threshold) || !dd.is_finite() {
+            if den <= threshold || !den.is_finite() {
                 safeguard = Some(Safeguard::SmallDenominator {
                     denominator: den,
                     threshold,

@@ -16,6 +16,9 @@
 //! Reference: Golub and Van Loan, *Matrix Computations*, 4th ed., sections 5.2.8 (CGS2) and 6.5
 //! (updating QR).
 
+// Index loops read like the triangular formulas they implement.
+#![allow(clippy::needless_range_loop)]
+
 /// Rows per block in the fused passes (a block of 10 columns is 20 KiB).
 pub(crate) const BLOCK: usize = 256;
 
@@ -32,7 +35,6 @@ pub(crate) struct UpdatableQr {
     spare: Vec<Vec<f64>>,
     /// Scratch: the candidate column.
     v: Vec<f64>,
-    s1: Vec<f64>,
     s2: Vec<f64>,
     rot: Vec<(f64, f64)>,
 }
@@ -47,7 +49,6 @@ impl UpdatableQr {
             r: vec![0.0; cap * cap],
             spare: Vec::new(),
             v: Vec::new(),
-            s1: vec![0.0; cap],
             s2: vec![0.0; cap],
             rot: Vec::with_capacity(cap),
         }
@@ -95,32 +96,83 @@ impl UpdatableQr {
     /// `<= min_ratio * ||c||` (numerically dependent, which also covers `c = 0`), in which case
     /// nothing changes and `false` is returned. Requires `len() < cap` and `c.len() == nrows()`.
     pub(crate) fn try_append(&mut self, c: &[f64], min_ratio: f64) -> bool {
+        let m = self.q.len();
+        let mut s1 = vec![0.0; m];
+        let mut unused = vec![0.0; m];
+        self.downdate_and_dots(false, c, c, &mut s1, &mut unused);
+        self.try_append_projected(c, &s1, min_ratio, c).is_some()
+    }
+
+    /// Optionally removes the first column (`remove`), then computes `sa = Qᵀa` and `sb = Qᵀb`
+    /// for the remaining columns, all in one blocked pass over `Q` (the rotations of the downdate
+    /// and the dot products share the pass).
+    pub(crate) fn downdate_and_dots(
+        &mut self,
+        remove: bool,
+        a: &[f64],
+        b: &[f64],
+        sa: &mut [f64],
+        sb: &mut [f64],
+    ) {
+        let n = self.n;
+        if remove && !self.q.is_empty() {
+            self.downdate_r();
+        } else {
+            self.rot.clear();
+        }
+        let keep = if remove {
+            self.q.len().saturating_sub(1)
+        } else {
+            self.q.len()
+        };
+        let sa = &mut sa[..keep];
+        let sb = &mut sb[..keep];
+        sa.fill(0.0);
+        sb.fill(0.0);
+        for start in (0..n).step_by(BLOCK) {
+            let end = (start + BLOCK).min(n);
+            rotate_block(&mut self.q, &self.rot, start, end);
+            let (ab, bb) = (&a[start..end], &b[start..end]);
+            for ((x, y), qj) in sa.iter_mut().zip(sb.iter_mut()).zip(&self.q) {
+                let qb = &qj[start..end];
+                *x += dot(qb, ab);
+                *y += dot(qb, bb);
+            }
+        }
+        if remove {
+            if let Some(col) = self.q.pop() {
+                self.spare.push(col);
+            }
+        }
+    }
+
+    /// The rest of [`try_append`](Self::try_append) when `s1 = Qᵀc` is already known: the second
+    /// Gram-Schmidt pass and the normalisation. Returns `Some(q_newᵀ f)` when the column was
+    /// appended, `None` (nothing changed) when it is numerically dependent.
+    pub(crate) fn try_append_projected(
+        &mut self,
+        c: &[f64],
+        s1: &[f64],
+        min_ratio: f64,
+        f: &[f64],
+    ) -> Option<f64> {
         debug_assert!(self.q.len() < self.cap);
         debug_assert_eq!(c.len(), self.n);
         let m = self.q.len();
         let n = self.n;
         let mut v = std::mem::take(&mut self.v);
         v.resize(n, 0.0);
-        let s1 = &mut self.s1[..m];
         let s2 = &mut self.s2[..m];
-        s1.fill(0.0);
         s2.fill(0.0);
         let q = &self.q;
-        // Pass A: s1 = Q^T c and ||c||^2.
+        // Pass B: v = c - Q s1 and s2 = Qᵀv, block by block; also ||c||^2.
         let mut cc = 0.0;
         for start in (0..n).step_by(BLOCK) {
             let end = (start + BLOCK).min(n);
+            let vb = &mut v[start..end];
             let cb = &c[start..end];
             cc += dot(cb, cb);
-            for (s, qj) in s1.iter_mut().zip(q) {
-                *s += dot(&qj[start..end], cb);
-            }
-        }
-        // Pass B: v = c - Q s1 and s2 = Q^T v, block by block.
-        for start in (0..n).step_by(BLOCK) {
-            let end = (start + BLOCK).min(n);
-            let vb = &mut v[start..end];
-            vb.copy_from_slice(&c[start..end]);
+            vb.copy_from_slice(cb);
             for (&s, qj) in s1.iter().zip(q) {
                 axpy(-s, &qj[start..end], vb);
             }
@@ -140,14 +192,22 @@ impl UpdatableQr {
         }
         let rho = vv.sqrt();
         let c_norm = cc.sqrt();
-        if !(rho > min_ratio * c_norm) || !rho.is_finite() {
+        let independent = rho.is_finite() && rho > min_ratio * c_norm;
+        if !independent {
             self.v = v;
-            return false;
+            return None;
         }
+        // Normalise and compute q_newᵀ f in the same pass.
         let inv = 1.0 / rho;
-        v.iter_mut().for_each(|t| *t *= inv);
+        let mut qf = 0.0;
+        for start in (0..n).step_by(BLOCK) {
+            let end = (start + BLOCK).min(n);
+            let vb = &mut v[start..end];
+            vb.iter_mut().for_each(|t| *t *= inv);
+            qf += dot(vb, &f[start..end]);
+        }
         for i in 0..m {
-            let val = self.s1[i] + self.s2[i];
+            let val = s1[i] + self.s2[i];
             *self.r_mut(i, m) = val;
         }
         *self.r_mut(m, m) = rho;
@@ -156,15 +216,29 @@ impl UpdatableQr {
         }
         self.q.push(v);
         self.v = self.spare.pop().unwrap_or_default();
-        true
+        Some(qf)
     }
 
     /// Removes the first (oldest) column by Givens rotations. No-op when empty.
     pub(crate) fn remove_first(&mut self) {
-        let m = self.q.len();
-        if m == 0 {
+        if self.q.is_empty() {
             return;
         }
+        self.downdate_r();
+        let n = self.n;
+        for start in (0..n).step_by(BLOCK) {
+            let end = (start + BLOCK).min(n);
+            rotate_block(&mut self.q, &self.rot, start, end);
+        }
+        if let Some(col) = self.q.pop() {
+            self.spare.push(col);
+        }
+    }
+
+    /// The `R` part of removing the first column: shift, retriangularise with Givens rotations
+    /// (stored in `rot` for the `Q` part) and clear the stale last row and column.
+    fn downdate_r(&mut self) {
+        let m = self.q.len();
         // Shift the columns of R left: H = R[:, 1..m] is upper Hessenberg (m x (m-1)).
         for j in 0..m - 1 {
             for i in 0..=j + 1 {
@@ -194,25 +268,6 @@ impl UpdatableQr {
         }
         for j in 0..m {
             *self.r_mut(m - 1, j) = 0.0;
-        }
-        // Q <- Q G^T, blocked over rows; then drop the last column.
-        let n = self.n;
-        let rot = &self.rot;
-        for start in (0..n).step_by(BLOCK) {
-            let end = (start + BLOCK).min(n);
-            for (i, &(c, s)) in rot.iter().enumerate() {
-                let (left, right) = self.q.split_at_mut(i + 1);
-                let qi = &mut left[i][start..end];
-                let qk = &mut right[0][start..end];
-                for (a, b) in qi.iter_mut().zip(qk.iter_mut()) {
-                    let (x, y) = (*a, *b);
-                    *a = c * x + s * y;
-                    *b = -s * x + c * y;
-                }
-            }
-        }
-        if let Some(col) = self.q.pop() {
-            self.spare.push(col);
         }
     }
 
@@ -258,6 +313,20 @@ impl UpdatableQr {
                 t -= self.r(i, j) * h[j];
             }
             h[i] = t / self.r(i, i);
+        }
+    }
+}
+
+/// Applies the rotations `rot[i]` to columns `(i, i+1)` of `q` (`Q <- Q Gᵀ`), rows `start..end`.
+fn rotate_block(q: &mut [Vec<f64>], rot: &[(f64, f64)], start: usize, end: usize) {
+    for (i, &(c, s)) in rot.iter().enumerate() {
+        let (left, right) = q.split_at_mut(i + 1);
+        let qi = &mut left[i][start..end];
+        let qk = &mut right[0][start..end];
+        for (a, b) in qi.iter_mut().zip(qk.iter_mut()) {
+            let (x, y) = (*a, *b);
+            *a = c * x + s * y;
+            *b = -s * x + c * y;
         }
     }
 }
@@ -369,6 +438,35 @@ mod tests {
     }
 
     #[test]
+    fn fused_downdate_and_dots_match_fresh_qr_and_explicit_products() {
+        let mut rng = ChaCha8Rng::seed_from_u64(13);
+        let n = BLOCK + 5;
+        let mut qr = UpdatableQr::new(n, 4);
+        let mut cols: Vec<Vec<f64>> = (0..4).map(|_| random_col(&mut rng, n)).collect();
+        for c in &cols {
+            assert!(qr.try_append(c, 1e-12));
+        }
+        let (a, b) = (random_col(&mut rng, n), random_col(&mut rng, n));
+        let (mut sa, mut sb) = (vec![0.0; 4], vec![0.0; 4]);
+        qr.downdate_and_dots(true, &a, &b, &mut sa, &mut sb);
+        cols.remove(0);
+        check_against_fresh(&qr, &cols, 1e-12);
+        for j in 0..3 {
+            assert!((sa[j] - dot(qr.q_col(j), &a)).abs() < 1e-12);
+            assert!((sb[j] - dot(qr.q_col(j), &b)).abs() < 1e-12);
+        }
+        // Appending with the precomputed projection gives the same factors as a fresh QR.
+        let c = random_col(&mut rng, n);
+        let mut s1 = vec![0.0; 3];
+        let mut unused = vec![0.0; 3];
+        qr.downdate_and_dots(false, &c, &c, &mut s1, &mut unused);
+        let qf = qr.try_append_projected(&c, &s1, 1e-12, &b).unwrap();
+        cols.push(c);
+        check_against_fresh(&qr, &cols, 1e-12);
+        assert!((qf - dot(qr.q_col(3), &b)).abs() < 1e-12);
+    }
+
+    #[test]
     fn update_of_nearly_dependent_column_stays_orthogonal() {
         // Columns that differ by 1e-7: one Gram-Schmidt pass would lose about 7 digits of
         // orthogonality; the reorthogonalisation pass keeps it at machine precision.
@@ -418,10 +516,10 @@ mod tests {
         let mut qr = UpdatableQr::new(n, 3);
         let mut cols = Vec::new();
         let a = random_col(&mut rng, n);
-        for k in 0..3 {
+        for k in 0..3i32 {
             let c: Vec<f64> = a
                 .iter()
-                .map(|x| x + 10f64.powi(-(k as i32) - 1) * rng.random_range(-1.0..1.0))
+                .map(|x| x + 10f64.powi(-k - 1) * rng.random_range(-1.0..1.0))
                 .collect();
             qr.try_append(&c, 1e-14);
             cols.push(c);

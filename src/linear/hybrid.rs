@@ -1,0 +1,491 @@
+//! Hybrid LSQR: Golub–Kahan bidiagonalization with Tikhonov regularization of the projected
+//! problem and the parameter chosen at each step (IR Tools' `IRhybrid_lsqr`).
+
+use super::bidiag::GolubKahan;
+use super::gcv::{minimize_log, Projected};
+use super::{
+    check_max_iter, check_tol, initial_residual, GcvWeight, LinearProblem, LinearRecord,
+    LinearResult, LinearSolver, LinearStop, OpCounts, RegParam, Tracker,
+};
+use crate::error::{Error, Result};
+use crate::linop::LinearOperator;
+use crate::observe::{Control, Observer};
+use faer::Par;
+
+/// The stopping rule used with the GCV-based parameter choices.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GcvStop {
+    /// IR Tools' `'GCVvalues'`: stop when the GCV stopping function
+    /// `G_k = ||r_k||² / (m − trace_k)²` is flat (`|G_k − G_{k−1}| / G_2 < gcv_flat_tol`), or
+    /// when it has a local minimum that stays below the next `gcv_min_window` values.
+    Values,
+    /// IR Tools' `'resflat'`: stop when the relative change of the residual norm is below
+    /// `res_flat_tol` and the residual is the smallest so far.
+    ResidualFlat,
+    /// No GCV-based stopping (run to `max_iter`).
+    Off,
+}
+
+/// Options of [`HybridLsqr`].
+///
+/// | Name | Default | Meaning | Range |
+/// |---|---|---|---|
+/// | `max_iter` | 100 | iteration budget | ≥ 1 |
+/// | `reg_param` | `WeightedGcv(Adaptive)` | choice of λ at each step | see [`RegParam`] |
+/// | `gcv_stop` | `Values` | stopping rule with GCV choices | see [`GcvStop`] |
+/// | `gcv_flat_tol` | 1e-6 | flatness tolerance of the GCV stopping function | ≥ 0 |
+/// | `gcv_min_window` | 3 | iterations after a GCV minimum that must all be larger | ≥ 1 |
+/// | `res_flat_tol` | 0.05 | residual flatness tolerance (`ResidualFlat`) | ≥ 0 |
+/// | `reg_param0` | 1 | initial λ of the discrepancy secant update | > 0 |
+/// | `reorth` | `false` | full reorthogonalization (memory `(m+n)·max_iter`) | |
+/// | `no_stop` | `false` | keep iterating to `max_iter` after the stopping rule fired; the rule's iterate is in [`super::LinearInfo::at_stop`] | |
+/// | `irtools_omega_average` | `false` | reproduce IR Tools' adaptive-ω average, which includes a 0 for step 1 | |
+/// | `irtools_gcv_minimum` | `false` | reproduce IR Tools' GCV-minimum exit, which returns the iterate one step past the minimum | |
+///
+/// The two `irtools_*` switches reproduce quirks of IR Tools (see the notes on
+/// [`HybridLsqr`]); the defaults fix them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HybridLsqrOptions {
+    /// Maximum number of iterations.
+    pub max_iter: usize,
+    /// How λ is chosen.
+    pub reg_param: RegParam,
+    /// Stopping rule with the GCV choices.
+    pub gcv_stop: GcvStop,
+    /// Flatness tolerance of the GCV stopping function.
+    pub gcv_flat_tol: f64,
+    /// Window after a GCV minimum.
+    pub gcv_min_window: usize,
+    /// Residual flatness tolerance.
+    pub res_flat_tol: f64,
+    /// Initial λ for the discrepancy principle.
+    pub reg_param0: f64,
+    /// Full reorthogonalization of the Golub–Kahan bases.
+    pub reorth: bool,
+    /// Keep iterating after the stopping rule fired.
+    pub no_stop: bool,
+    /// Average the adaptive weights including IR Tools' `Ω(1) = 0`.
+    pub irtools_omega_average: bool,
+    /// Return IR Tools' iterate one step past the GCV minimum.
+    pub irtools_gcv_minimum: bool,
+}
+
+impl Default for HybridLsqrOptions {
+    fn default() -> Self {
+        Self {
+            max_iter: 100,
+            reg_param: RegParam::WeightedGcv(GcvWeight::Adaptive),
+            gcv_stop: GcvStop::Values,
+            gcv_flat_tol: 1e-6,
+            gcv_min_window: 3,
+            res_flat_tol: 0.05,
+            reg_param0: 1.0,
+            reorth: false,
+            no_stop: false,
+            irtools_omega_average: false,
+            irtools_gcv_minimum: false,
+        }
+    }
+}
+
+impl HybridLsqrOptions {
+    /// Checks every option.
+    ///
+    /// # Errors
+    /// [`Error::InvalidOption`] naming the offending option and value (for example a negative
+    /// fixed λ or `max_iter = 0`).
+    pub fn validate(&self) -> Result<()> {
+        check_max_iter("max_iter", self.max_iter)?;
+        self.reg_param.validate()?;
+        check_tol("gcv_flat_tol", self.gcv_flat_tol)?;
+        check_tol("res_flat_tol", self.res_flat_tol)?;
+        if self.gcv_min_window == 0 {
+            return Err(Error::InvalidOption {
+                option: "gcv_min_window",
+                value: "0".into(),
+                expected: "at least 1",
+            });
+        }
+        if !(self.reg_param0.is_finite() && self.reg_param0 > 0.0) {
+            return Err(Error::InvalidOption {
+                option: "reg_param0",
+                value: self.reg_param0.to_string(),
+                expected: "a finite lambda > 0",
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Hybrid LSQR (IR Tools' `IRhybrid_lsqr`): Tikhonov regularization on the Krylov subspace with
+/// the parameter chosen at every iteration.
+///
+/// After `k` Golub–Kahan steps `A V_k = U_{k+1} B_k` from `β₁u₁ = b − A x₀`, the iterate is
+/// `x_k = x₀ + V_k y_k` with
+///
+/// ```text
+/// y_k = argmin_y ||B_k y − β₁e₁||² + λ_k² ||y||² = V diag(σ_i/(σ_i² + λ_k²)) b̂_{1:k},
+/// ```
+///
+/// through the SVD `B_k = U Σ Vᵀ` of the small bidiagonal (faer) and `b̂ = Uᵀβ₁e₁`. At full
+/// Krylov dimension this is the Tikhonov solution of `min ||A x − b||² + λ²||x − x₀||²`.
+/// λ_k comes from [`RegParam`]: by default the weighted GCV function `G_ω` of the projected
+/// problem (see [`RegParam`]) with the adaptive weight of Chung, Nagy and O'Leary (2008),
+/// `ω = mean(ω_2, …, ω_k)`, `ω_j = min(1, ω*)` where `∂G_{ω*}/∂λ = 0` at `λ = σ_j(B_j)`. At the
+/// first step weighted GCV uses λ = 0 (as IR Tools).
+///
+/// **λ minimization.** IR Tools calls MATLAB's `fminbnd` on `[0, σ₁(B_k)]`, which finds *a*
+/// local minimum of a function that is often flat and multi-modal in λ. Here the GCV function
+/// is minimized over `ln λ ∈ [ln max(10⁻³σ_k, 10⁻¹⁴σ₁), ln σ₁]`: a 10-points-per-decade scan picks
+/// the best grid point, then a golden-section search refines it (relative precision ~1e-7).
+/// Values below `10⁻³σ_k` change no filter factor by more than 1e-6, so the lower end stands in
+/// for λ = 0.
+///
+/// **Stopping** (`gcv_stop = Values`, IR Tools' `'GCVvalues'`): with
+/// `G_k = ||B_k y_k − β₁e₁||² / (m − Σσ_i²/(σ_i² + λ_k²))²` (IR Tools scales both numerator and
+/// denominator by `n`, a constant factor that changes no decision), stop when
+/// `|G_k − G_{k−1}|/G_2 < gcv_flat_tol` ([`LinearStop::GcvFlat`]), or when `G_j < G_{j+1}` is
+/// followed by `gcv_min_window` values all above `G_j` ([`LinearStop::GcvMinimum`], returning
+/// `x_j`; if the budget ends inside the window with `G_j` still the smallest, `x_j` is returned
+/// too). With the discrepancy principle λ follows IR Tools' secant update
+/// `λ² ← |(η·nl − r_LSQR)/(r_k − r_LSQR)|·λ²` and the run stops when `||r_k||/||b|| < η·nl`.
+/// A fixed λ runs to `max_iter`. An invariant Krylov subspace stops with
+/// [`LinearStop::Breakdown`] (the last computable iterate).
+///
+/// **IR Tools quirks, fixed by default.** (1) IR Tools averages the adaptive weights as
+/// `mean(Ω(1:k))` with `Ω(1) = 0` (step 1 is skipped), which biases ω low in the first steps;
+/// here the mean runs over the computed weights only (`irtools_omega_average = true` restores
+/// the zero). (2) IR Tools' "increasing GCV minima" exit saves and returns the iterate at the
+/// first *increase* `G_{k−1} < G_k`, one step past the minimum, and checks the window one
+/// iteration late; here the minimizer `x_{k−1}` is returned (`irtools_gcv_minimum = true`
+/// restores IR Tools' behaviour exactly). Also, IR Tools stores `G_1 = 0` for weighted GCV,
+/// which always flags a spurious minimum candidate at step 2; here `G_1` is computed.
+///
+/// Cost per iteration: one forward, one adjoint, `O(kn)` flops to form `x_k` (stored `V_k`:
+/// memory `n·max_iter`) and an `O(k³)` SVD of the `(k+1) × k` bidiagonal.
+///
+/// # Example
+/// ```
+/// use tomocal::linear::{HybridLsqr, HybridLsqrOptions, LinearProblem, LinearSolver, RegParam};
+/// use tomocal::observe::NoObserver;
+/// // Fixed λ at full Krylov dimension = dense Tikhonov: here A = I, so x = b / (1 + λ²).
+/// let a = faer::Mat::<f64>::identity(3, 3);
+/// let b = [1.0, 2.0, 3.0];
+/// let opts = HybridLsqrOptions { reg_param: RegParam::Fixed(1.0), max_iter: 3, ..Default::default() };
+/// let res = HybridLsqr::new(opts).unwrap()
+///     .solve(&LinearProblem::new(&a, &b), &mut NoObserver).unwrap();
+/// assert!((res.x[2] - 1.5).abs() < 1e-12);
+/// ```
+///
+/// # References
+/// - J. Chung, J. G. Nagy and D. P. O'Leary, *A weighted-GCV method for Lanczos-hybrid
+///   regularization*, ETNA 28 (2008) 149–167.
+/// - C. C. Paige and M. A. Saunders, ACM TOMS 8 (1982) 43–71.
+/// - S. Gazzola, P. C. Hansen and J. G. Nagy, *IR Tools*, Numer. Algorithms 81 (2019) 773–811.
+#[doc(alias = "IRhybrid_lsqr")]
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct HybridLsqr {
+    /// The options (validated again by `solve`).
+    pub options: HybridLsqrOptions,
+}
+
+impl HybridLsqr {
+    /// Hybrid LSQR with the given options.
+    ///
+    /// # Errors
+    /// As [`HybridLsqrOptions::validate`].
+    pub fn new(options: HybridLsqrOptions) -> Result<Self> {
+        options.validate()?;
+        Ok(Self { options })
+    }
+}
+
+impl LinearSolver for HybridLsqr {
+    fn name(&self) -> &'static str {
+        "hybrid LSQR"
+    }
+
+    fn solve(
+        &self,
+        problem: &LinearProblem,
+        observer: &mut dyn Observer<LinearRecord>,
+    ) -> Result<LinearResult> {
+        self.options.validate()?;
+        problem.validate()?;
+        let n = problem.n();
+        let mut counts = OpCounts::default();
+        let mut tracker = Tracker::new(self.name(), problem, observer, self.options.max_iter);
+        let x_base = problem.x0.map_or_else(|| vec![0.0; n], |x0| x0.to_vec());
+        let r0 = initial_residual(problem, problem.x0, &mut counts);
+        let input = CoreInput {
+            op: problem.op,
+            par: problem.par,
+            b_norm: crate::linop::norm2(problem.b),
+            x_base: &x_base,
+            r0: &r0,
+            scale: None,
+        };
+        let out = run_core(&input, &self.options, &mut tracker, &mut counts)?;
+        let at_stop = tracker.snapshot(out.at_stop_iter, out.at_stop_x);
+        let info = tracker.finish(self.name(), out.stop, at_stop, counts);
+        Ok(LinearResult { x: out.x, info })
+    }
+}
+
+/// Input of the hybrid LSQR core: iterates are `x = x_base + D V_k y_k` for the operator `A D`.
+pub(crate) struct CoreInput<'a> {
+    pub(crate) op: &'a dyn LinearOperator,
+    pub(crate) par: Par,
+    /// `||b||` of the original problem (relative residuals).
+    pub(crate) b_norm: f64,
+    pub(crate) x_base: &'a [f64],
+    /// `b − A x_base`.
+    pub(crate) r0: &'a [f64],
+    /// Right diagonal scaling `D` (IRN's priorconditioner `L⁻¹`).
+    pub(crate) scale: Option<&'a [f64]>,
+}
+
+pub(crate) struct CoreOutput {
+    /// The returned iterate.
+    pub(crate) x: Vec<f64>,
+    pub(crate) stop: LinearStop,
+    /// Global iteration number (in the tracker) of the stopping-rule iterate.
+    pub(crate) at_stop_iter: usize,
+    pub(crate) at_stop_x: Vec<f64>,
+}
+
+/// `out = x_base + D (V y)`, using `tmp` for `V y`.
+fn form_x(gk: &GolubKahan, input: &CoreInput, y: &[f64], tmp: &mut [f64], out: &mut [f64]) {
+    if y.is_empty() {
+        out.copy_from_slice(input.x_base);
+        return;
+    }
+    gk.combine_v(y, tmp);
+    match gk.scale() {
+        Some(d) => {
+            for (((o, b), t), di) in out.iter_mut().zip(input.x_base).zip(&*tmp).zip(d) {
+                *o = b + di * t;
+            }
+        }
+        None => {
+            for ((o, b), t) in out.iter_mut().zip(input.x_base).zip(&*tmp) {
+                *o = b + t;
+            }
+        }
+    }
+}
+
+/// The hybrid LSQR iteration, shared with IRN (which calls it once per outer cycle).
+pub(crate) fn run_core(
+    input: &CoreInput,
+    o: &HybridLsqrOptions,
+    tracker: &mut Tracker,
+    counts: &mut OpCounts,
+) -> Result<CoreOutput> {
+    let n = input.op.ncols();
+    let m = input.op.nrows();
+    let offset = tracker.len();
+    let b_ref = if input.b_norm > 0.0 {
+        input.b_norm
+    } else {
+        1.0
+    };
+    let mut gk = GolubKahan::new(input.op, input.par, input.scale, o.reorth, true, o.max_iter);
+    let mut x = input.x_base.to_vec();
+    let beta1 = gk.start(input.r0)?;
+    if beta1 == 0.0 {
+        return Ok(CoreOutput {
+            at_stop_x: x.clone(),
+            x,
+            stop: LinearStop::Breakdown,
+            at_stop_iter: offset,
+        });
+    }
+    let mut tmp = vec![0.0; n];
+    let mut y: Vec<f64> = Vec::with_capacity(o.max_iter);
+    let mut y_prev: Vec<f64> = Vec::with_capacity(o.max_iter);
+    let mut y_save: Vec<f64> = Vec::with_capacity(o.max_iter);
+    let mut gcv_vals: Vec<f64> = Vec::with_capacity(o.max_iter);
+    let mut res_vals: Vec<f64> = Vec::with_capacity(o.max_iter);
+    let mut omegas: Vec<f64> = Vec::with_capacity(o.max_iter);
+    let mut disc_lambda = o.reg_param0;
+    let is_gcv = o.reg_param.is_gcv();
+
+    // Stopping-rule state.
+    let mut fired: Option<(LinearStop, usize)> = None; // (reason, local iteration)
+    let mut at_stop_x: Option<Vec<f64>> = None;
+    let mut warning = false;
+    let mut j_save = 0usize;
+    let mut end = LinearStop::MaxIter;
+    let mut last_k = 0usize;
+
+    for k in 1..=o.max_iter {
+        if gk.adjoint_half(counts)?.is_none() {
+            end = LinearStop::Breakdown;
+            break;
+        }
+        let (_beta, beta_breakdown) = gk.forward_half(counts)?;
+        let Some(p) = Projected::new(&gk.alphas, &gk.betas, k) else {
+            end = LinearStop::Breakdown;
+            break;
+        };
+        // Regularization parameter.
+        let lambda = match o.reg_param {
+            RegParam::Fixed(l) => l,
+            RegParam::Discrepancy { .. } => disc_lambda,
+            RegParam::WeightedGcv(_) if k == 1 => 0.0,
+            RegParam::WeightedGcv(w) => {
+                let omega = match w {
+                    GcvWeight::Fixed(w) => w,
+                    GcvWeight::Adaptive => {
+                        omegas.push(p.find_omega());
+                        let sum: f64 = omegas.iter().sum();
+                        if o.irtools_omega_average {
+                            sum / (omegas.len() + 1) as f64
+                        } else {
+                            sum / omegas.len() as f64
+                        }
+                    }
+                };
+                choose_lambda(&p, |l| p.wgcv(l, omega))
+            }
+            RegParam::Gcv => choose_lambda(&p, |l| p.wgcv(l, 1.0)),
+            RegParam::ModifiedGcv => choose_lambda(&p, |l| p.full_gcv(l, m)),
+        };
+        std::mem::swap(&mut y, &mut y_prev);
+        p.solve(lambda, &mut y);
+        let rel_res = p.resid_sq(lambda).sqrt() / b_ref;
+        let gcv_value = is_gcv.then(|| p.full_gcv(lambda, m));
+        form_x(&gk, input, &y, &mut tmp, &mut x);
+        last_k = k;
+        res_vals.push(rel_res);
+        if let Some(g) = gcv_value {
+            gcv_vals.push(g);
+        }
+        if tracker.record(&x, rel_res, Some(lambda), gcv_value) == Control::Stop {
+            end = LinearStop::Cancelled;
+            break;
+        }
+
+        // Stopping rules (only until the first one fires).
+        let mut fire_now: Option<(LinearStop, usize, bool)> = None; // (reason, j, uses y_save)
+        match o.reg_param {
+            RegParam::Discrepancy { noise_level, eta } => {
+                let target = eta * noise_level;
+                if fired.is_none() && rel_res < target {
+                    fire_now = Some((LinearStop::Discrepancy, k, false));
+                }
+                let lsqr_res = p.bhat[k].abs() / b_ref;
+                let den = rel_res - lsqr_res;
+                if den != 0.0 {
+                    let f = ((target - lsqr_res) / den).abs();
+                    let next = (f * disc_lambda * disc_lambda).sqrt();
+                    if next.is_finite() && next > 0.0 {
+                        disc_lambda = next;
+                    }
+                }
+            }
+            RegParam::Fixed(_) => {}
+            _ if fired.is_some() || k == 1 => {}
+            _ => match o.gcv_stop {
+                GcvStop::Off => {}
+                GcvStop::ResidualFlat => {
+                    let (rk, rk1) = (res_vals[k - 1], res_vals[k - 2]);
+                    let is_min = res_vals.iter().all(|&r| rk <= r);
+                    if ((rk - rk1) / rk1).abs() < o.res_flat_tol && is_min {
+                        fire_now = Some((LinearStop::ResidualFlat, k, false));
+                    }
+                }
+                GcvStop::Values => {
+                    let g = |i: usize| gcv_vals[i - 1];
+                    let g2 = g(2);
+                    let flat = g2 == 0.0 || ((g(k) - g(k - 1)) / g2).abs() < o.gcv_flat_tol;
+                    let w = o.gcv_min_window;
+                    if flat {
+                        fire_now = Some((LinearStop::GcvFlat, k, false));
+                    } else if o.irtools_gcv_minimum {
+                        // IR Tools' exact logic: save at the first increase, test one step late.
+                        if g(k - 1) < g(k) && !warning {
+                            warning = true;
+                            j_save = k;
+                            y_save.clone_from(&y);
+                        } else if warning && k > (j_save + w).min(o.max_iter) {
+                            let hi = (j_save + w).min(o.max_iter);
+                            if (j_save + 1..=hi).all(|i| g(j_save) < g(i)) {
+                                fire_now = Some((LinearStop::GcvMinimum, j_save, true));
+                            } else {
+                                warning = false;
+                            }
+                        }
+                    } else {
+                        if warning && k >= j_save + w {
+                            if (j_save + 1..=j_save + w).all(|i| g(j_save) < g(i)) {
+                                fire_now = Some((LinearStop::GcvMinimum, j_save, true));
+                            } else {
+                                warning = false;
+                            }
+                        }
+                        if fire_now.is_none() && !warning && g(k - 1) < g(k) {
+                            warning = true;
+                            j_save = k - 1;
+                            y_save.clone_from(&y_prev);
+                        }
+                        if fire_now.is_none()
+                            && warning
+                            && k == o.max_iter
+                            && (j_save + 1..=k).all(|i| g(j_save) < g(i))
+                        {
+                            fire_now = Some((LinearStop::GcvMinimum, j_save, true));
+                        }
+                    }
+                }
+            },
+        }
+        if let Some((reason, j, saved)) = fire_now {
+            fired = Some((reason, j));
+            if saved && j != k {
+                let mut xs = vec![0.0; n];
+                form_x(&gk, input, &y_save, &mut tmp, &mut xs);
+                at_stop_x = Some(xs);
+            } else {
+                at_stop_x = Some(x.clone());
+            }
+            if !o.no_stop {
+                break;
+            }
+        }
+        if beta_breakdown {
+            end = LinearStop::Breakdown;
+            break;
+        }
+    }
+
+    match fired {
+        Some((reason, j)) => {
+            let xs = at_stop_x.expect("set when fired");
+            let x_out = if o.no_stop { x } else { xs.clone() };
+            Ok(CoreOutput {
+                x: x_out,
+                stop: reason,
+                at_stop_iter: offset + j,
+                at_stop_x: xs,
+            })
+        }
+        None => Ok(CoreOutput {
+            at_stop_x: x.clone(),
+            x,
+            stop: end,
+            at_stop_iter: offset + last_k,
+        }),
+    }
+}
+
+/// Minimizes a GCV function of λ over `[max(1e-3 σ_k, 1e-14 σ_1), σ_1]` (see [`HybridLsqr`]).
+fn choose_lambda(p: &Projected, f: impl Fn(f64) -> f64) -> f64 {
+    let s1 = p.s[0];
+    if s1 <= 0.0 {
+        return 0.0;
+    }
+    let lo = (p.s[p.k - 1] * 1e-3).max(s1 * 1e-14);
+    minimize_log(f, lo, s1)
+}

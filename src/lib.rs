@@ -3,6 +3,7 @@
 #![deny(rustdoc::broken_intra_doc_links)]
 
 pub mod accel;
+pub mod bcd;
 pub mod bounds;
 pub mod error;
 pub mod geometry;

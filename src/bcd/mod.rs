@@ -1,0 +1,583 @@
+//! Block coordinate descent: the image and the per-view geometry together.
+//!
+//! One BCD sweep is the map `g: x -> x'`:
+//!
+//! ```text
+//! p' = argmin_{p in bounds} || A(p) x - b ||^2      (per block of views, in parallel)
+//! x' = argmin_x || A(p') x - b ||^2 + regularization (the linear solver)
+//! ```
+//!
+//! and BCD looks for its fixed point, accelerated by a [`FixedPointAccelerator`] (Meyer, Chung,
+//! Nagy et al.). The driver owns the loop; the three components are generic:
+//! `Bcd<L: LinearSolver, N: BoundedLeastSquares, A: FixedPointAccelerator>`.
+//!
+//! Counting follows the paper's code: `max_iter = 10` means the first reconstruction with the
+//! starting geometry plus at most 9 accelerated steps, and the history has one record for each.
+//!
+//! Safeguards the paper's code lacked: an accelerated image whose data misfit is larger than the
+//! plain sweep's is replaced by the plain sweep's image (and the accelerator's memory cleared);
+//! every geometry estimate stays inside its bounds; non-finite values stop with an error naming the
+//! stage.
+
+mod record;
+mod residuals;
+
+pub use record::{BcdRecord, BcdResult, BcdStop};
+
+use crate::accel::FixedPointAccelerator;
+use crate::bounds::Bounds;
+use crate::error::{ensure_finite, ensure_len, Error, Result};
+use crate::geometry::{FanBeam, ImageGrid, ParamLayout};
+use crate::linear::{LinearProblem, LinearSolver};
+use crate::linop::{norm2, LinearOperator};
+use crate::nonlinear::BoundedLeastSquares;
+use crate::observe::{Control, NoObserver, Observer};
+use crate::problem::TestProblem;
+use crate::projector::{MatrixFreeProjector, SparseProjector};
+use crate::Par;
+use rayon::prelude::*;
+use record::ErrorTracker;
+use residuals::BlockResiduals;
+use std::time::{Duration, Instant};
+
+/// Which vector the accelerator works on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum FixedPointOn {
+    /// The image alone (the paper's recommendation, the default): the geometry estimates are carried
+    /// forward as warm starts.
+    #[default]
+    Image,
+    /// The stacked vector (image, geometry offsets); accelerated offsets are projected onto the
+    /// bounds. The paper's table 3 shows why this is worse.
+    ImageAndGeometry,
+}
+
+/// How the image step applies `A(p)`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ImageOperator {
+    /// Traced on the fly (the default: a new geometry costs nothing).
+    #[default]
+    MatrixFree,
+    /// Assembled as a sparse matrix after each geometry step.
+    Sparse,
+}
+
+/// Options of [`Bcd`].
+///
+/// | field | default | meaning |
+/// |---|---|---|
+/// | `max_iter` | 10 | history records: the first reconstruction plus at most `max_iter - 1` steps |
+/// | `stop_tol` | 1e-3 | stop when `||x_k - x_{k-1}|| / ||x_{k-1}|| < stop_tol` |
+/// | `fixed_point` | image | accelerate the image alone, or (image, geometry) |
+/// | `warm_start` | true | start each image solve from the previous image (the paper: from zero) |
+/// | `safeguard` | true | reject an accelerated image that raises the data misfit |
+/// | `operator` | matrix-free | how the image step applies `A(p)` |
+/// | `par` | all threads | parallelism of the geometry fits and the projections |
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BcdOptions {
+    /// Maximum number of history records (see the table).
+    pub max_iter: usize,
+    /// Relative-change tolerance.
+    pub stop_tol: f64,
+    /// What the accelerator works on.
+    pub fixed_point: FixedPointOn,
+    /// Warm-start the linear solver from the previous image.
+    pub warm_start: bool,
+    /// Fall back to the plain sweep when acceleration raises the data misfit.
+    pub safeguard: bool,
+    /// How the image step applies `A(p)`.
+    pub operator: ImageOperator,
+    /// Parallelism.
+    pub par: Par,
+}
+
+impl Default for BcdOptions {
+    fn default() -> Self {
+        Self {
+            max_iter: 10,
+            stop_tol: 1e-3,
+            fixed_point: FixedPointOn::Image,
+            warm_start: true,
+            safeguard: true,
+            operator: ImageOperator::MatrixFree,
+            par: Par::rayon(0),
+        }
+    }
+}
+
+impl BcdOptions {
+    /// Checks the options.
+    ///
+    /// # Errors
+    /// [`Error::InvalidOption`] for `max_iter == 0` or a negative or non-finite `stop_tol`.
+    pub fn validate(&self) -> Result<()> {
+        if self.max_iter == 0 {
+            return Err(Error::InvalidOption {
+                option: "max_iter",
+                value: "0".into(),
+                expected: "at least 1",
+            });
+        }
+        if !(self.stop_tol.is_finite() && self.stop_tol >= 0.0) {
+            return Err(Error::InvalidOption {
+                option: "stop_tol",
+                value: self.stop_tol.to_string(),
+                expected: "a finite number >= 0",
+            });
+        }
+        Ok(())
+    }
+}
+
+/// What BCD solves: data, the nominal scan, how offsets map to views, and their bounds.
+///
+/// `x_true` and `p_true` are optional and only used to record errors per iteration.
+#[derive(Debug, Clone, Copy)]
+pub struct BcdProblem<'a> {
+    /// The image grid.
+    pub grid: ImageGrid,
+    /// The nominal scan (the geometry the offsets are relative to).
+    pub nominal: &'a FanBeam,
+    /// Blocks of views sharing one offset pair.
+    pub layout: ParamLayout,
+    /// The measured sinogram (view-major).
+    pub b: &'a [f64],
+    /// Bounds on the offsets `[dtheta_0, dR_0, ...]`.
+    pub bounds: &'a Bounds,
+    /// Starting offsets (zero when `None`).
+    pub p0: Option<&'a [f64]>,
+    /// The true image, for error records.
+    pub x_true: Option<&'a [f64]>,
+    /// The true offsets, for error records.
+    pub p_true: Option<&'a [f64]>,
+}
+
+impl<'a> BcdProblem<'a> {
+    /// The BCD problem of a test problem, with its truth attached for error records.
+    pub fn from_test(p: &'a TestProblem) -> Self {
+        Self {
+            grid: p.grid,
+            nominal: &p.nominal,
+            layout: p.layout,
+            b: &p.b,
+            bounds: &p.bounds,
+            p0: None,
+            x_true: Some(&p.x_true),
+            p_true: Some(&p.true_offsets),
+        }
+    }
+
+    /// Checks lengths, finiteness, that the start lies in the bounds and that no point of the
+    /// bounds puts a source inside the image's circumscribed circle.
+    ///
+    /// # Errors
+    /// [`Error::DimensionMismatch`], [`Error::NonFinite`], [`Error::InvalidBounds`] (a start outside
+    /// the bounds names its index), [`Error::InvalidGeometry`].
+    pub fn validate(&self) -> Result<()> {
+        ensure_len(
+            "views of the layout",
+            self.nominal.n_views(),
+            self.layout.n_views(),
+        )?;
+        ensure_len("data b", self.nominal.data_len(), self.b.len())?;
+        ensure_finite("data b", self.b)?;
+        ensure_len("bounds", self.layout.n_params(), self.bounds.len())?;
+        if let Some(p0) = self.p0 {
+            ensure_len("p0", self.layout.n_params(), p0.len())?;
+            ensure_finite("p0", p0)?;
+            if let Some(i) = (0..p0.len())
+                .find(|&i| !(self.bounds.lower()[i]..=self.bounds.upper()[i]).contains(&p0[i]))
+            {
+                return Err(Error::InvalidBounds {
+                    index: i,
+                    lower: self.bounds.lower()[i],
+                    upper: self.bounds.upper()[i],
+                });
+            }
+        }
+        if let Some(x) = self.x_true {
+            ensure_len("x_true", self.grid.len(), x.len())?;
+        }
+        if let Some(p) = self.p_true {
+            ensure_len("p_true", self.layout.n_params(), p.len())?;
+        }
+        let rc = self.grid.circumradius();
+        for (i, v) in self.nominal.views().iter().enumerate() {
+            let k = self.layout.block_of(i);
+            let nearest = v.distance + self.bounds.lower()[2 * k + 1];
+            if nearest <= rc {
+                return Err(Error::InvalidGeometry {
+                    view: Some(i),
+                    reason: format!(
+                        "the distance bounds allow a source at {nearest}, inside the image's \
+                         circumscribed circle of radius {rc}"
+                    ),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    fn p_start(&self) -> Vec<f64> {
+        self.p0
+            .map(<[f64]>::to_vec)
+            .unwrap_or_else(|| vec![0.0; self.layout.n_params()])
+    }
+}
+
+/// The BCD driver: a linear solver for the image, a bounded nonlinear solver for the geometry, and
+/// a fixed-point accelerator for the sweep.
+///
+/// # Example
+/// ```
+/// use tomocal::accel::Anderson;
+/// use tomocal::bcd::{Bcd, BcdOptions, BcdProblem};
+/// use tomocal::linear::HybridLsqr;
+/// use tomocal::nonlinear::ImplicitFiltering;
+/// use tomocal::observe::NoObserver;
+/// use tomocal::problem::TestProblemOptions;
+/// let p = TestProblemOptions { n: 16, ..TestProblemOptions::appendix(1) }.build().unwrap();
+/// let bcd = Bcd::new(HybridLsqr::default(), ImplicitFiltering::default(), Anderson::default())
+///     .with_options(BcdOptions { max_iter: 3, ..Default::default() });
+/// let res = bcd.run(&BcdProblem::from_test(&p), &mut NoObserver).unwrap();
+/// assert!(res.history.len() <= 3);
+/// assert!(p.bounds.contains(&res.offsets));
+/// ```
+#[derive(Debug, Clone)]
+pub struct Bcd<L, N, A> {
+    /// The image solver.
+    pub linear: L,
+    /// The geometry solver.
+    pub nonlinear: N,
+    /// The accelerator (cloned and reset at the start of each run).
+    pub accel: A,
+    /// Options.
+    pub options: BcdOptions,
+}
+
+impl<L, N, A> Bcd<L, N, A>
+where
+    L: LinearSolver,
+    N: BoundedLeastSquares,
+    A: FixedPointAccelerator + Clone,
+{
+    /// A driver with default options.
+    pub fn new(linear: L, nonlinear: N, accel: A) -> Self {
+        Self {
+            linear,
+            nonlinear,
+            accel,
+            options: BcdOptions::default(),
+        }
+    }
+
+    /// Replaces the options.
+    pub fn with_options(mut self, options: BcdOptions) -> Self {
+        self.options = options;
+        self
+    }
+
+    /// Runs BCD, reporting each record to `observer` (which may cancel: the run then ends with
+    /// [`BcdStop::Cancelled`] and the state so far).
+    ///
+    /// # Errors
+    /// Invalid options or problem (see [`BcdOptions::validate`], [`BcdProblem::validate`]), and
+    /// the errors of the components (non-finite values name their stage).
+    pub fn run(
+        &self,
+        problem: &BcdProblem,
+        observer: &mut dyn Observer<BcdRecord>,
+    ) -> Result<BcdResult> {
+        self.options.validate()?;
+        problem.validate()?;
+        let mut state = Sweep::new(self, problem);
+        let mut tracker = ErrorTracker::new(problem);
+        let start = Instant::now();
+        observer.on_start("bcd");
+
+        // Record 1: the reconstruction with the starting geometry.
+        let mut p = problem.p_start();
+        let mut x = state.solve_image(&p, None)?;
+        let mut history = Vec::with_capacity(self.options.max_iter);
+        let first = state.record(1, &x, None, &p, &tracker, 1, start, false)?;
+        let x_initial = x.clone();
+        history.push(first);
+        let mut stop = BcdStop::MaxIter;
+        if observer.on_iter(&history[0]) == Control::Stop {
+            stop = BcdStop::Cancelled;
+        }
+
+        let mut accel = self.accel.clone();
+        accel.reset();
+        let n = problem.grid.len();
+        while stop == BcdStop::MaxIter && history.len() < self.options.max_iter {
+            state.reset_counters();
+            state.p = p.clone();
+            let (x_next, g_evals, fired) = match self.options.fixed_point {
+                FixedPointOn::Image => {
+                    let step = accel.step(&mut |xi, out| state.g_image(xi, out), &x)?;
+                    (step.x, step.g_evals, step.safeguard.is_some())
+                }
+                FixedPointOn::ImageAndGeometry => {
+                    let mut z = x.clone();
+                    z.extend_from_slice(&p);
+                    let step = accel.step(&mut |zi, out| state.g_stacked(zi, out), &z)?;
+                    let mut pz = step.x[n..].to_vec();
+                    problem.bounds.project(&mut pz);
+                    state.p = pz;
+                    (step.x[..n].to_vec(), step.g_evals, step.safeguard.is_some())
+                }
+            };
+            // Safeguard: keep the plain sweep's image if acceleration made the misfit worse.
+            let mut x_next = x_next;
+            let mut rejected = false;
+            if self.options.safeguard && g_evals > 0 {
+                if let Some(plain) = state.last_plain.take() {
+                    if state.misfit(&state.p, &x_next)? > state.misfit(&state.p, &plain)? {
+                        x_next = plain;
+                        accel.reset();
+                        rejected = true;
+                    }
+                }
+            }
+            p = state.p.clone();
+            let k = history.len() + 1;
+            let rec = state.record(
+                k,
+                &x_next,
+                Some(&x),
+                &p,
+                &tracker,
+                g_evals,
+                start,
+                fired || rejected,
+            )?;
+            x = x_next;
+            let converged = rec.rel_change.is_some_and(|c| c < self.options.stop_tol);
+            history.push(rec);
+            if observer.on_iter(history.last().expect("just pushed")) == Control::Stop {
+                stop = BcdStop::Cancelled;
+            } else if converged {
+                stop = BcdStop::RelChange;
+            }
+        }
+        tracker.finish();
+        observer.on_finish(&stop);
+        let views = problem.layout.apply(problem.nominal.views(), &p)?;
+        Ok(BcdResult {
+            x,
+            offsets: p,
+            views,
+            x_initial,
+            history,
+            stop,
+            elapsed: start.elapsed(),
+        })
+    }
+}
+
+/// The mutable state of one run: current offsets, the last plain sweep, counters and timers.
+struct Sweep<'a, 'p, L, N, A> {
+    bcd: &'a Bcd<L, N, A>,
+    problem: &'a BcdProblem<'p>,
+    p: Vec<f64>,
+    last_plain: Option<Vec<f64>>,
+    nls_evals: usize,
+    linear_iterations: usize,
+    reg_param: Option<f64>,
+    geometry_time: Duration,
+    image_time: Duration,
+}
+
+impl<'a, 'p, L, N, A> Sweep<'a, 'p, L, N, A>
+where
+    L: LinearSolver,
+    N: BoundedLeastSquares,
+{
+    fn new(bcd: &'a Bcd<L, N, A>, problem: &'a BcdProblem<'p>) -> Self {
+        Self {
+            bcd,
+            problem,
+            p: problem.p_start(),
+            last_plain: None,
+            nls_evals: 0,
+            linear_iterations: 0,
+            reg_param: None,
+            geometry_time: Duration::ZERO,
+            image_time: Duration::ZERO,
+        }
+    }
+
+    fn reset_counters(&mut self) {
+        self.nls_evals = 0;
+        self.linear_iterations = 0;
+        self.geometry_time = Duration::ZERO;
+        self.image_time = Duration::ZERO;
+    }
+
+    fn operator(&self, p: &[f64]) -> Result<Box<dyn LinearOperator>> {
+        let views = self.problem.layout.apply(self.problem.nominal.views(), p)?;
+        let scan = self.problem.nominal.with_views(views)?;
+        Ok(match self.bcd.options.operator {
+            ImageOperator::MatrixFree => {
+                Box::new(MatrixFreeProjector::new(self.problem.grid, scan)?)
+            }
+            ImageOperator::Sparse => Box::new(SparseProjector::build(
+                self.problem.grid,
+                &scan,
+                self.bcd.options.par,
+            )?),
+        })
+    }
+
+    /// The image step with offsets `p`, warm-started from `x0` when given.
+    fn solve_image(&mut self, p: &[f64], x0: Option<&[f64]>) -> Result<Vec<f64>> {
+        let t = Instant::now();
+        let a = self.operator(p)?;
+        let mut lp = LinearProblem::new(a.as_ref(), self.problem.b).with_par(self.bcd.options.par);
+        if let Some(x0) = x0 {
+            lp = lp.with_x0(x0);
+        }
+        let res = self.bcd.linear.solve(&lp, &mut NoObserver)?;
+        ensure_finite("image step result", &res.x)?;
+        self.linear_iterations += res.info.iterations;
+        self.reg_param = res.info.at_stop.reg_param;
+        self.image_time += t.elapsed();
+        Ok(res.x)
+    }
+
+    /// The geometry step: fits every block's offsets to image `x`, warm-started from `self.p`.
+    fn fit_geometry(&mut self, x: &[f64]) -> Result<()> {
+        let t = Instant::now();
+        let problem = self.problem;
+        let layout = problem.layout;
+        let kernel =
+            crate::projector::ViewProjector::new(problem.grid, *problem.nominal.detector())?;
+        let n_rays = problem.nominal.n_rays();
+        let p_old = &self.p;
+        let nonlinear = &self.bcd.nonlinear;
+        let fit = |k: usize| -> Result<(Vec<f64>, usize)> {
+            let views = layout.views_of(k);
+            let residuals = BlockResiduals {
+                kernel: &kernel,
+                nominal: &problem.nominal.views()[views.clone()],
+                x,
+                b: &problem.b[views.start * n_rays..views.end * n_rays],
+            };
+            let bounds = problem.bounds.slice(2 * k..2 * k + 2);
+            let res = nonlinear.minimize(&residuals, &p_old[2 * k..2 * k + 2], &bounds)?;
+            Ok((res.p, res.evaluations))
+        };
+        let fits: Vec<Result<(Vec<f64>, usize)>> = match self.bcd.options.par {
+            Par::Seq => (0..layout.n_blocks()).map(fit).collect(),
+            Par::Rayon(_) => (0..layout.n_blocks()).into_par_iter().map(fit).collect(),
+        };
+        let mut p_new = Vec::with_capacity(layout.n_params());
+        for f in fits {
+            let (pk, evals) = f?;
+            p_new.extend_from_slice(&pk);
+            self.nls_evals += evals;
+        }
+        ensure_finite("geometry step offsets", &p_new)?;
+        // the solvers keep their iterates inside the bounds; clamp rounding at the faces
+        problem.bounds.project(&mut p_new);
+        self.p = p_new;
+        self.geometry_time += t.elapsed();
+        Ok(())
+    }
+
+    /// g on the image: fit the geometry to `x`, then solve for the image.
+    fn g_image(&mut self, x: &[f64], out: &mut [f64]) -> Result<()> {
+        self.fit_geometry(x)?;
+        let warm = self.bcd.options.warm_start.then_some(x);
+        let p = self.p.clone();
+        let x_new = self.solve_image(&p, warm)?;
+        out.copy_from_slice(&x_new);
+        self.last_plain = Some(x_new);
+        Ok(())
+    }
+
+    /// g on the stacked vector (image, offsets).
+    fn g_stacked(&mut self, z: &[f64], out: &mut [f64]) -> Result<()> {
+        let n = self.problem.grid.len();
+        let mut pz = z[n..].to_vec();
+        self.problem.bounds.project(&mut pz);
+        self.p = pz;
+        self.fit_geometry(&z[..n])?;
+        let warm = self.bcd.options.warm_start.then_some(&z[..n]);
+        let p = self.p.clone();
+        let x_new = self.solve_image(&p, warm)?;
+        out[..n].copy_from_slice(&x_new);
+        out[n..].copy_from_slice(&self.p);
+        self.last_plain = Some(x_new);
+        Ok(())
+    }
+
+    /// `||A(p) x - b||`.
+    fn misfit(&self, p: &[f64], x: &[f64]) -> Result<f64> {
+        let views = self.problem.layout.apply(self.problem.nominal.views(), p)?;
+        let a =
+            MatrixFreeProjector::new(self.problem.grid, self.problem.nominal.with_views(views)?)?;
+        let mut r = vec![0.0; a.nrows()];
+        a.apply(x, &mut r, self.bcd.options.par);
+        r.iter_mut()
+            .zip(self.problem.b)
+            .for_each(|(ri, bi)| *ri -= bi);
+        Ok(norm2(&r))
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn record(
+        &self,
+        iter: usize,
+        x: &[f64],
+        x_prev: Option<&[f64]>,
+        p: &[f64],
+        tracker: &ErrorTracker,
+        g_evals: usize,
+        start: Instant,
+        safeguard: bool,
+    ) -> Result<BcdRecord> {
+        let rel_change = x_prev.map(|xp| {
+            let d: f64 = x.iter().zip(xp).map(|(a, b)| (a - b).powi(2)).sum();
+            d.sqrt() / norm2(xp).max(f64::MIN_POSITIVE)
+        });
+        let misfit = self.misfit(p, x)?;
+        Ok(BcdRecord {
+            iter,
+            rel_change,
+            rel_residual: misfit / norm2(self.problem.b).max(f64::MIN_POSITIVE),
+            errors: tracker.errors(x, p),
+            linear_iterations: self.linear_iterations,
+            reg_param: self.reg_param,
+            nls_evals: self.nls_evals,
+            g_evals,
+            safeguard,
+            geometry_time: self.geometry_time,
+            image_time: self.image_time,
+            elapsed: start.elapsed(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn options_validate() {
+        assert!(BcdOptions::default().validate().is_ok());
+        assert!(BcdOptions {
+            max_iter: 0,
+            ..Default::default()
+        }
+        .validate()
+        .is_err());
+        assert!(BcdOptions {
+            stop_tol: f64::NAN,
+            ..Default::default()
+        }
+        .validate()
+        .is_err());
+    }
+}

@@ -1,0 +1,189 @@
+//! Per-iteration records, results and stop reasons of the BCD driver.
+
+use super::BcdProblem;
+use crate::geometry::ViewParams;
+use std::fmt;
+use std::time::Duration;
+
+/// Errors against the truth, defined exactly as the paper's code does (relative errors of the
+/// **perturbation** vectors, so the starting guess 0 gives exactly 1).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TruthErrors {
+    /// `||x - x_true|| / ||x_true||`.
+    pub image: f64,
+    /// `||dtheta - dtheta_true|| / ||dtheta_true||` (the paper's `angleErrors`).
+    pub angle: f64,
+    /// `||dR - dR_true|| / ||dR_true||` (the paper's `RErrors`).
+    pub distance: f64,
+    /// The paper's `pErrors`: the relative error of the stacked vector
+    /// `[dR (image widths), dtheta (degrees)]`, which mixes the two units as the paper does.
+    pub combined: f64,
+}
+
+/// One BCD iteration (also what an observer sees).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BcdRecord {
+    /// Record number, from 1 (record 1 is the reconstruction with the starting geometry).
+    pub iter: usize,
+    /// `||x_k - x_{k-1}|| / ||x_{k-1}||` (none for record 1).
+    pub rel_change: Option<f64>,
+    /// `||A(p_k) x_k - b|| / ||b||`.
+    pub rel_residual: f64,
+    /// Errors against the truth, when the problem has it.
+    pub errors: Option<TruthErrors>,
+    /// Linear-solver iterations spent in this record's image steps.
+    pub linear_iterations: usize,
+    /// Regularization parameter of the last image step, where the solver has one.
+    pub reg_param: Option<f64>,
+    /// Residual evaluations spent by the geometry fits in this record.
+    pub nls_evals: usize,
+    /// Evaluations of the sweep `g` in this record (2 for Irons-Tuck).
+    pub g_evals: usize,
+    /// True when a safeguard replaced the accelerated iterate by the plain one.
+    pub safeguard: bool,
+    /// Time in the geometry step.
+    pub geometry_time: Duration,
+    /// Time in the image step.
+    pub image_time: Duration,
+    /// Time since the run started.
+    pub elapsed: Duration,
+}
+
+/// Why a BCD run ended.
+#[non_exhaustive]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BcdStop {
+    /// `max_iter` records were made.
+    MaxIter,
+    /// The relative change of the image fell below `stop_tol`.
+    RelChange,
+    /// The observer asked to stop.
+    Cancelled,
+}
+
+impl BcdStop {
+    /// True when the stopping rule fired.
+    pub fn is_success(&self) -> bool {
+        matches!(self, BcdStop::RelChange)
+    }
+}
+
+impl fmt::Display for BcdStop {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            BcdStop::MaxIter => "reached maximum number of iterations",
+            BcdStop::RelChange => "relative change of the image below tolerance",
+            BcdStop::Cancelled => "cancelled by the observer",
+        })
+    }
+}
+
+/// The result of a BCD run.
+#[derive(Debug, Clone)]
+pub struct BcdResult {
+    /// The final image.
+    pub x: Vec<f64>,
+    /// The estimated offsets `[dtheta_0, dR_0, ...]` (radians, length), inside the bounds.
+    pub offsets: Vec<f64>,
+    /// The estimated per-view parameters (nominal plus offsets).
+    pub views: Vec<ViewParams>,
+    /// The first reconstruction, with the starting geometry.
+    pub x_initial: Vec<f64>,
+    /// One record per iteration.
+    pub history: Vec<BcdRecord>,
+    /// Why it stopped.
+    pub stop: BcdStop,
+    /// Total time.
+    pub elapsed: Duration,
+}
+
+impl fmt::Display for BcdResult {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "BCD: {} after {} records in {:.2} s",
+            self.stop,
+            self.history.len(),
+            self.elapsed.as_secs_f64()
+        )?;
+        writeln!(
+            f,
+            "| iter | rel. change | rel. residual | image err | angle err | R err | param err | lin. its | nls evals | g | geometry s | image s |"
+        )?;
+        writeln!(f, "|---|---|---|---|---|---|---|---|---|---|---|---|")?;
+        let opt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.4}"));
+        for r in &self.history {
+            let e = r.errors;
+            writeln!(
+                f,
+                "| {} | {} | {:.5} | {} | {} | {} | {} | {} | {} | {}{} | {:.3} | {:.3} |",
+                r.iter,
+                opt(r.rel_change),
+                r.rel_residual,
+                opt(e.map(|e| e.image)),
+                opt(e.map(|e| e.angle)),
+                opt(e.map(|e| e.distance)),
+                opt(e.map(|e| e.combined)),
+                r.linear_iterations,
+                r.nls_evals,
+                r.g_evals,
+                if r.safeguard { "*" } else { "" },
+                r.geometry_time.as_secs_f64(),
+                r.image_time.as_secs_f64(),
+            )?;
+        }
+        Ok(())
+    }
+}
+
+/// Computes [`TruthErrors`] when the problem carries the truth.
+pub(crate) struct ErrorTracker {
+    x_true: Option<Vec<f64>>,
+    p_true: Option<Vec<f64>>,
+    width: f64,
+}
+
+impl ErrorTracker {
+    pub fn new(problem: &BcdProblem) -> Self {
+        Self {
+            x_true: problem.x_true.map(<[f64]>::to_vec),
+            p_true: problem.p_true.map(<[f64]>::to_vec),
+            width: problem.grid.width(),
+        }
+    }
+
+    pub fn finish(&mut self) {}
+
+    pub fn errors(&self, x: &[f64], p: &[f64]) -> Option<TruthErrors> {
+        let (xt, pt) = (self.x_true.as_ref()?, self.p_true.as_ref()?);
+        let rel = |a: &[f64], b: &[f64]| {
+            let num: f64 = a.iter().zip(b).map(|(u, v)| (u - v).powi(2)).sum();
+            let den: f64 = b.iter().map(|v| v * v).sum();
+            if den > 0.0 {
+                (num / den).sqrt()
+            } else {
+                num.sqrt()
+            }
+        };
+        let angles =
+            |v: &[f64]| -> Vec<f64> { v.iter().step_by(2).map(|a| a.to_degrees()).collect() };
+        let dists = |v: &[f64]| -> Vec<f64> {
+            v.iter()
+                .skip(1)
+                .step_by(2)
+                .map(|d| d / self.width)
+                .collect()
+        };
+        let stacked = |v: &[f64]| -> Vec<f64> {
+            let mut s = dists(v);
+            s.extend(angles(v));
+            s
+        };
+        Some(TruthErrors {
+            image: rel(x, xt),
+            angle: rel(&angles(p), &angles(pt)),
+            distance: rel(&dists(p), &dists(pt)),
+            combined: rel(&stacked(p), &stacked(pt)),
+        })
+    }
+}

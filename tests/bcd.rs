@@ -1,0 +1,244 @@
+//! End-to-end tests of the BCD driver on small test problems.
+
+use tomocal::accel::{Anderson, IronsTuck, NoAcceleration};
+use tomocal::bcd::{Bcd, BcdOptions, BcdProblem, BcdRecord, BcdStop, FixedPointOn};
+use tomocal::linear::HybridLsqr;
+use tomocal::nonlinear::ImplicitFiltering;
+use tomocal::observe::{from_fn, Control, NoObserver};
+use tomocal::problem::{TestProblem, TestProblemOptions};
+use tomocal::{Bounds, Error, Par};
+
+fn appendix(n: usize, seed: u64) -> TestProblem {
+    TestProblemOptions {
+        n,
+        ..TestProblemOptions::appendix(seed)
+    }
+    .build()
+    .unwrap()
+}
+
+fn driver(opts: BcdOptions) -> Bcd<HybridLsqr, ImplicitFiltering, Anderson> {
+    Bcd::new(
+        HybridLsqr::default(),
+        ImplicitFiltering::default(),
+        Anderson::default(),
+    )
+    .with_options(opts)
+}
+
+fn cold(max_iter: usize) -> BcdOptions {
+    BcdOptions {
+        max_iter,
+        warm_start: false,
+        ..Default::default()
+    }
+}
+
+#[test]
+fn bcd_recovers_image_and_distances_at_n32() {
+    let p = appendix(32, 5);
+    let res = driver(cold(10))
+        .run(&BcdProblem::from_test(&p), &mut NoObserver)
+        .unwrap();
+    let first = res.history[0].errors.unwrap();
+    let last = res.history.last().unwrap().errors.unwrap();
+    println!("{res}");
+    assert_eq!(first.angle, 1.0);
+    assert_eq!(first.distance, 1.0);
+    // measured: image 0.452 -> 0.047 (true geometry: 0.037), distance 0.025, angle 0.16
+    assert!(
+        last.image < 0.2 * first.image,
+        "image error {} -> {}",
+        first.image,
+        last.image
+    );
+    assert!(last.distance < 0.1, "distance error {}", last.distance);
+    assert!(last.angle < 0.5, "angle error {}", last.angle);
+    assert!(p.bounds.contains(&res.offsets));
+    // the data misfit drops towards the noise level (0.01)
+    assert!(res.history.last().unwrap().rel_residual < 0.5 * res.history[0].rel_residual);
+}
+
+#[test]
+fn zero_perturbation_keeps_the_true_geometry() {
+    let p = TestProblemOptions {
+        n: 32,
+        distance_perturbation: 0.0,
+        angle_perturbation_deg: 0.0,
+        ..TestProblemOptions::appendix(2)
+    }
+    .build()
+    .unwrap();
+    let res = driver(cold(3))
+        .run(&BcdProblem::from_test(&p), &mut NoObserver)
+        .unwrap();
+    let (lo, hi) = (p.bounds.lower(), p.bounds.upper());
+    for (i, o) in res.offsets.iter().enumerate() {
+        // within 10% of the half-width of the box around the truth (0)
+        assert!(o.abs() < 0.1 * (hi[i] - lo[i]) / 2.0, "offset {i} = {o}");
+    }
+    let e0 = res.history[0].errors.unwrap().image;
+    let e1 = res.history.last().unwrap().errors.unwrap().image;
+    assert!(e1 < 1.1 * e0, "image error grew from {e0} to {e1}");
+}
+
+#[test]
+fn sequential_and_parallel_runs_agree() {
+    let p = appendix(24, 3);
+    let seq = driver(BcdOptions {
+        par: Par::Seq,
+        ..cold(3)
+    })
+    .run(&BcdProblem::from_test(&p), &mut NoObserver)
+    .unwrap();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(3)
+        .build()
+        .unwrap();
+    let par = pool
+        .install(|| driver(cold(3)).run(&BcdProblem::from_test(&p), &mut NoObserver))
+        .unwrap();
+    assert_eq!(seq.offsets.len(), par.offsets.len());
+    for (a, b) in seq.x.iter().zip(&par.x) {
+        assert!((a - b).abs() <= 1e-12 * a.abs().max(1.0));
+    }
+    for (a, b) in seq.offsets.iter().zip(&par.offsets) {
+        assert!((a - b).abs() <= 1e-12 * a.abs().max(1.0));
+    }
+}
+
+#[test]
+fn observer_cancels_cleanly() {
+    let p = appendix(16, 1);
+    let mut seen = 0;
+    let mut obs = from_fn(|r: &BcdRecord| {
+        seen = r.iter;
+        if r.iter >= 2 {
+            Control::Stop
+        } else {
+            Control::Continue
+        }
+    });
+    let res = driver(cold(10))
+        .run(&BcdProblem::from_test(&p), &mut obs)
+        .unwrap();
+    assert_eq!(res.stop, BcdStop::Cancelled);
+    assert_eq!(res.history.len(), 2);
+    assert_eq!(seen, 2);
+    assert!(p.bounds.contains(&res.offsets));
+}
+
+#[test]
+fn every_accelerator_runs_and_irons_tuck_counts_two() {
+    let p = appendix(16, 4);
+    let prob = BcdProblem::from_test(&p);
+    let it = Bcd::new(
+        HybridLsqr::default(),
+        ImplicitFiltering::default(),
+        IronsTuck::default(),
+    )
+    .with_options(cold(3))
+    .run(&prob, &mut NoObserver)
+    .unwrap();
+    assert!(it.history[1..].iter().all(|r| r.g_evals == 2));
+    let none = Bcd::new(
+        HybridLsqr::default(),
+        ImplicitFiltering::default(),
+        NoAcceleration::default(),
+    )
+    .with_options(cold(3))
+    .run(&prob, &mut NoObserver)
+    .unwrap();
+    assert!(none.history[1..].iter().all(|r| r.g_evals == 1));
+    let stacked = driver(BcdOptions {
+        fixed_point: FixedPointOn::ImageAndGeometry,
+        ..cold(3)
+    })
+    .run(&prob, &mut NoObserver)
+    .unwrap();
+    assert!(p.bounds.contains(&stacked.offsets));
+}
+
+#[test]
+fn stopping_rule_fires_with_a_loose_tolerance() {
+    let p = appendix(16, 6);
+    let res = driver(BcdOptions {
+        stop_tol: 0.5,
+        ..cold(10)
+    })
+    .run(&BcdProblem::from_test(&p), &mut NoObserver)
+    .unwrap();
+    assert_eq!(res.stop, BcdStop::RelChange);
+    assert!(res.history.last().unwrap().rel_change.unwrap() < 0.5);
+}
+
+#[test]
+fn bad_input_gives_clear_errors() {
+    let p = appendix(16, 1);
+    let bcd = driver(cold(3));
+    let short = &p.b[..10];
+    let e = bcd
+        .run(
+            &BcdProblem {
+                b: short,
+                ..BcdProblem::from_test(&p)
+            },
+            &mut NoObserver,
+        )
+        .unwrap_err();
+    assert!(matches!(e, Error::DimensionMismatch { .. }), "{e}");
+    let mut nan = p.b.clone();
+    nan[7] = f64::NAN;
+    let e = bcd
+        .run(
+            &BcdProblem {
+                b: &nan,
+                ..BcdProblem::from_test(&p)
+            },
+            &mut NoObserver,
+        )
+        .unwrap_err();
+    assert!(matches!(e, Error::NonFinite { index: 7, .. }), "{e}");
+    let outside = vec![1.0; p.layout.n_params()];
+    let e = bcd
+        .run(
+            &BcdProblem {
+                p0: Some(&outside),
+                ..BcdProblem::from_test(&p)
+            },
+            &mut NoObserver,
+        )
+        .unwrap_err();
+    assert!(matches!(e, Error::InvalidBounds { index: 0, .. }), "{e}");
+    let e = driver(cold(0))
+        .run(&BcdProblem::from_test(&p), &mut NoObserver)
+        .unwrap_err();
+    assert!(
+        matches!(
+            e,
+            Error::InvalidOption {
+                option: "max_iter",
+                ..
+            }
+        ),
+        "{e}"
+    );
+    // distance bounds that would put a source inside the image
+    let wide = Bounds::around(
+        &vec![0.0; p.layout.n_params()],
+        &(0..p.layout.n_params())
+            .map(|i| if i % 2 == 1 { 30.0 } else { 0.01 })
+            .collect::<Vec<_>>(),
+    )
+    .unwrap();
+    let e = bcd
+        .run(
+            &BcdProblem {
+                bounds: &wide,
+                ..BcdProblem::from_test(&p)
+            },
+            &mut NoObserver,
+        )
+        .unwrap_err();
+    assert!(e.to_string().contains("circumscribed"), "{e}");
+}

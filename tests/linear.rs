@@ -992,3 +992,70 @@ fn lsqr_and_cgls_agree_on_semi_convergent_iterates() {
         );
     }
 }
+
+// ---------------------------------------------------------------------------------------------
+// The fan-beam projector at N = 8..16 against its dense matrix.
+
+#[test]
+fn projector_problems_match_dense_oracles() {
+    use tomocal::linop::to_dense;
+    use tomocal::problem::TestProblemOptions;
+    for n in [8, 12, 16] {
+        let tp = TestProblemOptions {
+            n,
+            ..Default::default()
+        }
+        .build()
+        .unwrap();
+        let op = tp.true_operator().unwrap();
+        let dense = to_dense(&op, Par::Seq);
+        let s = dense.singular_values().unwrap();
+        let cond = s[0] / s[s.len() - 1];
+        assert!(cond < 1e6, "N={n}: condition number {cond}");
+        let nn = n * n;
+        let p = LinearProblem::new(&op, &tp.b).with_x_true(&tp.x_true);
+        // LSQR at full Krylov dimension = dense least squares.
+        let r = Lsqr::new(LsqrOptions {
+            max_iter: nn,
+            reorth: true,
+            ne_tol: 0.0,
+            ..Default::default()
+        })
+        .unwrap()
+        .solve(&p, &mut NoObserver)
+        .unwrap();
+        let x_ls = dense_lstsq(&dense, &tp.b);
+        let d = rel_diff(&r.x, &x_ls);
+        assert!(d < 1e-8, "N={n}: LSQR vs dense LS {d} (cond {cond:.1})");
+        // Hybrid LSQR with fixed λ at full dimension = dense Tikhonov (N <= 12: the SVD of the
+        // k × k bidiagonal at every step makes k = 256 slow for a unit test).
+        if n > 12 {
+            continue;
+        }
+        let lambda = 0.1 * s[0];
+        let r = hybrid(HybridLsqrOptions {
+            max_iter: nn,
+            reg_param: RegParam::Fixed(lambda),
+            reorth: true,
+            ..Default::default()
+        })
+        .solve(&p, &mut NoObserver)
+        .unwrap();
+        let d = rel_diff(&r.x, &dense_tikhonov(&dense, &tp.b, lambda));
+        assert!(d < 1e-8, "N={n}: hybrid vs dense Tikhonov {d}");
+        assert_eq!(r.info.iterations, nn);
+        // FISTA: KKT of the nonnegative least-squares problem.
+        if n == 8 {
+            let r = Fista::new(FistaOptions {
+                max_iter: 5_000,
+                rel_change_tol: 0.0,
+                ..Default::default()
+            })
+            .unwrap()
+            .solve(&p.with_par(Par::Seq), &mut NoObserver)
+            .unwrap();
+            let v = kkt_violation(&dense, &tp.b, &r.x, 0.0, 0.0, 0.0);
+            assert!(v < 1e-7, "N={n}: FISTA KKT violation {v}");
+        }
+    }
+}

@@ -489,3 +489,115 @@ fn choose_lambda(p: &Projected, f: impl Fn(f64) -> f64) -> f64 {
     let lo = (p.s[p.k - 1] * 1e-3).max(s1 * 1e-14);
     minimize_log(f, lo, s1)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::linear::LinearSolver;
+    use crate::observe::NoObserver;
+    use crate::problem::TestProblemOptions;
+    use crate::projector::SparseProjector;
+
+    /// Smallest relative error of `x_λ = V_k y_λ` over a fine λ grid (0 and 241 log-spaced values
+    /// in `[1e-4 σ_k, 10 σ_1]`), on the Krylov basis of `k` Golub–Kahan steps from `b`.
+    fn best_error_on_basis(
+        op: &dyn LinearOperator,
+        b: &[f64],
+        x_true: &[f64],
+        k: usize,
+        reorth: bool,
+    ) -> (f64, f64) {
+        let mut counts = OpCounts::default();
+        let mut gk = GolubKahan::new(op, Par::rayon(0), None, reorth, true, k);
+        gk.start(b).unwrap();
+        for _ in 0..k {
+            gk.adjoint_half(&mut counts).unwrap().unwrap();
+            gk.forward_half(&mut counts).unwrap();
+        }
+        let p = Projected::new(&gk.alphas, &gk.betas, k).unwrap();
+        let (lo, hi) = ((p.s[k - 1] * 1e-4).ln(), (p.s[0] * 10.0).ln());
+        let t_norm = crate::linop::norm2(x_true);
+        let mut lambdas = vec![0.0];
+        lambdas.extend((0..=240).map(|i| (lo + (hi - lo) * i as f64 / 240.0).exp()));
+        let (mut y, mut x) = (Vec::new(), vec![0.0; op.ncols()]);
+        let mut best = (f64::INFINITY, 0.0);
+        for &l in &lambdas {
+            p.solve(l, &mut y);
+            gk.combine_v(&y, &mut x);
+            let e = x
+                .iter()
+                .zip(x_true)
+                .map(|(a, b)| (a - b) * (a - b))
+                .sum::<f64>()
+                .sqrt()
+                / t_norm;
+            if e < best.0 {
+                best = (e, l);
+            }
+        }
+        best
+    }
+
+    fn shepp_logan_64() -> (crate::problem::TestProblem, SparseProjector) {
+        // Shepp–Logan, N = 64, 180 views, true geometry, 1% noise.
+        let tp = TestProblemOptions {
+            n: 64,
+            ..Default::default()
+        }
+        .build()
+        .unwrap();
+        let op = SparseProjector::build(tp.grid, &tp.truth, Par::rayon(0)).unwrap();
+        (tp, op)
+    }
+
+    #[test]
+    fn modified_gcv_on_shepp_logan_is_within_10_percent_of_the_best_lambda() {
+        let (tp, op) = shepp_logan_64();
+        let problem = LinearProblem::new(&op, &tp.b).with_x_true(&tp.x_true);
+        // Full-dimension Tikhonov surrogate: 80 reorthogonalized steps, where the Tikhonov
+        // iterates of every λ on the grid have converged on this problem.
+        let (e_full, l_full) = best_error_on_basis(&op, &tp.b, &tp.x_true, 80, true);
+        let r = HybridLsqr::new(HybridLsqrOptions {
+            reg_param: RegParam::ModifiedGcv,
+            ..Default::default()
+        })
+        .unwrap()
+        .solve(&problem, &mut NoObserver)
+        .unwrap();
+        let e = r.info.at_stop.rel_error.unwrap();
+        eprintln!(
+            "full-dimension best {e_full:.4} at lambda {l_full:.3e}; modified GCV {e:.4} (k = {}, lambda {:.3e})",
+            r.info.at_stop.iter,
+            r.info.at_stop.reg_param.unwrap()
+        );
+        assert!(
+            e <= 1.1 * e_full,
+            "modified GCV {e} vs full-dimension best {e_full}"
+        );
+    }
+
+    /// The criterion for the default (IR Tools') adaptive WGCV. It does NOT hold on this
+    /// problem: the adaptive weight is clamped to ω = 1 at every step (WGCV = projected GCV),
+    /// which over-regularizes (λ ≈ 2.4 at k = 24: error 0.0656 against 0.0514 for the best λ on
+    /// the same basis and 0.035 for full-dimension Tikhonov). Kept, ignored, as the record of an
+    /// open question for the lead; run with `cargo test --release -- --ignored`.
+    #[test]
+    #[ignore = "known: IR Tools' adaptive WGCV over-regularizes Shepp-Logan N=64 (0.0656 vs 0.0514)"]
+    fn wgcv_on_shepp_logan_lands_near_the_best_lambda() {
+        let (tp, op) = shepp_logan_64();
+        let problem = LinearProblem::new(&op, &tp.b).with_x_true(&tp.x_true);
+        let r = HybridLsqr::default()
+            .solve(&problem, &mut NoObserver)
+            .unwrap();
+        let j = r.info.at_stop.iter;
+        let e_wgcv = r.info.at_stop.rel_error.unwrap();
+        // On the same Krylov basis (the run has no reorthogonalization, so the basis is
+        // recomputed identically).
+        let (e_grid, l_grid) = best_error_on_basis(&op, &tp.b, &tp.x_true, j, false);
+        eprintln!(
+            "WGCV: k = {j}, lambda = {:.3e}, error {e_wgcv:.4}; best on the same basis {e_grid:.4} at lambda {l_grid:.3e}",
+            r.info.at_stop.reg_param.unwrap()
+        );
+        assert!(e_wgcv <= 1.1 * e_grid, "WGCV {e_wgcv} vs grid {e_grid}");
+    }
+}

@@ -108,14 +108,22 @@ impl IrnOptions {
 ///
 /// # Example
 /// ```
-/// use tomocal::linear::{Irn, LinearProblem, LinearSolver};
+/// use rand::{Rng, SeedableRng};
+/// use tomocal::linear::{Irn, IrnOptions, LinearProblem, LinearSolver, Lsqr};
 /// use tomocal::observe::NoObserver;
-/// let a = faer::Mat::<f64>::from_fn(20, 8, |i, j| ((i * 8 + j) as f64 * 0.7).sin());
-/// let x_true = [0.0, 0.0, 1.0, 0.0, 0.0, -0.5, 0.0, 0.0];
-/// let mut b = vec![0.0; 20];
+/// // An underdetermined Gaussian system with a 3-sparse solution.
+/// let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(17);
+/// let a = faer::Mat::<f64>::from_fn(30, 40, |_, _| rng.sample::<f64, _>(rand_distr::StandardNormal));
+/// let mut x_true = vec![0.0; 40];
+/// (x_true[3], x_true[17], x_true[30]) = (1.0, -2.0, 0.5);
+/// let mut b = vec![0.0; 30];
 /// tomocal::LinearOperator::apply(&a, &x_true, &mut b, tomocal::Par::Seq);
-/// let res = Irn::default().solve(&LinearProblem::new(&a, &b), &mut NoObserver).unwrap();
-/// assert!((res.x[2] - 1.0).abs() < 1e-3);
+/// let p = LinearProblem::new(&a, &b).with_x_true(&x_true);
+/// let irn = Irn::new(IrnOptions { warm_restart: false, ..Default::default() }).unwrap();
+/// let res = irn.solve(&p, &mut NoObserver).unwrap();
+/// let min_norm = Lsqr::default().solve(&p, &mut NoObserver).unwrap();
+/// // The minimum-norm solution is far from the sparse one; IRN finds it.
+/// assert!(res.info.at_stop.rel_error.unwrap() < 0.1 * min_norm.info.at_stop.rel_error.unwrap());
 /// ```
 ///
 /// # References

@@ -1,114 +1,147 @@
-//! Quickstart: build the paper's appendix problem and look at it.
+//! Quickstart: self-calibrating CT on the paper's appendix problem.
 //!
 //! The problem (Meyer et al., appendix): a 64 x 64 modified Shepp-Logan phantom, 180 fan-beam
 //! views over 0:2:358 degrees with the source 2 image widths from the centre, an arc detector
 //! with 91 rays, and 4 blocks of 45 views whose source angle and distance are off by unknown
 //! amounts drawn from U(-0.125, 0.125) (degrees and image widths), plus 1% Gaussian noise.
 //!
-//! It prints a summary and writes the phantom and both sinograms as PNG files into
-//! `out/quickstart/` (or the folder given as the first argument).
+//! It reconstructs with the true geometry (the floor), with the nominal geometry (what one gets
+//! without calibration), and with BCD (hybrid LSQR + implicit filtering + Anderson, 10 iterations,
+//! bounds +-0.25), prints the per-iteration error table, and writes the paper's five figures as
+//! PNG files into `out/quickstart/` (or the folder given as the first argument).
 
-use std::path::PathBuf;
+#[path = "common/mod.rs"]
+mod common;
+
+use common::{line_plot, mosaic, out_dir, Series};
 use std::time::Instant;
+use tomocal::accel::Anderson;
+use tomocal::bcd::{Bcd, BcdOptions, BcdProblem, Progress};
 use tomocal::io::write_png;
-use tomocal::linop::norm2;
+use tomocal::linear::{HybridLsqr, LinearProblem, LinearSolver};
+use tomocal::nonlinear::ImplicitFiltering;
+use tomocal::observe::NoObserver;
 use tomocal::problem::TestProblemOptions;
-use tomocal::projector::SparseProjector;
-use tomocal::{LinearOperator, Par, Result};
+use tomocal::Result;
 
 fn main() -> Result<()> {
-    let out = PathBuf::from(
-        std::env::args()
-            .nth(1)
-            .unwrap_or_else(|| "out/quickstart".into()),
-    );
-    std::fs::create_dir_all(&out).map_err(|e| tomocal::Error::Io {
-        path: out.display().to_string(),
-        message: e.to_string(),
-    })?;
-
-    let t = Instant::now();
+    let out = out_dir("out/quickstart")?;
+    let start = Instant::now();
     let p = TestProblemOptions::appendix(5).build()?;
-    let built = t.elapsed();
-    let t = Instant::now();
-    let a = SparseProjector::build(p.grid, &p.truth, Par::rayon(0))?;
-    let assembled = t.elapsed();
-
-    let n_views = p.nominal.n_views();
-    let n_rays = p.nominal.n_rays();
-    println!("tomocal quickstart: the paper's appendix problem (seed 5)");
-    println!();
-    println!("| quantity | value |");
-    println!("|---|---|");
-    println!("| image | {0} x {0} pixels |", p.grid.nx());
-    println!("| views x rays | {n_views} x {n_rays} (arc detector) |");
+    let n = p.grid.nx();
     println!(
-        "| system matrix | {} x {}, {} nonzeros ({:.2}% dense) |",
-        a.nrows(),
-        a.ncols(),
-        a.nnz(),
-        100.0 * a.nnz() as f64 / (a.nrows() * a.ncols()) as f64
-    );
-    println!(
-        "| noise level ||eta|| / ||b_exact|| | {:.6} |",
-        p.noise_norm() / norm2(&p.b_exact)
-    );
-    println!(
-        "| parameter blocks | {} of {} views |",
+        "appendix problem: {n} x {n} image, {} views x {} rays, {} blocks, noise {:.3}",
+        p.nominal.n_views(),
+        p.nominal.n_rays(),
         p.layout.n_blocks(),
-        p.layout.block_size()
+        p.noise_norm() / tomocal::linop::norm2(&p.b_exact)
     );
-    println!(
-        "| time | problem {:.1} ms, sparse assembly {:.1} ms |",
-        built.as_secs_f64() * 1e3,
-        assembled.as_secs_f64() * 1e3
+
+    // The floor: the same solver with the true geometry.
+    let linear = HybridLsqr::default();
+    let a_true = p.true_operator()?;
+    let floor = linear.solve(
+        &LinearProblem::new(&a_true, &p.b).with_x_true(&p.x_true),
+        &mut NoObserver,
+    )?;
+    let floor_err = floor.info.at_stop.rel_error.unwrap_or(f64::NAN);
+
+    let bcd = Bcd::new(linear, ImplicitFiltering::default(), Anderson::default()).with_options(
+        BcdOptions {
+            max_iter: 10,
+            ..Default::default()
+        },
     );
+    let res = bcd.run(&BcdProblem::from_test(&p), &mut Progress)?;
     println!();
-    let (ang, dist) = p.true_offsets_paper_units();
-    println!("| block | views | angle offset (deg) | distance offset (image widths) |");
-    println!("|---|---|---|---|");
+    println!("{res}");
+
+    let first = res.history[0].errors.expect("truth known");
+    let last = res
+        .history
+        .last()
+        .and_then(|r| r.errors)
+        .expect("truth known");
+    println!("| image | relative error |");
+    println!("|---|---|");
+    println!("| true geometry (floor) | {floor_err:.4} |");
+    println!("| nominal geometry | {:.4} |", first.image);
+    println!("| after BCD | {:.4} |", last.image);
+    println!();
+    let (ta, td) = p.true_offsets_paper_units();
+    println!("| block | angle offset (deg): true | estimated | distance offset (widths): true | estimated |");
+    println!("|---|---|---|---|---|");
     for k in 0..p.layout.n_blocks() {
-        let v = p.layout.views_of(k);
         println!(
-            "| {k} | {}..{} | {:+.5} | {:+.5} |",
-            v.start,
-            v.end - 1,
-            ang[k],
-            dist[k]
+            "| {k} | {:+.4} | {:+.4} | {:+.4} | {:+.4} |",
+            ta[k],
+            res.offsets[2 * k].to_degrees(),
+            td[k],
+            res.offsets[2 * k + 1] / p.width()
         );
     }
 
-    // What the perturbation does to the data: the misfit of the nominal geometry.
-    let nominal = p.nominal_operator()?;
-    let mut b_nominal = vec![0.0; p.b.len()];
-    nominal.apply(&p.x_true, &mut b_nominal, Par::rayon(0));
-    let misfit: f64 = b_nominal
-        .iter()
-        .zip(&p.b_exact)
-        .map(|(u, v)| (u - v).powi(2))
-        .sum();
-    println!();
-    println!(
-        "relative data change from the geometry error: ||A(nominal) x - A(true) x|| / ||A(true) x|| = {:.4} \
-         (the noise is 0.01)",
-        misfit.sqrt() / norm2(&p.b_exact)
-    );
-
-    let n = p.grid.nx();
-    write_png(out.join("phantom.png"), n, n, &p.x_true, Some((0.0, 1.0)))?;
-    write_png(out.join("sinogram.png"), n_views, n_rays, &p.b, None)?;
+    // The paper's five figures.
+    let window = (0.0, 1.0);
+    write_png(out.join("1_true_image.png"), n, n, &p.x_true, Some(window))?;
     write_png(
-        out.join("sinogram_nominal.png"),
-        n_views,
-        n_rays,
-        &b_nominal,
-        None,
+        out.join("2_true_geometry.png"),
+        n,
+        n,
+        &floor.x,
+        Some(window),
     )?;
-    tomocal::io::write_npy(out.join("sinogram.npy"), &[n_views, n_rays], &p.b)?;
+    write_png(
+        out.join("3_initial_geometry.png"),
+        n,
+        n,
+        &res.x_initial,
+        Some(window),
+    )?;
+    write_png(out.join("4_after_bcd.png"), n, n, &res.x, Some(window))?;
+    let curve = |f: fn(&tomocal::bcd::TruthErrors) -> f64| -> Vec<(f64, f64)> {
+        res.history
+            .iter()
+            .filter_map(|r| r.errors.map(|e| (r.iter as f64, f(&e))))
+            .collect()
+    };
+    line_plot(
+        &out.join("5_errors.png"),
+        "BCD on the appendix problem",
+        "iteration",
+        "relative error",
+        &[
+            Series {
+                label: "image",
+                points: curve(|e| e.image),
+            },
+            Series {
+                label: "parameters",
+                points: curve(|e| e.combined),
+            },
+            Series {
+                label: "distance R",
+                points: curve(|e| e.distance),
+            },
+            Series {
+                label: "angle",
+                points: curve(|e| e.angle),
+            },
+        ],
+        false,
+    )?;
+    mosaic(
+        &out.join("mosaic.png"),
+        n,
+        &[&p.x_true, &floor.x, &res.x_initial, &res.x],
+        window,
+    )?;
     println!();
     println!(
-        "wrote phantom.png, sinogram.png (rows = views), sinogram_nominal.png and sinogram.npy to {}",
-        out.display()
+        "wrote 1_true_image.png, 2_true_geometry.png, 3_initial_geometry.png, 4_after_bcd.png, \
+         5_errors.png and mosaic.png (true | true geometry | nominal | BCD) to {} in {:.1} s",
+        out.display(),
+        start.elapsed().as_secs_f64()
     );
     Ok(())
 }

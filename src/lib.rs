@@ -16,7 +16,16 @@ pub mod phantom;
 pub mod problem;
 pub mod projector;
 
+pub use accel::{
+    AccelMethod, AccelStep, Anderson, AndersonOptions, CrossedSecant, FixedPointAccelerator,
+    IronsTuck, NoAcceleration,
+};
+pub use bcd::{Bcd, BcdOptions, BcdProblem, BcdResult};
 pub use bounds::Bounds;
 pub use error::{Error, Result};
 pub use faer::Par;
+pub use linear::{LinearMethod, LinearProblem, LinearResult, LinearSolver, LinearStop};
 pub use linop::LinearOperator;
+pub use nonlinear::{
+    BoundedLeastSquares, ImplicitFiltering, NlsResult, NlsStop, Residuals, TrustRegionReflective,
+};

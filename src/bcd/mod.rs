@@ -22,7 +22,7 @@
 mod record;
 mod residuals;
 
-pub use record::{BcdRecord, BcdResult, BcdStop};
+pub use record::{BcdRecord, BcdResult, BcdStop, Progress, TruthErrors};
 
 use crate::accel::FixedPointAccelerator;
 use crate::bounds::Bounds;

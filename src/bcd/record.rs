@@ -187,3 +187,42 @@ impl ErrorTracker {
         })
     }
 }
+
+/// An observer that prints one progress line per BCD record to standard error.
+///
+/// # Example
+/// ```
+/// use tomocal::bcd::Progress;
+/// use tomocal::observe::Observer;
+/// let mut p = Progress;
+/// Observer::<tomocal::bcd::BcdRecord>::on_start(&mut p, "bcd");
+/// ```
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Progress;
+
+impl crate::observe::Observer<BcdRecord> for Progress {
+    fn on_start(&mut self, solver: &str) {
+        eprintln!("[{solver}] started");
+    }
+
+    fn on_iter(&mut self, r: &BcdRecord) -> crate::observe::Control {
+        let change = r.rel_change.map_or("-".into(), |c| format!("{c:.2e}"));
+        let errs = r.errors.map_or(String::new(), |e| {
+            format!(
+                "  errors: image {:.4} angle {:.4} R {:.4}",
+                e.image, e.angle, e.distance
+            )
+        });
+        eprintln!(
+            "[bcd] {:>3}  change {change:>9}  residual {:.5}{errs}  ({:.2} s)",
+            r.iter,
+            r.rel_residual,
+            r.elapsed.as_secs_f64()
+        );
+        crate::observe::Control::Continue
+    }
+
+    fn on_finish(&mut self, stop: &dyn fmt::Display) {
+        eprintln!("[bcd] stop: {stop}");
+    }
+}

@@ -1,0 +1,157 @@
+//! Helpers shared by the examples: output folders, plots and image mosaics.
+#![allow(dead_code)]
+
+use plotters::prelude::*;
+use std::path::{Path, PathBuf};
+use tomocal::{Error, Result};
+
+/// Creates (if needed) and returns the output folder: the first command-line argument that is not
+/// a flag, or `default`.
+pub fn out_dir(default: &str) -> Result<PathBuf> {
+    let dir = std::env::args()
+        .skip(1)
+        .find(|a| !a.starts_with('-'))
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(default));
+    std::fs::create_dir_all(&dir).map_err(|e| Error::Io {
+        path: dir.display().to_string(),
+        message: e.to_string(),
+    })?;
+    Ok(dir)
+}
+
+/// Registers a system font for plot labels (DejaVu Sans where the system has it). Without one,
+/// plots are drawn without text.
+fn font_available() -> bool {
+    static FONT: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *FONT.get_or_init(|| {
+        let candidates = [
+            "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+            "/usr/share/fonts/TTF/DejaVuSans.ttf",
+            "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+        ];
+        candidates.iter().any(|p| {
+            std::fs::read(p).ok().is_some_and(|bytes| {
+                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+                plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok()
+            })
+        })
+    })
+}
+
+fn plot_err(path: &Path, e: impl std::fmt::Display) -> Error {
+    Error::Io {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    }
+}
+
+/// One curve of a line plot.
+pub struct Series<'a> {
+    pub label: &'a str,
+    pub points: Vec<(f64, f64)>,
+}
+
+/// A line plot with markers, written as PNG.
+pub fn line_plot(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series],
+    log_y: bool,
+) -> Result<()> {
+    let text = font_available();
+    let root = BitMapBackend::new(path, (900, 560)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| plot_err(path, e))?;
+    let pts = series.iter().flat_map(|s| s.points.iter());
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for &(x, y) in pts {
+        x0 = x0.min(x);
+        x1 = x1.max(x);
+        y0 = y0.min(y);
+        y1 = y1.max(y);
+    }
+    if x1 <= x0 {
+        x1 = x0 + 1.0;
+    }
+    if log_y {
+        y0 = y0.max(1e-6) * 0.8;
+        y1 = y1.max(y0 * 2.0) * 1.25;
+    } else {
+        let pad = 0.05 * (y1 - y0).max(1e-12);
+        y0 -= pad;
+        y1 += pad;
+    }
+    let colors = [BLUE, RED, GREEN, MAGENTA, BLACK, CYAN];
+    let mut builder = ChartBuilder::on(&root);
+    builder
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(65);
+    if text {
+        builder.caption(title, ("sans-serif", 22));
+    }
+    macro_rules! draw {
+        ($chart:expr) => {{
+            let mut chart = $chart;
+            let mut mesh = chart.configure_mesh();
+            if text {
+                mesh.x_desc(x_label).y_desc(y_label);
+            } else {
+                mesh.disable_x_mesh()
+                    .disable_y_mesh()
+                    .x_labels(0)
+                    .y_labels(0);
+            }
+            mesh.draw().map_err(|e| plot_err(path, e))?;
+            for (i, s) in series.iter().enumerate() {
+                let c = colors[i % colors.len()];
+                let drawn = chart
+                    .draw_series(LineSeries::new(s.points.iter().copied(), c.stroke_width(2)))
+                    .map_err(|e| plot_err(path, e))?;
+                if text {
+                    drawn
+                        .label(s.label)
+                        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c));
+                }
+                chart
+                    .draw_series(s.points.iter().map(|&p| Circle::new(p, 3, c.filled())))
+                    .map_err(|e| plot_err(path, e))?;
+            }
+            if text {
+                chart
+                    .configure_series_labels()
+                    .background_style(WHITE.mix(0.8))
+                    .border_style(BLACK)
+                    .draw()
+                    .map_err(|e| plot_err(path, e))?;
+            }
+        }};
+    }
+    if log_y {
+        draw!(builder
+            .build_cartesian_2d(x0..x1, (y0..y1).log_scale())
+            .map_err(|e| plot_err(path, e))?);
+    } else {
+        draw!(builder
+            .build_cartesian_2d(x0..x1, y0..y1)
+            .map_err(|e| plot_err(path, e))?);
+    }
+    root.present().map_err(|e| plot_err(path, e))
+}
+
+/// Images of one size side by side (with a 2-pixel white gap), one gray window for all, as PNG.
+pub fn mosaic(path: &Path, n: usize, images: &[&[f64]], window: (f64, f64)) -> Result<()> {
+    let gap = 2;
+    let cols = images.len() * n + (images.len() - 1) * gap;
+    let mut data = vec![window.1; n * cols];
+    for (k, img) in images.iter().enumerate() {
+        for r in 0..n {
+            for c in 0..n {
+                data[r * cols + k * (n + gap) + c] = img[r * n + c];
+            }
+        }
+    }
+    tomocal::io::write_png(path, n, cols, &data, Some(window))
+}

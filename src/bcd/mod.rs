@@ -291,7 +291,7 @@ where
         self.options.validate()?;
         problem.validate()?;
         let mut state = Sweep::new(self, problem);
-        let mut tracker = ErrorTracker::new(problem);
+        let tracker = ErrorTracker::new(problem);
         let start = Instant::now();
         observer.on_start("bcd");
 
@@ -361,7 +361,6 @@ where
                 stop = BcdStop::RelChange;
             }
         }
-        tracker.finish();
         observer.on_finish(&stop);
         let views = problem.layout.apply(problem.nominal.views(), &p)?;
         Ok(BcdResult {

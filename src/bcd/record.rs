@@ -152,8 +152,6 @@ impl ErrorTracker {
         }
     }
 
-    pub fn finish(&mut self) {}
-
     pub fn errors(&self, x: &[f64], p: &[f64]) -> Option<TruthErrors> {
         let (xt, pt) = (self.x_true.as_ref()?, self.p_true.as_ref()?);
         let rel = |a: &[f64], b: &[f64]| {

@@ -2,7 +2,8 @@
 
 use super::qr::{axpy, UpdatableQr, BLOCK};
 use super::{
-    check_input, checked_norm, evaluate, AccelStep, FixedPointAccelerator, FixedPointMap, Safeguard,
+    check_input, check_output, checked_norm, AccelStep, FixedPointAccelerator, FixedPointMap,
+    Safeguard,
 };
 use crate::error::{Error, Result};
 use std::collections::VecDeque;
@@ -256,7 +257,7 @@ impl Anderson {
     /// Returns the number of columns dropped for conditioning and whether `self.h = Qᵀ f_cur`
     /// was obtained on the way (the fast path: downdate, dot products and Gram-Schmidt share
     /// their passes over `Q`).
-    fn push_pair(&mut self, dg_new: Vec<f64>, usable: bool) -> (usize, bool) {
+    fn push_pair(&mut self, dg_new: Vec<f64>, usable: bool, df_sq: f64) -> (usize, bool) {
         if !usable {
             self.spare.push(dg_new);
             return (0, false);
@@ -277,33 +278,35 @@ impl Anderson {
         let kept = self.qr.len();
         let mut dropped = 0;
         let mut h_valid = false;
-        let appended =
-            match self
-                .qr
-                .try_append_projected(&self.df, &s1[..kept], min_ratio, &self.f_cur)
-            {
-                Some(qf) => {
-                    self.h.truncate(kept);
-                    self.h.push(qf);
-                    h_valid = true;
-                    true
-                }
-                None => {
-                    // The new column is (numerically) in the span of the kept ones: cond(R) would
-                    // exceed drop_tol, so drop the oldest and try again. Alone, a nonzero column
-                    // always fits (ratio 1 > 1/drop_tol).
-                    let mut ok = false;
-                    while self.qr.len() > 0 {
-                        self.drop_oldest();
-                        dropped += 1;
-                        if self.qr.try_append(&self.df, min_ratio) {
-                            ok = true;
-                            break;
-                        }
+        let appended = match self.qr.try_append_in_place(
+            &mut self.df,
+            &s1[..kept],
+            df_sq,
+            min_ratio,
+            &self.f_cur,
+        ) {
+            Some(qf) => {
+                self.h.truncate(kept);
+                self.h.push(qf);
+                h_valid = true;
+                true
+            }
+            None => {
+                // The new column is (numerically) in the span of the kept ones: cond(R) would
+                // exceed drop_tol, so drop the oldest and try again. Alone, a nonzero column
+                // always fits (ratio 1 > 1/drop_tol).
+                let mut ok = false;
+                while self.qr.len() > 0 {
+                    self.drop_oldest();
+                    dropped += 1;
+                    if self.qr.try_append(&self.df, min_ratio) {
+                        ok = true;
+                        break;
                     }
-                    ok || self.qr.try_append(&self.df, min_ratio)
                 }
-            };
+                ok || self.qr.try_append(&self.df, min_ratio)
+            }
+        };
         self.s1 = s1;
         if appended {
             self.dg.push_back(dg_new);
@@ -347,42 +350,71 @@ impl FixedPointAccelerator for Anderson {
         let expected = self.have_prev.then_some(self.qr.nrows());
         check_input(self.name(), step, x, expected)?;
         self.g_cur.resize(n, 0.0);
-        evaluate(g, x, &mut self.g_cur, "anderson", step, 1)?;
+        // The finiteness of g(x) is checked through ‖f‖² below (x is finite, so a non-finite
+        // g(x)_i makes f_i and ‖f‖² non-finite); the error is the same as `evaluate`'s.
+        g(x, &mut self.g_cur)?;
         self.f_cur.resize(n, 0.0);
-        // One fused pass: f = g - x, ‖f‖², and (with a previous pair) Δf and Δg.
-        let mut rr = 0.0;
+        // One fused pass: f = g - x, ‖f‖², and (with a previous pair) Δf, Δg and ‖Δf‖², with
+        // four interleaved accumulators per sum (fixed order: deterministic).
         let mut dg_new = Vec::new();
         let mut df_nonzero = false;
         let mut df_finite = true;
+        let mut rr4 = [0.0f64; 4];
+        let mut dd4 = [0.0f64; 4];
+        let n4 = n - n % 4;
         if self.have_prev {
             dg_new = self.spare.pop().unwrap_or_default();
             dg_new.resize(n, 0.0);
             self.df.resize(n, 0.0);
-            let it = self
-                .f_cur
-                .iter_mut()
-                .zip(&mut self.df)
-                .zip(&mut dg_new)
-                .zip(self.g_cur.iter().zip(x))
-                .zip(self.g_prev.iter().zip(&self.f_prev));
-            for ((((f, df), dg), (&gc, &xi)), (&gp, &fp)) in it {
-                let fv = gc - xi;
-                *f = fv;
-                rr += fv * fv;
-                let d = fv - fp;
-                *df = d;
+            let (f, df, dg) = (&mut self.f_cur[..n], &mut self.df[..n], &mut dg_new[..n]);
+            let (gc, gp, fp) = (&self.g_cur[..n], &self.g_prev[..n], &self.f_prev[..n]);
+            let mut lane = |i: usize, l: usize, rr4: &mut [f64; 4], dd4: &mut [f64; 4]| {
+                let fv = gc[i] - x[i];
+                f[i] = fv;
+                rr4[l] += fv * fv;
+                let d = fv - fp[i];
+                df[i] = d;
+                dd4[l] += d * d;
                 df_nonzero |= d != 0.0;
                 df_finite &= d.is_finite();
-                *dg = gc - gp;
+                dg[i] = gc[i] - gp[i];
+            };
+            for i in (0..n4).step_by(4) {
+                for l in 0..4 {
+                    lane(i + l, l, &mut rr4, &mut dd4);
+                }
+            }
+            for i in n4..n {
+                lane(i, 0, &mut rr4, &mut dd4);
             }
         } else {
-            for ((f, &gc), &xi) in self.f_cur.iter_mut().zip(&self.g_cur).zip(x) {
-                let fv = gc - xi;
-                *f = fv;
-                rr += fv * fv;
+            let (f, gc) = (&mut self.f_cur[..n], &self.g_cur[..n]);
+            let mut lane = |i: usize, l: usize, rr4: &mut [f64; 4]| {
+                let fv = gc[i] - x[i];
+                f[i] = fv;
+                rr4[l] += fv * fv;
+            };
+            for i in (0..n4).step_by(4) {
+                for l in 0..4 {
+                    lane(i + l, l, &mut rr4);
+                }
+            }
+            for i in n4..n {
+                lane(i, 0, &mut rr4);
             }
         }
-        let residual_norm = checked_norm(rr, self.name(), step)?;
+        let rr = (rr4[0] + rr4[1]) + (rr4[2] + rr4[3]);
+        let df_sq = (dd4[0] + dd4[1]) + (dd4[2] + dd4[3]);
+        let residual_norm = match checked_norm(rr, self.name(), step) {
+            Ok(r) => r,
+            Err(overflow) => {
+                if !dg_new.is_empty() {
+                    self.spare.push(dg_new);
+                }
+                check_output(&self.g_cur, "anderson", step, 1)?;
+                return Err(overflow);
+            }
+        };
         // From here on nothing can fail.
         self.steps = step;
         if !self.have_prev {
@@ -420,7 +452,7 @@ impl FixedPointAccelerator for Anderson {
         }
 
         let (columns_dropped, h_valid) = if self.have_prev {
-            self.push_pair(dg_new, df_nonzero && df_finite)
+            self.push_pair(dg_new, df_nonzero && df_finite, df_sq)
         } else {
             (0, false)
         };
@@ -473,8 +505,8 @@ impl FixedPointAccelerator for Anderson {
                     }
                     axpy(-(1.0 - beta), wb, xb);
                 }
+                finite &= xb.iter().fold(true, |ok, v| ok & v.is_finite());
             }
-            finite = xn.iter().all(|v| v.is_finite());
         }
         if !finite {
             xn.clear();

@@ -207,10 +207,12 @@ impl FixedPointAccelerator for NoAcceleration {
         let step = self.steps + 1;
         check_input(self.name(), step, x, None)?;
         let mut gx = vec![0.0; x.len()];
-        evaluate(g, x, &mut gx, self.name(), step, 1)?;
-        let mut rr = 0.0;
-        for (a, b) in gx.iter().zip(x) {
-            rr += (a - b) * (a - b);
+        g(x, &mut gx)?;
+        // x is finite, so a non-finite entry of g(x) makes the sum non-finite: one pass checks
+        // both (the error is the same as `evaluate`'s).
+        let rr = dist_sq(&gx, x);
+        if !rr.is_finite() {
+            check_output(&gx, self.name(), step, 1)?;
         }
         let residual_norm = checked_norm(rr, self.name(), step)?;
         self.steps = step;
@@ -282,7 +284,7 @@ pub(crate) fn check_input(
             });
         }
     }
-    match x.iter().position(|v| !v.is_finite()) {
+    match first_non_finite(x) {
         None => Ok(()),
         Some(index) => Err(Error::NonFinite {
             what: format!("input x of {name} step {step}"),
@@ -302,7 +304,12 @@ pub(crate) fn evaluate(
     evaluation: usize,
 ) -> Result<()> {
     g(x, out)?;
-    match out.iter().position(|v| !v.is_finite()) {
+    check_output(out, name, step, evaluation)
+}
+
+/// [`Error::NonFinite`] for the first non-finite entry of an output of `g`, if any.
+pub(crate) fn check_output(out: &[f64], name: &str, step: usize, evaluation: usize) -> Result<()> {
+    match first_non_finite(out) {
         None => Ok(()),
         Some(index) => Err(Error::NonFinite {
             what: format!("output of g (evaluation {evaluation}) in {name} step {step}"),
@@ -310,6 +317,53 @@ pub(crate) fn evaluate(
             value: out[index],
         }),
     }
+}
+
+/// Index of the first NaN or infinity in `v`.
+///
+/// Scans blocks of 256 without early exit (`v_i * 0` is `±0` for finite `v_i` and NaN
+/// otherwise, summed in four lanes: vectorises), and searches only a block that failed.
+pub(crate) fn first_non_finite(v: &[f64]) -> Option<usize> {
+    const CHUNK: usize = 256;
+    for (k, chunk) in v.chunks(CHUNK).enumerate() {
+        let mut acc = [0.0f64; 4];
+        let body = chunk.len() - chunk.len() % 4;
+        for c in chunk[..body].chunks_exact(4) {
+            for l in 0..4 {
+                acc[l] += c[l] * 0.0;
+            }
+        }
+        for &t in &chunk[body..] {
+            acc[0] += t * 0.0;
+        }
+        if !((acc[0] + acc[1]) + (acc[2] + acc[3])).is_finite() {
+            return chunk
+                .iter()
+                .position(|t| !t.is_finite())
+                .map(|i| k * CHUNK + i);
+        }
+    }
+    None
+}
+
+/// `Σ (a_i - b_i)²` with four interleaved accumulators (vectorises; fixed order).
+pub(crate) fn dist_sq(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len();
+    let b = &b[..n];
+    let n4 = n - n % 4;
+    let mut acc = [0.0f64; 4];
+    for i in (0..n4).step_by(4) {
+        for l in 0..4 {
+            let d = a[i + l] - b[i + l];
+            acc[l] += d * d;
+        }
+    }
+    let mut s = (acc[0] + acc[1]) + (acc[2] + acc[3]);
+    for i in n4..n {
+        let d = a[i] - b[i];
+        s += d * d;
+    }
+    s
 }
 
 /// `sqrt(sum_sq)`, or [`Error::NonFinite`] when the residual `g(x) - x` overflowed.
@@ -352,6 +406,25 @@ mod tests {
         assert_send_sync::<Box<dyn FixedPointAccelerator>>();
         assert_send_sync::<AccelStep>();
         assert_send_sync::<AccelMethod>();
+    }
+
+    #[test]
+    fn first_non_finite_matches_a_plain_scan() {
+        let n = 3 * 256 + 7;
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            for at in [0, 5, 255, 256, 600, n - 1] {
+                let mut v: Vec<f64> = (0..n).map(|i| (i as f64 - 300.0) * 1e300).collect();
+                v[at] = bad;
+                if at + 3 < n {
+                    v[at + 3] = f64::NAN;
+                }
+                assert_eq!(first_non_finite(&v), v.iter().position(|t| !t.is_finite()));
+                assert_eq!(first_non_finite(&v), Some(at));
+            }
+        }
+        let huge = vec![f64::MAX; n];
+        assert_eq!(first_non_finite(&huge), None);
+        assert_eq!(first_non_finite(&[]), None);
     }
 
     #[test]

@@ -1,9 +1,12 @@
 //! A thin QR factorisation `F = Q R` of a tall matrix whose columns arrive one at a time (newest
 //! last) and leave from the front (oldest first), as Anderson acceleration's difference matrix does.
 //!
-//! * **Update** (append a column `c`): classical Gram-Schmidt with one full reorthogonalisation pass
-//!   (CGS2, "twice is enough"): `s1 = Qᵀc`, `v = c - Q s1`, `s2 = Qᵀv`, `v = v - Q s2`; the new
-//!   column of `R` is `(s1 + s2, ||v||)` and the new column of `Q` is `v / ||v||`.
+//! * **Update** (append a column `c`): classical Gram-Schmidt, `s1 = Qᵀc`, `v = c - Q s1`, with a
+//!   reorthogonalisation pass `s2 = Qᵀv`, `v = v - Q s2` (CGS2) only when the first pass lost more
+//!   than `1/√2` of the norm, `‖v‖ < ‖c‖/√2` (Daniel, Gragg, Kaufman and Stewart's "twice is
+//!   enough" test; `‖v‖² = ‖c‖² - ‖s1‖²` is known before the pass). The new column of `R` is
+//!   `(s1 + s2, ‖v‖)` (`s2 = 0` without the second pass) and the new column of `Q` is `v / ‖v‖`,
+//!   normalised in the last pass over `Q` (in place in `c`'s buffer on the one-pass path).
 //! * **Downdate** (remove the first column): deleting the first column of `R` leaves an upper
 //!   Hessenberg matrix; `m - 1` Givens rotations on neighbouring rows restore triangular form, the
 //!   same rotations are applied to the columns of `Q`, and the last (now superfluous) column of `Q`
@@ -13,8 +16,10 @@
 //! block of all `m` columns stays in cache, which keeps one Anderson step to a handful of passes over
 //! the stored columns.
 //!
-//! Reference: Golub and Van Loan, *Matrix Computations*, 4th ed., sections 5.2.8 (CGS2) and 6.5
-//! (updating QR).
+//! References: Golub and Van Loan, *Matrix Computations*, 4th ed., sections 5.2.8 (CGS2) and 6.5
+//! (updating QR); J. W. Daniel, W. B. Gragg, L. Kaufman and G. W. Stewart, *Reorthogonalization
+//! and stable algorithms for updating the Gram-Schmidt QR factorization*, Math. Comp. 30,
+//! 772-795, 1976.
 
 // Index loops read like the triangular formulas they implement.
 #![allow(clippy::needless_range_loop)]
@@ -134,9 +139,9 @@ impl UpdatableQr {
             rotate_block(&mut self.q, &self.rot, start, end);
             let (ab, bb) = (&a[start..end], &b[start..end]);
             for ((x, y), qj) in sa.iter_mut().zip(sb.iter_mut()).zip(&self.q) {
-                let qb = &qj[start..end];
-                *x += dot(qb, ab);
-                *y += dot(qb, bb);
+                let (da, db) = dot2(&qj[start..end], ab, bb);
+                *x += da;
+                *y += db;
             }
         }
         if remove {
@@ -149,6 +154,11 @@ impl UpdatableQr {
     /// The rest of [`try_append`](Self::try_append) when `s1 = Qᵀc` is already known: the second
     /// Gram-Schmidt pass and the normalisation. Returns `Some(q_newᵀ f)` when the column was
     /// appended, `None` (nothing changed) when it is numerically dependent.
+    ///
+    /// Two passes over `Q`: pass B forms `v = c - Q s1`, `s2 = Qᵀv` and `‖v‖²`; then
+    /// `ρ² = ‖v‖² - ‖s2‖²` (Pythagoras, `Q` orthonormal) is known before pass C, which subtracts
+    /// `Q s2`, normalises and computes `q_newᵀ f` at once. Pass C also sums `‖v - Q s2‖²`; should it
+    /// differ from `ρ²` by more than `1e-14` relative, `v` is rescaled with the explicit norm.
     pub(crate) fn try_append_projected(
         &mut self,
         c: &[f64],
@@ -165,8 +175,8 @@ impl UpdatableQr {
         let s2 = &mut self.s2[..m];
         s2.fill(0.0);
         let q = &self.q;
-        // Pass B: v = c - Q s1 and s2 = Qᵀv, block by block; also ||c||^2.
-        let mut cc = 0.0;
+        // Pass B: v = c - Q s1 and s2 = Qᵀv, block by block; also ||c||^2 and ||v||^2.
+        let (mut cc, mut vv1) = (0.0, 0.0);
         for start in (0..n).step_by(BLOCK) {
             let end = (start + BLOCK).min(n);
             let vb = &mut v[start..end];
@@ -179,6 +189,48 @@ impl UpdatableQr {
             for (s, qj) in s2.iter_mut().zip(q) {
                 *s += dot(&qj[start..end], vb);
             }
+            vv1 += dot(vb, vb);
+        }
+        // With Q orthonormal, ‖v - Q s2‖² = ‖v‖² - ‖s2‖², without cancellation here (s2 is a
+        // rounding-level correction unless v is itself noise, which the independence test then
+        // refuses). Knowing ρ before pass C lets that pass normalise and compute q_newᵀ f too.
+        let est = vv1 - s2.iter().map(|t| t * t).sum::<f64>();
+        let c_norm = cc.sqrt();
+        if est.is_finite() && est > 0.0 {
+            let mut rho = est.sqrt();
+            let independent = rho > min_ratio * c_norm;
+            if !independent {
+                self.v = v;
+                return None;
+            }
+            let inv = 1.0 / rho;
+            let (mut vv, mut qf) = (0.0, 0.0);
+            for start in (0..n).step_by(BLOCK) {
+                let end = (start + BLOCK).min(n);
+                let vb = &mut v[start..end];
+                for (&s, qj) in s2.iter().zip(q) {
+                    axpy(-s, &qj[start..end], vb);
+                }
+                vv += dot(vb, vb);
+                vb.iter_mut().for_each(|t| *t *= inv);
+                qf += dot(vb, &f[start..end]);
+            }
+            let ratio = vv * inv * inv;
+            let consistent = (ratio - 1.0).abs() <= 1e-14;
+            if !consistent {
+                // The estimate was off (Q drifted from orthonormality, or v was mostly noise):
+                // rescale to unit norm with the explicit norm.
+                let scale = ratio.sqrt();
+                rho *= scale;
+                if !(rho.is_finite() && rho > min_ratio * c_norm) {
+                    self.v = v;
+                    return None;
+                }
+                let back = 1.0 / scale;
+                v.iter_mut().for_each(|t| *t *= back);
+                qf *= back;
+            }
+            return Some(self.push_column(v, s1, rho, qf));
         }
         // Pass C: v = v - Q s2 and ||v||^2.
         let mut vv = 0.0;
@@ -191,7 +243,6 @@ impl UpdatableQr {
             vv += dot(vb, vb);
         }
         let rho = vv.sqrt();
-        let c_norm = cc.sqrt();
         let independent = rho.is_finite() && rho > min_ratio * c_norm;
         if !independent {
             self.v = v;
@@ -206,6 +257,13 @@ impl UpdatableQr {
             vb.iter_mut().for_each(|t| *t *= inv);
             qf += dot(vb, &f[start..end]);
         }
+        Some(self.push_column(v, s1, rho, qf))
+    }
+
+    /// Stores the new column `q` (unit norm) with the `R` column `(s1 + s2, rho)` (`s2` from the
+    /// scratch) and refills the scratch buffer; returns `qf` for convenience.
+    fn push_column(&mut self, q: Vec<f64>, s1: &[f64], rho: f64, qf: f64) -> f64 {
+        let m = self.q.len();
         for i in 0..m {
             let val = s1[i] + self.s2[i];
             *self.r_mut(i, m) = val;
@@ -214,8 +272,85 @@ impl UpdatableQr {
         for i in m + 1..self.cap {
             *self.r_mut(i, m) = 0.0;
         }
-        self.q.push(v);
+        self.q.push(q);
         self.v = self.spare.pop().unwrap_or_default();
+        qf
+    }
+
+    /// Appends column `c` (`c.len() == nrows()`) given `s1 = Qᵀc` and `cc = ‖c‖²`, building the
+    /// new column of `Q` in place in `c`'s buffer when one Gram-Schmidt pass is enough. Returns
+    /// `Some(q_newᵀ f)` when appended (then `c` holds a recycled buffer of unspecified content),
+    /// `None` when `c` is numerically dependent (then the factors are unchanged and so is `c`,
+    /// up to rounding when the fallback below restored it).
+    ///
+    /// "Twice is enough" test (Daniel, Gragg, Kaufman and Stewart 1976): with `Q` orthonormal,
+    /// `‖c - Q s1‖² = ‖c‖² - ‖s1‖²`. When that is at least `‖c‖²/2` (the first pass kept more than
+    /// `1/√2` of the norm), the single pass `q_new = (c - Q s1)/ρ`, `ρ = √(‖c‖² - ‖s1‖²)`, is
+    /// orthogonal to working precision and is written directly over `c` (one pass over `Q`). The
+    /// same pass computes `‖c - Q s1‖²` explicitly; if it differs from `ρ²` by more than `1e-14`
+    /// relative (a `Q` that drifted from orthonormality), `c` is restored and the full path is
+    /// taken. Otherwise (more cancellation) it is
+    /// [`try_append_projected`](Self::try_append_projected): the second pass, CGS2.
+    pub(crate) fn try_append_in_place(
+        &mut self,
+        c: &mut Vec<f64>,
+        s1: &[f64],
+        cc: f64,
+        min_ratio: f64,
+        f: &[f64],
+    ) -> Option<f64> {
+        debug_assert!(self.q.len() < self.cap);
+        debug_assert_eq!(c.len(), self.n);
+        let m = self.q.len();
+        let ss: f64 = s1.iter().map(|v| v * v).sum();
+        let c_norm = cc.sqrt();
+        let rr = cc - ss;
+        let one_pass = cc.is_finite() && cc > 0.0 && rr >= 0.5 * cc;
+        let independent = rr.sqrt() > min_ratio * c_norm;
+        if !one_pass || !independent {
+            let qf = self.try_append_projected(c, s1, min_ratio, f)?;
+            return Some(qf);
+        }
+        let rho = rr.sqrt();
+        let inv = 1.0 / rho;
+        let n = self.n;
+        let q = &self.q;
+        let (mut vv, mut qf) = (0.0, 0.0);
+        for start in (0..n).step_by(BLOCK) {
+            let end = (start + BLOCK).min(n);
+            let cb = &mut c[start..end];
+            for (&s, qj) in s1.iter().zip(q) {
+                axpy(-s, &qj[start..end], cb);
+            }
+            vv += dot(cb, cb);
+            cb.iter_mut().for_each(|t| *t *= inv);
+            qf += dot(cb, &f[start..end]);
+        }
+        let ratio = vv * inv * inv;
+        let consistent = (ratio - 1.0).abs() <= 1e-14;
+        if !consistent {
+            // The estimate was off (Q drifted from orthonormality): restore c = ρ q + Q s1 (to
+            // rounding) and take the full two-pass path.
+            for start in (0..n).step_by(BLOCK) {
+                let end = (start + BLOCK).min(n);
+                let cb = &mut c[start..end];
+                cb.iter_mut().for_each(|t| *t *= rho);
+                for (&s, qj) in s1.iter().zip(q) {
+                    axpy(s, &qj[start..end], cb);
+                }
+            }
+            return self.try_append_projected(c, s1, min_ratio, f);
+        }
+        self.s2[..m].fill(0.0);
+        let fresh = self.spare.pop().unwrap_or_default();
+        let q_new = std::mem::replace(c, fresh);
+        // push_column refills `v` from the spares: give the one it takes back.
+        let v = std::mem::take(&mut self.v);
+        let qf = self.push_column(q_new, s1, rho, qf);
+        let refill = std::mem::replace(&mut self.v, v);
+        if !refill.is_empty() {
+            self.spare.push(refill);
+        }
         Some(qf)
     }
 
@@ -318,17 +453,63 @@ impl UpdatableQr {
 }
 
 /// Applies the rotations `rot[i]` to columns `(i, i+1)` of `q` (`Q <- Q Gᵀ`), rows `start..end`.
+///
+/// The rotations act on neighbouring columns in sequence, so each row is swept once with the
+/// running value of column `i` kept in registers (four rows at a time): every entry is loaded and
+/// stored once, instead of twice per rotation. The arithmetic (and so the result) is that of
+/// applying the rotations one after the other.
 fn rotate_block(q: &mut [Vec<f64>], rot: &[(f64, f64)], start: usize, end: usize) {
-    for (i, &(c, s)) in rot.iter().enumerate() {
-        let (left, right) = q.split_at_mut(i + 1);
-        let qi = &mut left[i][start..end];
-        let qk = &mut right[0][start..end];
-        for (a, b) in qi.iter_mut().zip(qk.iter_mut()) {
-            let (x, y) = (*a, *b);
-            *a = c * x + s * y;
-            *b = -s * x + c * y;
+    let k = rot.len();
+    if k == 0 {
+        return;
+    }
+    let mut cols: Vec<&mut [f64]> = q[..=k].iter_mut().map(|c| &mut c[start..end]).collect();
+    let len = end - start;
+    let len4 = len - len % 4;
+    for r in (0..len4).step_by(4) {
+        let mut carry: [f64; 4] = cols[0][r..r + 4].try_into().expect("4 rows");
+        for (j, &(c, s)) in rot.iter().enumerate() {
+            let next: [f64; 4] = cols[j + 1][r..r + 4].try_into().expect("4 rows");
+            let out = &mut cols[j][r..r + 4];
+            for l in 0..4 {
+                out[l] = c * carry[l] + s * next[l];
+                carry[l] = -s * carry[l] + c * next[l];
+            }
+        }
+        cols[k][r..r + 4].copy_from_slice(&carry);
+    }
+    for r in len4..len {
+        let mut carry = cols[0][r];
+        for (j, &(c, s)) in rot.iter().enumerate() {
+            let next = cols[j + 1][r];
+            cols[j][r] = c * carry + s * next;
+            carry = -s * carry + c * next;
+        }
+        cols[k][r] = carry;
+    }
+}
+
+/// `(aᵀc, bᵀc)` in one pass over `c`, four accumulators each (the same order as [`dot`]).
+#[inline]
+pub(crate) fn dot2(c: &[f64], a: &[f64], b: &[f64]) -> (f64, f64) {
+    let n = c.len();
+    let (a, b) = (&a[..n], &b[..n]);
+    let n4 = n - n % 4;
+    let mut sa = [0.0f64; 4];
+    let mut sb = [0.0f64; 4];
+    for i in (0..n4).step_by(4) {
+        for l in 0..4 {
+            sa[l] += c[i + l] * a[i + l];
+            sb[l] += c[i + l] * b[i + l];
         }
     }
+    let mut ra = (sa[0] + sa[1]) + (sa[2] + sa[3]);
+    let mut rb = (sb[0] + sb[1]) + (sb[2] + sb[3]);
+    for i in n4..n {
+        ra += c[i] * a[i];
+        rb += c[i] * b[i];
+    }
+    (ra, rb)
 }
 
 #[inline]
@@ -492,6 +673,111 @@ mod tests {
         }
         // Reconstruction to 1e-12 relative.
         check_against_fresh(&qr, &cols, 1e-9);
+    }
+
+    /// Appends `c` the way Anderson does: fused dots, then the conditional one/two-pass update
+    /// in place. Returns whether the one-pass ("twice is enough" not needed) path was predicted.
+    fn append_in_place(qr: &mut UpdatableQr, c: &[f64], f: &[f64], min_ratio: f64) -> (bool, f64) {
+        let m = qr.len();
+        let (mut s1, mut h) = (vec![0.0; m], vec![0.0; m]);
+        qr.downdate_and_dots(false, c, f, &mut s1, &mut h);
+        let cc = dot(c, c);
+        let one_pass = s1.iter().map(|v| v * v).sum::<f64>() <= 0.5 * cc;
+        let mut buf = c.to_vec();
+        let qf = qr
+            .try_append_in_place(&mut buf, &s1, cc, min_ratio, f)
+            .expect("independent column");
+        (one_pass, qf)
+    }
+
+    #[test]
+    fn conditional_reorthogonalisation_matches_fresh_qr_on_both_paths() {
+        // Random columns take the one-pass path; nearly collinear ones (differences of 1e-7)
+        // need the second pass. Both must keep Q orthonormal to 1e-12 and match faer's QR.
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        let n = 2 * BLOCK + 19;
+        let cap = 5;
+        let base = random_col(&mut rng, n);
+        let mut qr = UpdatableQr::new(n, cap);
+        let mut cols: Vec<Vec<f64>> = Vec::new();
+        let (mut one, mut two) = (0, 0);
+        for step in 0..30 {
+            if cols.len() == cap {
+                qr.remove_first();
+                cols.remove(0);
+            }
+            let c: Vec<f64> = if step % 3 == 0 {
+                random_col(&mut rng, n)
+            } else {
+                base.iter()
+                    .map(|b| b + 1e-7 * rng.random_range(-1.0..1.0))
+                    .collect()
+            };
+            let f = random_col(&mut rng, n);
+            let (one_pass, qf) = append_in_place(&mut qr, &c, &f, 1e-14);
+            if one_pass {
+                one += 1;
+            } else {
+                two += 1;
+            }
+            cols.push(c);
+            assert!((qf - dot(qr.q_col(qr.len() - 1), &f)).abs() <= 1e-12);
+            for j in 0..qr.len() {
+                for k in 0..qr.len() {
+                    let d = dot(qr.q_col(j), qr.q_col(k));
+                    let e = if j == k { 1.0 } else { 0.0 };
+                    assert!((d - e).abs() <= 1e-12, "step {step}: QᵀQ[{j},{k}] = {d}");
+                }
+            }
+            // Q R = F to 1e-12 (backward stable); R against faer's R to the accuracy the
+            // conditioning allows (cond ~ 1e7 here, as in the test above).
+            let scale = cols.iter().map(|c| dot(c, c)).sum::<f64>().sqrt();
+            for (j, c) in cols.iter().enumerate() {
+                for i in 0..n {
+                    let rec: f64 = (0..=j).map(|k| qr.q_col(k)[i] * qr.r(k, j)).sum();
+                    assert!(
+                        (rec - c[i]).abs() <= 1e-12 * scale,
+                        "step {step}: QR[{i},{j}]"
+                    );
+                }
+            }
+            check_against_fresh(&qr, &cols, 1e-9);
+        }
+        assert!(
+            one >= 5 && two >= 5,
+            "both paths exercised: {one} one-pass, {two} two-pass"
+        );
+    }
+
+    #[test]
+    fn drifted_q_falls_back_to_the_full_update_and_normalises() {
+        // A Q that is not orthonormal to 1e-9 makes the Pythagorean norm estimates wrong; the
+        // explicit checks must catch it: the one-pass path restores c and takes the two-pass
+        // path, which rescales. The new column must still have unit norm, and Q R = c.
+        let mut rng = ChaCha8Rng::seed_from_u64(17);
+        let n = BLOCK + 40;
+        for collinear in [false, true] {
+            let mut qr = UpdatableQr::new(n, 3);
+            let a = random_col(&mut rng, n);
+            assert!(qr.try_append(&a, 1e-14));
+            qr.q[0].iter_mut().for_each(|t| *t *= 1.0 + 1e-9);
+            let noise = if collinear { 1e-4 } else { 2.0 };
+            let c: Vec<f64> = a
+                .iter()
+                .map(|x| x + noise * rng.random_range(-1.0..1.0))
+                .collect();
+            let f = random_col(&mut rng, n);
+            let (one_pass, qf) = append_in_place(&mut qr, &c, &f, 1e-14);
+            assert_eq!(one_pass, !collinear);
+            let q1 = qr.q_col(1);
+            assert!((dot(q1, q1) - 1.0).abs() <= 1e-14, "‖q‖² = {}", dot(q1, q1));
+            assert!((qf - dot(q1, &f)).abs() <= 1e-12);
+            let scale = dot(&c, &c).sqrt();
+            for i in 0..n {
+                let rec = qr.q_col(0)[i] * qr.r(0, 1) + q1[i] * qr.r(1, 1);
+                assert!((rec - c[i]).abs() <= 1e-13 * scale, "row {i}");
+            }
+        }
     }
 
     #[test]

@@ -130,9 +130,14 @@ impl AndersonOptions {
 /// form `x_{k+1} = (1-β)(x_k - ΔX_k γ_k) + β(g(x_k) - ΔG_k γ_k)`. Only `Q`, `R` and `ΔG_k` are
 /// stored (`ΔF_k γ_k = Q Qᵀ f_k`).
 ///
-/// * **QR updating.** A new column `Δf` is appended by Gram-Schmidt with reorthogonalisation; when
-///   the memory is full the oldest column is removed first by Givens rotations. Nothing is
-///   refactored: a step costs `O(n · depth)`.
+/// * **QR updating.** A new column `Δf` is appended by classical Gram-Schmidt, with a
+///   reorthogonalisation pass only when the first pass lost more than `1/√2` of the norm ("twice
+///   is enough"); when the memory is full the oldest column is removed first by Givens rotations.
+///   Nothing is refactored: a step costs `O(n · depth)`.
+/// * **Cost.** A full-memory step streams over the stored columns about four times (`m = depth`):
+///   one read-write pass over `Q` (the downdate rotations fused with `Qᵀ Δf` and `Qᵀ f`), one or
+///   two read passes over `Q` (Gram-Schmidt), one read pass over `ΔG`, plus about ten passes over
+///   `n`-vectors. For large `n` it is bound by memory bandwidth: `Q` and `ΔG` hold `16 n m` bytes.
 /// * **Conditioning.** The oldest columns are dropped while `cond₂(R) > drop_tol` (and more than
 ///   one column remains). A new column whose component orthogonal to the kept ones is at most
 ///   `‖Δf‖ / drop_tol` (which would make `cond₂(R) > drop_tol`) is appended only after dropping the

@@ -46,8 +46,15 @@ fn main() -> Result<(), Error> {
         ),
         ("CGLS (100 it.)", LinearMethod::Cgls(Cgls::default())),
         (
-            "hybrid LSQR (WGCV)",
+            "hybrid LSQR (mod. GCV)",
             LinearMethod::HybridLsqr(HybridLsqr::default()),
+        ),
+        (
+            "hybrid LSQR (adapt. WGCV)",
+            LinearMethod::HybridLsqr(HybridLsqr::new(tomocal::linear::HybridLsqrOptions {
+                reg_param: RegParam::WeightedGcv(tomocal::linear::GcvWeight::Adaptive),
+                ..Default::default()
+            })?),
         ),
         (
             "hybrid LSQR (discrep.)",
@@ -71,7 +78,7 @@ fn main() -> Result<(), Error> {
         ("FISTA (x >= 0)", LinearMethod::Fista(Fista::default())),
     ];
     println!(
-        "{:<24} {:>8} {:>9} {:>6} {:>10} {:>9}  stop",
+        "{:<26} {:>8} {:>9} {:>6} {:>10} {:>9}  stop",
         "solver", "operator", "rel.err", "iter", "lambda", "time"
     );
     for (label, method) in &methods {
@@ -85,7 +92,7 @@ fn main() -> Result<(), Error> {
             let dt = t.elapsed();
             let info = &res.info;
             println!(
-                "{:<24} {:>8} {:>9.4} {:>6} {:>10} {:>9.2?}  {}",
+                "{:<26} {:>8} {:>9.4} {:>6} {:>10} {:>9.2?}  {}",
                 label,
                 op_name,
                 info.at_stop.rel_error.unwrap_or(f64::NAN),

@@ -554,7 +554,15 @@ fn stop_gcv_flat_and_gcv_minimum_and_residual_flat() {
     ] {
         let bl = blur(n, noise, seed);
         let p = LinearProblem::new(&bl.a, &bl.b).with_x_true(&bl.x_true);
-        let r = HybridLsqr::default().solve(&p, &mut NoObserver).unwrap();
+        // IR Tools' λ rule (adaptive WGCV), on which the IR Tools stop-rule quirk below is
+        // compared step by step.
+        let wgcv = RegParam::WeightedGcv(GcvWeight::Adaptive);
+        let r = hybrid(HybridLsqrOptions {
+            reg_param: wgcv,
+            ..Default::default()
+        })
+        .solve(&p, &mut NoObserver)
+        .unwrap();
         let g: Vec<f64> = r
             .info
             .history
@@ -582,6 +590,7 @@ fn stop_gcv_flat_and_gcv_minimum_and_residual_flat() {
                 // IR Tools' quirk returns the iterate one past that minimum.
                 let q = hybrid(HybridLsqrOptions {
                     irtools_gcv_minimum: true,
+                    reg_param: wgcv,
                     ..Default::default()
                 })
                 .solve(&p, &mut NoObserver)
@@ -593,7 +602,7 @@ fn stop_gcv_flat_and_gcv_minimum_and_residual_flat() {
             }
             other => panic!("unexpected stop {other} for blur n={n}"),
         }
-        // The discrepancy-free WGCV solution is a sensible regularized solution.
+        // The discrepancy-free GCV-chosen solution is a sensible regularized solution.
         assert!(r.info.at_stop.rel_error.unwrap() < 0.5);
         assert_eq!(r.info.history.len(), r.info.iterations);
     }

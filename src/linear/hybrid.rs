@@ -31,7 +31,7 @@ pub enum GcvStop {
 /// | Name | Default | Meaning | Range |
 /// |---|---|---|---|
 /// | `max_iter` | 100 | iteration budget | ≥ 1 |
-/// | `reg_param` | `WeightedGcv(Adaptive)` | choice of λ at each step | see [`RegParam`] |
+/// | `reg_param` | `ModifiedGcv` (IR Tools: `WeightedGcv(Adaptive)`; see [`HybridLsqr`], *Default λ rule*) | choice of λ at each step | see [`RegParam`] |
 /// | `gcv_stop` | `Values` | stopping rule with GCV choices | see [`GcvStop`] |
 /// | `gcv_flat_tol` | 1e-6 | flatness tolerance of the GCV stopping function | ≥ 0 |
 /// | `gcv_min_window` | 3 | iterations after a GCV minimum that must all be larger | ≥ 1 |
@@ -74,7 +74,7 @@ impl Default for HybridLsqrOptions {
     fn default() -> Self {
         Self {
             max_iter: 100,
-            reg_param: RegParam::WeightedGcv(GcvWeight::Adaptive),
+            reg_param: RegParam::ModifiedGcv,
             gcv_stop: GcvStop::Values,
             gcv_flat_tol: 1e-6,
             gcv_min_window: 3,
@@ -129,10 +129,49 @@ impl HybridLsqrOptions {
 ///
 /// through the SVD `B_k = U Σ Vᵀ` of the small bidiagonal (faer) and `b̂ = Uᵀβ₁e₁`. At full
 /// Krylov dimension this is the Tikhonov solution of `min ||A x − b||² + λ²||x − x₀||²`.
-/// λ_k comes from [`RegParam`]: by default the weighted GCV function `G_ω` of the projected
-/// problem (see [`RegParam`]) with the adaptive weight of Chung, Nagy and O'Leary (2008),
-/// `ω = mean(ω_2, …, ω_k)`, `ω_j = min(1, ω*)` where `∂G_{ω*}/∂λ = 0` at `λ = σ_j(B_j)`. At the
-/// first step weighted GCV uses λ = 0 (as IR Tools).
+/// λ_k comes from [`RegParam`]: by default modified GCV (IR Tools' `'modgcv'`),
+///
+/// ```text
+///            Σ_{i≤k} (λ² b̂_i / (σ_i² + λ²))² + b̂_{k+1}²
+/// G_m(λ) = ─────────────────────────────────────────────,   m = length of b,
+///              (m − Σ_{i≤k} σ_i² / (σ_i² + λ²))²
+/// ```
+///
+/// the GCV function of the whole estimator `b ↦ A x_λ` on the current Krylov subspace (its
+/// influence matrix has trace `Σ σ_i²/(σ_i² + λ²)` and the residual lives in `m` dimensions).
+/// It is the same function that the `GcvStop::Values` stopping rule monitors. Alternatives:
+/// the weighted GCV function `G_ω` of the projected problem (see [`RegParam`]) with the
+/// adaptive weight of Chung, Nagy and O'Leary (2008), `ω = mean(ω_2, …, ω_k)`,
+/// `ω_j = min(1, ω*)` where `∂G_{ω*}/∂λ = 0` at `λ = σ_j(B_j)` (IR Tools' default; at the first
+/// step weighted GCV uses λ = 0, as IR Tools), plain projected GCV, the discrepancy principle or
+/// a fixed λ.
+///
+/// **Default λ rule.** The default departs from IR Tools' `'wgcv'` + `'adapt'` because the
+/// adaptive weight fails on the crate's own test problems. On Shepp–Logan at N = 64 with 180
+/// views (a 16380 × 4096 system, 1% noise, true geometry) the matrix is overdetermined and well
+/// conditioned (σ_max ≈ 111, σ_min ≈ 1.8 from a dense eigendecomposition of `AᵀA`), and the
+/// best Tikhonov λ (≈ 0.75–1.0) lies *below* σ_min(A) ≤ σ_k(B_k). The adaptive rule assumes
+/// `λ_opt ≈ σ_k(B_k)` (a discrete ill-posed problem); here that needs `ω* > 1` at every step
+/// (1.29 at k = 2 falling to 1.01 at k = 40), so the clamp gives ω = 1, i.e. plain projected
+/// GCV, whose `k + 1` degrees of freedom over-regularize (λ ≈ 2.4, stop at k ≈ 22–24). Measured
+/// relative image errors (full-dimension Tikhonov best over 161 log-spaced λ, certified by
+/// normal-equation residuals ≤ 2e-9; default perturbations / zero perturbations):
+///
+/// | rule | error | vs best |
+/// |---|---|---|
+/// | full-dimension Tikhonov, best λ | 0.0347 / 0.0412 | 1 |
+/// | adaptive WGCV (IR Tools' default) | 0.0656 / 0.0792 | 1.89 / 1.92 |
+/// | adaptive WGCV with IR Tools' two quirks | 0.0492 / 0.0584 | 1.42 / 1.42 |
+/// | adaptive WGCV, no GCV stop, 100 reorthogonalized its | 0.0626 / 0.0527 | 1.80 / 1.28 |
+/// | discrepancy principle (η = 1.01, noise known) | 0.0661 / 0.0745 | 1.90 / 1.81 |
+/// | **modified GCV (default)** | **0.0353 / 0.0394** | **1.02 / 0.96** |
+///
+/// With fewer views (more ill-posed) modified GCV stays within 7%: 60 views 0.169 against a
+/// best 0.159 (adaptive WGCV 0.193), 32 views (underdetermined) 0.364 against 0.350 (adaptive
+/// WGCV 0.356). Its weak case is a badly wrong geometry (the nominal, uncalibrated operator
+/// of the default test problem): 0.861 against a best of 0.703 (adaptive WGCV 0.788 after 100
+/// iterations). To get IR Tools' behaviour, set
+/// `reg_param: RegParam::WeightedGcv(GcvWeight::Adaptive)`.
 ///
 /// **λ minimization.** IR Tools calls MATLAB's `fminbnd` on `[0, σ₁(B_k)]`, which finds *a*
 /// local minimum of a function that is often flat and multi-modal in λ. Here the GCV function
@@ -493,37 +532,64 @@ fn choose_lambda(p: &Projected, f: impl Fn(f64) -> f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::linear::LinearSolver;
+    use crate::linear::{GcvWeight, LinearSolver};
     use crate::observe::NoObserver;
     use crate::problem::TestProblemOptions;
     use crate::projector::SparseProjector;
 
-    /// Smallest relative error of `x_λ = V_k y_λ` over a fine λ grid (0 and 241 log-spaced values
-    /// in `[1e-4 σ_k, 10 σ_1]`), on the Krylov basis of `k` Golub–Kahan steps from `b`.
-    fn best_error_on_basis(
+    /// The full-dimension Tikhonov oracle: `x_λ = argmin ||A x − b||² + λ²||x||²` for λ = 0 and
+    /// `n_grid` log-spaced λ in `[lo, hi]`, computed on a `k`-step fully reorthogonalized
+    /// Golub–Kahan basis and *certified*: for each λ the normal-equations residual
+    /// `||Aᵀ(b − A x_λ) − λ² x_λ|| / ||Aᵀ b||` is evaluated with the operator itself, and the
+    /// largest one is returned, so a basis too short to hold the full-dimension solutions shows
+    /// up as a large certificate instead of a wrong "best".
+    ///
+    /// Returns `(best relative error, its λ, largest certificate, all (λ, error))`.
+    fn certified_tikhonov_grid(
         op: &dyn LinearOperator,
         b: &[f64],
         x_true: &[f64],
         k: usize,
-        reorth: bool,
-    ) -> (f64, f64) {
+        (lo, hi, n_grid): (f64, f64, usize),
+    ) -> (f64, f64, f64, Vec<(f64, f64)>) {
+        let par = Par::rayon(0);
         let mut counts = OpCounts::default();
-        let mut gk = GolubKahan::new(op, Par::rayon(0), None, reorth, true, k);
+        let mut gk = GolubKahan::new(op, par, None, true, true, k);
         gk.start(b).unwrap();
         for _ in 0..k {
             gk.adjoint_half(&mut counts).unwrap().unwrap();
             gk.forward_half(&mut counts).unwrap();
         }
         let p = Projected::new(&gk.alphas, &gk.betas, k).unwrap();
-        let (lo, hi) = ((p.s[k - 1] * 1e-4).ln(), (p.s[0] * 10.0).ln());
+        let (m, n) = (op.nrows(), op.ncols());
+        let mut atb = vec![0.0; n];
+        op.apply_adjoint(b, &mut atb, par);
+        let atb_norm = crate::linop::norm2(&atb);
         let t_norm = crate::linop::norm2(x_true);
+        let (tl, th) = (lo.ln(), hi.ln());
         let mut lambdas = vec![0.0];
-        lambdas.extend((0..=240).map(|i| (lo + (hi - lo) * i as f64 / 240.0).exp()));
-        let (mut y, mut x) = (Vec::new(), vec![0.0; op.ncols()]);
+        lambdas
+            .extend((0..n_grid).map(|i| (tl + (th - tl) * i as f64 / (n_grid - 1) as f64).exp()));
+        let (mut y, mut x) = (Vec::new(), vec![0.0; n]);
+        let (mut ax, mut g) = (vec![0.0; m], vec![0.0; n]);
         let mut best = (f64::INFINITY, 0.0);
+        let mut cert = 0.0f64;
+        let mut curve = Vec::new();
         for &l in &lambdas {
             p.solve(l, &mut y);
             gk.combine_v(&y, &mut x);
+            op.apply(&x, &mut ax, par);
+            for (r, bi) in ax.iter_mut().zip(b) {
+                *r = bi - *r;
+            }
+            op.apply_adjoint(&ax, &mut g, par);
+            let gn = g
+                .iter()
+                .zip(&x)
+                .map(|(gi, xi)| (gi - l * l * xi).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            cert = cert.max(gn / atb_norm);
             let e = x
                 .iter()
                 .zip(x_true)
@@ -531,17 +597,20 @@ mod tests {
                 .sum::<f64>()
                 .sqrt()
                 / t_norm;
+            curve.push((l, e));
             if e < best.0 {
                 best = (e, l);
             }
         }
-        best
+        (best.0, best.1, cert, curve)
     }
 
-    fn shepp_logan_64() -> (crate::problem::TestProblem, SparseProjector) {
-        // Shepp–Logan, N = 64, 180 views, true geometry, 1% noise.
+    fn shepp_logan_64(perturbation: f64) -> (crate::problem::TestProblem, SparseProjector) {
+        // Shepp–Logan, N = 64, 180 views, reconstructed with the true geometry, 1% noise.
         let tp = TestProblemOptions {
             n: 64,
+            distance_perturbation: perturbation,
+            angle_perturbation_deg: perturbation,
             ..Default::default()
         }
         .build()
@@ -550,54 +619,81 @@ mod tests {
         (tp, op)
     }
 
+    /// The issue's criterion: on Shepp–Logan, N = 64, 180 views, 1% noise, reconstructed with
+    /// the true geometry, the default hybrid LSQR image error is within 10% of the best error of
+    /// full-dimension Tikhonov over a fine λ grid (0 and 161 log-spaced values in [1e-2, 1e2]).
+    /// Checked for the default test problem (perturbed true geometry) and for zero perturbations.
+    /// Oracle cross-check (not run here: 53 s): a dense eigendecomposition of `AᵀA` for the first
+    /// problem gives the same best, 0.0347 at λ ≈ 0.75.
     #[test]
-    fn modified_gcv_on_shepp_logan_is_within_10_percent_of_the_best_lambda() {
-        let (tp, op) = shepp_logan_64();
-        let problem = LinearProblem::new(&op, &tp.b).with_x_true(&tp.x_true);
-        // Full-dimension Tikhonov surrogate: 80 reorthogonalized steps, where the Tikhonov
-        // iterates of every λ on the grid have converged on this problem.
-        let (e_full, l_full) = best_error_on_basis(&op, &tp.b, &tp.x_true, 80, true);
-        let r = HybridLsqr::new(HybridLsqrOptions {
-            reg_param: RegParam::ModifiedGcv,
-            ..Default::default()
-        })
-        .unwrap()
-        .solve(&problem, &mut NoObserver)
-        .unwrap();
-        let e = r.info.at_stop.rel_error.unwrap();
-        eprintln!(
-            "full-dimension best {e_full:.4} at lambda {l_full:.3e}; modified GCV {e:.4} (k = {}, lambda {:.3e})",
-            r.info.at_stop.iter,
-            r.info.at_stop.reg_param.unwrap()
-        );
-        assert!(
-            e <= 1.1 * e_full,
-            "modified GCV {e} vs full-dimension best {e_full}"
-        );
+    fn default_rule_on_shepp_logan_is_within_10_percent_of_the_best_lambda() {
+        for perturbation in [0.5, 0.0] {
+            let (tp, op) = shepp_logan_64(perturbation);
+            let (e_best, l_best, cert, _) =
+                certified_tikhonov_grid(&op, &tp.b, &tp.x_true, 140, (1e-2, 1e2, 161));
+            assert!(
+                cert < 1e-6,
+                "basis too short: normal-equation residual {cert:.2e}"
+            );
+            let problem = LinearProblem::new(&op, &tp.b).with_x_true(&tp.x_true);
+            let r = HybridLsqr::default()
+                .solve(&problem, &mut NoObserver)
+                .unwrap();
+            let e = crate::linop::norm2(
+                &r.x.iter()
+                    .zip(&tp.x_true)
+                    .map(|(a, b)| a - b)
+                    .collect::<Vec<_>>(),
+            ) / crate::linop::norm2(&tp.x_true);
+            assert!((e - r.info.at_stop.rel_error.unwrap()).abs() < 1e-12);
+            eprintln!(
+                "perturbation {perturbation}: best Tikhonov {e_best:.4} at lambda {l_best:.3e} \
+                 (certificate {cert:.1e}); default {e:.4} ({}, k = {}, lambda {:.3e})",
+                r.info.stop,
+                r.info.at_stop.iter,
+                r.info.at_stop.reg_param.unwrap()
+            );
+            assert!(e <= 1.1 * e_best, "default {e} vs best {e_best}");
+        }
     }
 
-    /// The issue's criterion for the default (IR Tools') adaptive WGCV. It does NOT hold on this
-    /// problem: the adaptive weight is clamped to ω = 1 at every step (WGCV = projected GCV),
-    /// which over-regularizes (λ ≈ 2.4 at k = 24: error 0.0656 against 0.0514 for the best λ on
-    /// the same basis and 0.035 for full-dimension Tikhonov). Kept, ignored, as the record of an
-    /// open question for the lead; run with `cargo test --release -- --ignored`.
+    /// Why IR Tools' adaptive WGCV fails the criterion above: on this well-conditioned problem
+    /// (σ_min(A) ≈ 1.8 above the best λ ≈ 0.75) the stationarity weight ω* exceeds 1 at every
+    /// step, so the clamped weight is 1 and the adaptive rule chooses exactly the λ of plain
+    /// projected GCV, which over-regularizes.
     #[test]
-    #[ignore = "known: IR Tools' adaptive WGCV over-regularizes Shepp-Logan N=64 (0.0656 vs 0.0514)"]
-    fn wgcv_on_shepp_logan_lands_near_the_best_lambda() {
-        let (tp, op) = shepp_logan_64();
+    fn adaptive_weight_clamps_to_one_on_shepp_logan() {
+        let (tp, op) = shepp_logan_64(0.5);
         let problem = LinearProblem::new(&op, &tp.b).with_x_true(&tp.x_true);
-        let r = HybridLsqr::default()
+        let run = |reg_param| {
+            HybridLsqr::new(HybridLsqrOptions {
+                reg_param,
+                gcv_stop: GcvStop::Off,
+                max_iter: 30,
+                ..Default::default()
+            })
+            .unwrap()
             .solve(&problem, &mut NoObserver)
-            .unwrap();
-        let j = r.info.at_stop.iter;
-        let e_wgcv = r.info.at_stop.rel_error.unwrap();
-        // On the same Krylov basis (the run has no reorthogonalization, so the basis is
-        // recomputed identically).
-        let (e_grid, l_grid) = best_error_on_basis(&op, &tp.b, &tp.x_true, j, false);
-        eprintln!(
-            "WGCV: k = {j}, lambda = {:.3e}, error {e_wgcv:.4}; best on the same basis {e_grid:.4} at lambda {l_grid:.3e}",
-            r.info.at_stop.reg_param.unwrap()
-        );
-        assert!(e_wgcv <= 1.1 * e_grid, "WGCV {e_wgcv} vs grid {e_grid}");
+            .unwrap()
+        };
+        let adaptive = run(RegParam::WeightedGcv(GcvWeight::Adaptive));
+        let gcv = run(RegParam::Gcv);
+        for (a, g) in adaptive.info.history.iter().zip(&gcv.info.history).skip(1) {
+            assert_eq!(a.reg_param, g.reg_param, "iteration {}", a.iter);
+        }
+        let mut counts = OpCounts::default();
+        let mut gk = GolubKahan::new(&op, Par::rayon(0), None, false, true, 30);
+        gk.start(&tp.b).unwrap();
+        for k in 1..=30 {
+            gk.adjoint_half(&mut counts).unwrap().unwrap();
+            gk.forward_half(&mut counts).unwrap();
+            if k > 1 {
+                let p = Projected::new(&gk.alphas, &gk.betas, k).unwrap();
+                assert!(p.omega_raw() > 1.0, "k = {k}: omega* = {}", p.omega_raw());
+                assert!(p.s[k - 1] > 1.5, "k = {k}: sigma_k = {}", p.s[k - 1]);
+            }
+        }
+        // Plain GCV's λ is several times the best Tikhonov λ (≈ 0.75).
+        assert!(gcv.info.history[23].reg_param.unwrap() > 1.5);
     }
 }

@@ -1,5 +1,6 @@
-//! Linear-solver benchmarks: 50 iterations of LSQR and of hybrid LSQR (WGCV, `no_stop`) with the
-//! matrix-free and the sparse projector, next to one forward + one adjoint product (the floor).
+//! Linear-solver benchmarks: 50 iterations of LSQR and of hybrid LSQR (default λ rule,
+//! `no_stop`) with the matrix-free and the sparse projector, next to one forward + one adjoint
+//! product (the floor). The scipy yardstick is `benches/peers/scipy_lsqr.py`.
 //! Shepp–Logan, 180 views (0:2:358 degrees), true geometry, 1% noise.
 //!
 //! Cost per iteration = time(50 iterations) / 50, to compare with `fwd_adj`. Sizes default to

@@ -140,10 +140,44 @@ impl ViewProjector {
         }
     }
 
-    /// Row `(view, ray)` entries as (pixel, length) pairs in traversal order.
-    pub(crate) fn trace_ray(&self, ray: &Ray, mut emit: impl FnMut(usize, f64)) {
+    /// Number of entries of row `ray` (those [`Self::trace_ray_into`] writes).
+    pub(crate) fn count_ray(&self, ray: &Ray) -> usize {
+        let mut k = 0usize;
+        // branch-free: whether a band has one piece or two is a coin flip
+        siddon::trace_bands(&self.frame, ray, |_, la, _, lb| {
+            k += (la > 0.0) as usize + (lb > 0.0) as usize
+        });
+        k
+    }
+
+    /// Row `ray`'s entries (pixel, world length) in traversal order, written to the front of
+    /// `idx` and `val` (resized as needed); returns their number. The same entries as
+    /// [`siddon::trace`] emits, stored without a branch per piece: every piece is written and
+    /// the position advances only past nonzero ones.
+    pub(crate) fn trace_ray_into(
+        &self,
+        ray: &Ray,
+        idx: &mut Vec<u32>,
+        val: &mut Vec<f64>,
+    ) -> usize {
+        // at most two pieces per band and at most max(nx, ny) bands, plus one spare slot for the
+        // write behind the last piece
+        let cap = 2 * self.frame.nx.max(self.frame.ny) + 1;
+        if idx.len() < cap {
+            idx.resize(cap, 0);
+            val.resize(cap, 0.0);
+        }
         let h = self.frame.h;
-        siddon::trace(&self.frame, ray, |p, l| emit(p, l * h));
+        let mut pos = 0;
+        siddon::trace_bands(&self.frame, ray, |pa, la, pb, lb| {
+            idx[pos] = pa as u32;
+            val[pos] = la * h;
+            pos += (la > 0.0) as usize;
+            idx[pos] = pb as u32;
+            val[pos] = lb * h;
+            pos += (lb > 0.0) as usize;
+        });
+        pos
     }
 }
 

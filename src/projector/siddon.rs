@@ -66,6 +66,27 @@ fn fmax(a: f64, b: f64) -> f64 {
     }
 }
 
+/// `0 < len < MIN_SEGMENT` for a length `len >= +0.0`, in one integer comparison (the bits of
+/// non-negative floats are ordered like the floats; `+0.0 - 1` wraps to the largest value).
+#[inline(always)]
+fn is_sliver(len: f64) -> bool {
+    debug_assert!(len >= 0.0 && len.is_sign_positive());
+    len.to_bits().wrapping_sub(1) < MIN_SEGMENT.to_bits() - 1
+}
+
+/// Merges a sliver of either piece of a band into the other piece.
+#[inline(always)]
+fn merge_slivers(la: &mut f64, lb: &mut f64) {
+    if *lb < MIN_SEGMENT {
+        *la += *lb;
+        *lb = 0.0;
+    }
+    if *la < MIN_SEGMENT {
+        *lb += *la;
+        *la = 0.0;
+    }
+}
+
 /// Entry and exit parameters of the line through the box `[0, nx) x [0, ny)` (pixel units),
 /// or `None` when it misses. Axis-parallel lines use the half-open rule.
 #[inline(always)]
@@ -91,6 +112,49 @@ fn clip(xo: f64, yo: f64, ux: f64, uy: f64, nx: f64, ny: f64) -> Option<(f64, f6
     (t_out - t_in > MIN_SEGMENT).then_some((t_in, t_out))
 }
 
+/// A line in mirrored pixel coordinates, ready to be walked (see [`trace_bands`]).
+#[derive(Clone, Copy)]
+struct Walk {
+    /// Major- and minor-axis coordinates of the ray origin (both grow along the ray).
+    mo: f64,
+    inv_um: f64,
+    no: f64,
+    un: f64,
+    inv_un: f64,
+    t_out: f64,
+    n_minor: isize,
+    /// Pixel of (band j, minor cell c) is `base + j * band_stride + c * stride`.
+    base: isize,
+    band_stride: isize,
+    stride: isize,
+}
+
+impl Walk {
+    /// Band `j`, clipped to `[ta, min(band end, t_out)]`; returns where the next band starts.
+    #[inline(always)]
+    fn general(&self, j: isize, ta: f64, emit: &mut impl FnMut(usize, f64, usize, f64)) -> f64 {
+        let tb = fmin((j as f64 + 1.0 - self.mo) * self.inv_um, self.t_out);
+        if tb - ta > MIN_SEGMENT {
+            // truncation is floor for the non-negative coordinate; clamp against rounding
+            let c = (fmax(self.no + ta * self.un, 0.0) as isize).min(self.n_minor - 1);
+            // the line leaves cell c at ts (if inside this band) and continues in c + 1
+            let ts = (c as f64 + 1.0 - self.no) * self.inv_un;
+            let split = fmin(fmax(ts, ta), tb);
+            let (mut la, mut lb) = (split - ta, tb - split);
+            merge_slivers(&mut la, &mut lb);
+            debug_assert!(j >= 0 && (0..self.n_minor).contains(&c));
+            let pa = self.base + j * self.band_stride + c * self.stride;
+            let pb = if c + 1 < self.n_minor {
+                pa + self.stride
+            } else {
+                pa
+            };
+            emit(pa as usize, la, pb as usize, lb);
+        }
+        tb
+    }
+}
+
 /// Walks the line `ray` band by band along its major axis and calls
 /// `emit(pixel_a, len_a, pixel_b, len_b)` once per band.
 ///
@@ -99,6 +163,11 @@ fn clip(xo: f64, yo: f64, ux: f64, uy: f64, nx: f64, ny: f64) -> Option<(f64, f6
 /// zero (then its pixel index is clamped into the image and must not matter). Lengths are in pixel
 /// widths; slivers below [`MIN_SEGMENT`] are merged into the other pixel of the band. This layout
 /// has no data-dependent branch in the loop, which is what makes the kernel fast.
+///
+/// The first band and the last one or two (which may be clipped by the image box) take the
+/// general path; the interior bands, whose ends are both band boundaries, take a leaner loop with
+/// the same arithmetic. The minor cell of every band is computed from the line's minor
+/// coordinate at the band's start (no loop-carried dependency between bands).
 #[inline(always)]
 pub(crate) fn trace_bands(
     frame: &GridFrame,
@@ -141,34 +210,68 @@ pub(crate) fn trace_bands(
     let inv_un = 1.0 / un; // +inf for lines parallel to the major axis: they never cross
     let j0 = ((mo + t_in * um).floor() as isize).clamp(0, n_major - 1);
     let j1 = ((mo + t_out * um).ceil() as isize).clamp(j0, n_major);
-    // truncation is floor for the non-negative coordinate; clamp against rounding
-    let mut c = (fmax(no + t_in * un, 0.0) as isize).min(n_minor - 1);
-    let mut ta = t_in;
-    let mut band = base + j0 * band_stride;
-    for j in j0..j1 {
-        let tb = fmin((j as f64 + 1.0 - mo) * inv_um, t_out);
-        if tb - ta > MIN_SEGMENT {
-            // the line leaves cell c at ts (if inside this band) and continues in c + 1
-            let ts = (c as f64 + 1.0 - no) * inv_un;
-            let split = fmin(fmax(ts, ta), tb);
-            let (mut la, mut lb) = (split - ta, tb - split);
-            if lb < MIN_SEGMENT {
-                la += lb;
-                lb = 0.0;
-            }
-            if la < MIN_SEGMENT {
-                lb += la;
-                la = 0.0;
-            }
-            let ci = c.min(n_minor - 1);
-            debug_assert!((0..n_major).contains(&j) && (0..n_minor).contains(&ci));
-            let pa = band + ci * stride;
-            let pb = if ci + 1 < n_minor { pa + stride } else { pa };
-            emit(pa as usize, la, pb as usize, lb);
-            c += (ts < tb) as isize;
+
+    let walk = Walk {
+        mo,
+        inv_um,
+        no,
+        un,
+        inv_un,
+        t_out,
+        n_minor,
+        base,
+        band_stride,
+        stride,
+    };
+
+    // Interior bands j0 + 1 .. jl end on a band boundary no later than t_out (checked in
+    // floating point, so `fmin(tb, t_out) == tb` there exactly) and are about 1/um >= 1 long.
+    let mut jl = j1 - 1;
+    while jl > j0 + 1 && (jl as f64 - mo) * inv_um > t_out {
+        jl -= 1;
+    }
+    if n_minor < 2 || jl <= j0 + 1 {
+        let mut ta = t_in;
+        for j in j0..j1 {
+            ta = walk.general(j, ta, &mut emit);
         }
+        return;
+    }
+    let mut ta = walk.general(j0, t_in, &mut emit);
+    let nm2 = (n_minor - 2) as f64;
+    let mut jf = (j0 + 1) as f64; // j as a float, exact
+    let mut band = base + (j0 + 1) * band_stride;
+    for _ in j0 + 1..jl {
+        jf += 1.0;
+        let tb = (jf - mo) * inv_um;
+        // Minor cell at the band start, clamped to 0..=n_minor - 2 so that both c and c + 1
+        // are cells. When the line is really in cell n_minor - 1, ts <= ta and the whole band
+        // goes to c + 1; the clamp at 0 only absorbs rounding below the image's edge.
+        let v = fmin(fmax(no + ta * un, 0.0), nm2);
+        // SAFETY: `fmax(.., 0.0)` maps NaN to 0.0 and the value is clamped to
+        // [0, n_minor - 2], so it is finite and representable as an isize.
+        let c: isize = unsafe { v.to_int_unchecked() };
+        let ts = ((c + 1) as f64 - no) * inv_un;
+        // NaN (0 * inf, a parallel line on a cell edge) fails both comparisons: split = ta.
+        let split = fmin(fmax(ts, ta), tb);
+        let (mut la, mut lb) = (split - ta, tb - split);
+        // The merges of `general`. Whether a band crosses a minor grid line (one length exactly
+        // 0 or not) is a coin flip that a branch on `< MIN_SEGMENT` would mispredict, and a zero
+        // length needs no merge (adding 0.0 changes nothing), so only a true sliver,
+        // 0 < min(la, lb) < MIN_SEGMENT, takes the (rare, well-predicted) branch.
+        if is_sliver(fmin(la, lb)) {
+            merge_slivers(&mut la, &mut lb);
+        }
+        let pa = band + c * stride;
+        debug_assert!((0..n_minor - 1).contains(&c));
+        debug_assert!(pa >= 0 && pa + stride >= 0);
+        debug_assert!(((pa + stride) as usize) < frame.nx * frame.ny);
+        emit(pa as usize, la, (pa + stride) as usize, lb);
         ta = tb;
         band += band_stride;
+    }
+    for j in jl..j1 {
+        ta = walk.general(j, ta, &mut emit);
     }
 }
 
@@ -294,5 +397,252 @@ mod tests {
         let g = ImageGrid::square(4).unwrap();
         assert!(segments(&g, [-10.0, 5.0], [1.0, 0.0]).is_empty());
         assert!(segments(&g, [-10.0, 5.0], [1.0, 0.1]).is_empty());
+    }
+
+    /// Classic Siddon (1985) as an independent oracle: all grid-line crossings of the clipped
+    /// line, sorted, and each piece given to the pixel holding its midpoint (the half-open rule
+    /// is `floor` of the midpoint). Returns (pixel, length in pixel widths), merged per pixel.
+    fn siddon_reference(nx: usize, ny: usize, o: [f64; 2], u: [f64; 2]) -> Vec<(usize, f64)> {
+        // the line in pixel units from the bottom-left corner (pixel size 1, grid centred)
+        let (xo, yo) = (o[0] + nx as f64 / 2.0, o[1] + ny as f64 / 2.0);
+        let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
+        for (p, d, n) in [(xo, u[0], nx as f64), (yo, u[1], ny as f64)] {
+            if d == 0.0 {
+                if !(0.0..n).contains(&p) {
+                    return Vec::new();
+                }
+            } else {
+                let (a, b) = (-p / d, (n - p) / d);
+                lo = lo.max(a.min(b));
+                hi = hi.min(a.max(b));
+            }
+        }
+        if hi <= lo {
+            return Vec::new();
+        }
+        let mut ts = vec![lo, hi];
+        for (p, d, n) in [(xo, u[0], nx), (yo, u[1], ny)] {
+            if d != 0.0 {
+                for k in 0..=n {
+                    let t = (k as f64 - p) / d;
+                    if t > lo && t < hi {
+                        ts.push(t);
+                    }
+                }
+            }
+        }
+        ts.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        let mut acc = std::collections::BTreeMap::new();
+        for w in ts.windows(2) {
+            let tm = 0.5 * (w[0] + w[1]);
+            let (col, row_up) = ((xo + tm * u[0]).floor(), (yo + tm * u[1]).floor());
+            let col = (col.max(0.0) as usize).min(nx - 1);
+            let row = ny - 1 - (row_up.max(0.0) as usize).min(ny - 1);
+            *acc.entry(row * nx + col).or_insert(0.0) += w[1] - w[0];
+        }
+        acc.into_iter().collect()
+    }
+
+    /// The kernel as it was before the interior loop was split off (incremental minor cell,
+    /// every band through the general code): the regression oracle for rounding-level equality.
+    fn incremental_reference(frame: &GridFrame, ray: &Ray) -> Vec<(usize, f64)> {
+        let xo = (ray.origin[0] - frame.x_left) * frame.inv_h;
+        let yo = (ray.origin[1] - frame.y_bottom) * frame.inv_h;
+        let [ux, uy] = ray.direction.map(|u| if u == 0.0 { 0.0 } else { u });
+        let (nx, ny) = (frame.nx as isize, frame.ny as isize);
+        let mut out = std::collections::BTreeMap::new();
+        let Some((t_in, t_out)) = clip(xo, yo, ux, uy, nx as f64, ny as f64) else {
+            return Vec::new();
+        };
+        let rows_major = uy.abs() >= ux.abs();
+        let (mut mo, mut um, n_major, mut no, mut un, n_minor) = if rows_major {
+            (yo, uy, ny, xo, ux, nx)
+        } else {
+            (xo, ux, nx, yo, uy, ny)
+        };
+        let (mut band_stride, mut stride) = if rows_major { (-nx, 1) } else { (1, -nx) };
+        let mut base = (ny - 1) * nx;
+        if um < 0.0 {
+            base += (n_major - 1) * band_stride;
+            band_stride = -band_stride;
+            mo = n_major as f64 - mo;
+            um = -um;
+        }
+        if un < 0.0 {
+            base += (n_minor - 1) * stride;
+            stride = -stride;
+            no = n_minor as f64 - no;
+            un = -un;
+        }
+        let (inv_um, inv_un) = (1.0 / um, 1.0 / un);
+        let j0 = ((mo + t_in * um).floor() as isize).clamp(0, n_major - 1);
+        let j1 = ((mo + t_out * um).ceil() as isize).clamp(j0, n_major);
+        let mut c = (fmax(no + t_in * un, 0.0) as isize).min(n_minor - 1);
+        let mut ta = t_in;
+        let mut band = base + j0 * band_stride;
+        for j in j0..j1 {
+            let tb = fmin((j as f64 + 1.0 - mo) * inv_um, t_out);
+            if tb - ta > MIN_SEGMENT {
+                let ts = (c as f64 + 1.0 - no) * inv_un;
+                let split = fmin(fmax(ts, ta), tb);
+                let (mut la, mut lb) = (split - ta, tb - split);
+                merge_slivers(&mut la, &mut lb);
+                let ci = c.min(n_minor - 1);
+                let pa = band + ci * stride;
+                let pb = if ci + 1 < n_minor { pa + stride } else { pa };
+                for (p, l) in [(pa, la), (pb, lb)] {
+                    if l > 0.0 {
+                        *out.entry(p as usize).or_insert(0.0) += l;
+                    }
+                }
+                c += (ts < tb) as isize;
+            }
+            ta = tb;
+            band += band_stride;
+        }
+        out.into_iter().collect()
+    }
+
+    fn merged(frame: &GridFrame, ray: &Ray) -> Vec<(usize, f64)> {
+        let mut acc = std::collections::BTreeMap::new();
+        trace(frame, ray, |p, l| *acc.entry(p).or_insert(0.0) += l);
+        acc.into_iter().collect()
+    }
+
+    /// Random rays: generic ones, axis-parallel ones on and off grid lines, diagonals through
+    /// grid corners, and rays from far away (source distances as in the test problems).
+    fn random_rays(nx: usize, ny: usize, count: usize, seed: u64) -> Vec<Ray> {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let (w, h) = (nx as f64, ny as f64);
+        (0..count)
+            .map(|i| {
+                let (origin, dir) = match i % 5 {
+                    0 | 1 => {
+                        let r = rng.random_range(0.8..3.0) * w.max(h);
+                        let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+                        let b: f64 = a + std::f64::consts::PI + rng.random_range(-0.4..0.4);
+                        ([r * a.cos(), r * a.sin()], [b.cos(), b.sin()])
+                    }
+                    2 => {
+                        // axis-parallel, often exactly on a grid line or an edge
+                        let k = rng.random_range(0..=nx) as f64 - w / 2.0;
+                        let off = [0.0, 0.5, 1e-13][rng.random_range(0..3)];
+                        let sgn = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+                        if rng.random_bool(0.5) {
+                            ([k + off, -sgn * 2.0 * h], [0.0, sgn])
+                        } else {
+                            ([-sgn * 2.0 * w, k.min(h / 2.0) + off], [sgn, 0.0])
+                        }
+                    }
+                    3 => {
+                        // diagonal through grid corners (slope +-1 and +-1/2, +-2)
+                        let (a, b) = [(1.0, 1.0), (1.0, -1.0), (2.0, 1.0), (1.0, 2.0)]
+                            [rng.random_range(0..4)];
+                        let k = rng.random_range(0..=nx.min(ny)) as f64 - w / 2.0;
+                        let n = f64::hypot(a, b);
+                        ([k - 10.0 * a, -h / 2.0 - 10.0 * b], [a / n, b / n])
+                    }
+                    _ => {
+                        let p = [rng.random_range(-w..w), rng.random_range(-h..h)];
+                        let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+                        (p, [a.cos(), a.sin()])
+                    }
+                };
+                Ray {
+                    origin,
+                    direction: dir,
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn agrees_with_classic_siddon_oracle() {
+        for (nx, ny) in [(1, 1), (1, 5), (5, 1), (2, 2), (3, 7), (16, 16), (64, 40)] {
+            let grid = ImageGrid::new(nx, ny, 1.0).unwrap();
+            let frame = GridFrame::new(&grid);
+            for ray in random_rays(nx, ny, 400, (nx * 100 + ny) as u64) {
+                let ours = merged(&frame, &ray);
+                let oracle = siddon_reference(nx, ny, ray.origin, ray.direction);
+                // the oracle keeps slivers (< MIN_SEGMENT) that the kernel merges into a
+                // neighbour; compare pixel by pixel, allowing for those
+                let mut all: std::collections::BTreeMap<usize, (f64, f64)> = Default::default();
+                for &(p, l) in &ours {
+                    all.entry(p).or_default().0 = l;
+                }
+                for &(p, l) in &oracle {
+                    all.entry(p).or_default().1 = l;
+                }
+                for (p, (a, b)) in all {
+                    assert!(
+                        (a - b).abs() < 1e-9,
+                        "grid {nx}x{ny} ray {ray:?}: pixel {p}: kernel {a}, oracle {b}"
+                    );
+                }
+                let (sa, sb) = (
+                    ours.iter().map(|p| p.1).sum::<f64>(),
+                    oracle.iter().map(|p| p.1).sum::<f64>(),
+                );
+                assert!((sa - sb).abs() < 1e-11 * sb.max(1.0), "chord {sa} vs {sb}");
+                assert!(ours.iter().all(|p| p.1 >= MIN_SEGMENT && p.0 < nx * ny));
+            }
+        }
+    }
+
+    #[test]
+    fn interior_loop_matches_the_incremental_kernel_to_rounding() {
+        for (nx, ny) in [(2, 2), (2, 9), (9, 2), (17, 13), (64, 64), (255, 256)] {
+            let grid = ImageGrid::new(nx, ny, 0.7).unwrap();
+            let frame = GridFrame::new(&grid);
+            let rays = random_rays(nx, ny, 300, 7 + nx as u64);
+            let scale = 0.7; // random_rays works in pixel units; the grid's pixels are 0.7 wide
+            for mut ray in rays {
+                ray.origin = ray.origin.map(|v| v * scale);
+                let ours = merged(&frame, &ray);
+                let old = incremental_reference(&frame, &ray);
+                assert_eq!(
+                    ours.iter().map(|p| p.0).collect::<Vec<_>>(),
+                    old.iter().map(|p| p.0).collect::<Vec<_>>(),
+                    "grid {nx}x{ny} ray {ray:?}"
+                );
+                for (a, b) in ours.iter().zip(&old) {
+                    assert!((a.1 - b.1).abs() <= 1e-12 * b.1.max(1.0), "{a:?} vs {b:?}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn parallel_ray_in_the_last_column_and_row() {
+        // exercises the interior loop's clamp to n_minor - 2 (and its 0 * inf = NaN split);
+        // the 6 x 6 grid spans [-3, 3]^2
+        let g = ImageGrid::square(6).unwrap();
+        // x = 3 is the right edge: outside (half-open); x = 2 is the line between columns 4
+        // and 5: column 5
+        assert!(segments(&g, [3.0, 10.0], [0.0, -1.0]).is_empty());
+        for (x, col) in [(3.0 - 1e-9, 5), (2.0, 5), (2.5, 5), (-3.0, 0), (-2.5, 0)] {
+            for dy in [-1.0, 1.0] {
+                let s = segments(&g, [x, -10.0 * dy], [0.0, dy]);
+                let want: Vec<(usize, f64)> = (0..6).map(|r| (r * 6 + col, 1.0)).collect();
+                assert_eq!(s, want, "x = {x}, dy = {dy}");
+            }
+        }
+        // y = 3 - 1e-9 runs through row 0 (top), y = 2 (a grid line) too, y = -3 through row 5
+        for (y, row) in [(3.0 - 1e-9, 0), (2.0, 0), (-3.0, 5)] {
+            let s = segments(&g, [-10.0, y], [1.0, 0.0]);
+            let want: Vec<(usize, f64)> = (0..6).map(|c| (row * 6 + c, 1.0)).collect();
+            assert_eq!(s, want, "y = {y}");
+        }
+    }
+
+    #[test]
+    fn sliver_test_is_exact() {
+        assert!(!is_sliver(0.0));
+        assert!(is_sliver(f64::from_bits(1))); // smallest subnormal
+        assert!(is_sliver(MIN_SEGMENT * 0.999));
+        assert!(!is_sliver(MIN_SEGMENT));
+        assert!(!is_sliver(0.5));
+        assert!(!is_sliver(f64::INFINITY));
     }
 }

@@ -51,42 +51,24 @@ impl SparseProjector {
         }
         let kernel = ViewProjector::new(grid, *scan.detector())?;
         let n_rays = scan.n_rays();
-        let build_view = |i: usize| {
-            let mut counts = Vec::with_capacity(n_rays);
-            let mut indices = Vec::new();
-            let mut data = Vec::new();
-            for ray in kernel.rays(&scan.views()[i]) {
-                let start = indices.len();
-                kernel.trace_ray(&ray, |p, l| {
-                    indices.push(p as u32);
-                    data.push(l);
-                });
-                // sort this row's entries by column (traversal order may run backwards)
-                let row = start..indices.len();
-                if indices[row.clone()].windows(2).any(|w| w[0] > w[1]) {
-                    let mut pairs: Vec<(u32, f64)> = indices[row.clone()]
-                        .iter()
-                        .copied()
-                        .zip(data[row.clone()].iter().copied())
-                        .collect();
-                    pairs.sort_unstable_by_key(|p| p.0);
-                    for (k, (c, v)) in pairs.into_iter().enumerate() {
-                        indices[start + k] = c;
-                        data[start + k] = v;
-                    }
-                }
-                counts.push(indices.len() - start);
-            }
-            (counts, indices, data)
+        let views = scan.views();
+        // Pass 1: the number of nonzeros of every row (a trace without stores), so that pass 2
+        // can write each view's rows straight into the final arrays: no growing, no copying.
+        let count_view = |i: usize| -> Vec<u32> {
+            kernel
+                .rays(&views[i])
+                .iter()
+                .map(|ray| kernel.count_ray(ray) as u32)
+                .collect()
         };
-        let per_view: Vec<_> = match par {
-            Par::Seq => (0..scan.n_views()).map(build_view).collect(),
+        let counts: Vec<Vec<u32>> = match par {
+            Par::Seq => (0..scan.n_views()).map(count_view).collect(),
             Par::Rayon(_) => (0..scan.n_views())
                 .into_par_iter()
-                .map(build_view)
+                .map(count_view)
                 .collect(),
         };
-        let nnz: usize = per_view.iter().map(|v| v.1.len()).sum();
+        let nnz: usize = counts.iter().flatten().map(|&c| c as usize).sum();
         if nnz > u32::MAX as usize {
             return Err(Error::InvalidOption {
                 option: "grid",
@@ -95,17 +77,42 @@ impl SparseProjector {
             });
         }
         let mut indptr = Vec::with_capacity(scan.data_len() + 1);
-        let mut indices = Vec::with_capacity(nnz);
-        let mut data = Vec::with_capacity(nnz);
         indptr.push(0u32);
-        for (counts, idx, val) in per_view {
-            let mut acc = *indptr.last().unwrap_or(&0);
-            for c in counts {
-                acc += c as u32;
-                indptr.push(acc);
+        let mut acc = 0u32;
+        for &c in counts.iter().flatten() {
+            acc += c; // no overflow: the total fits in u32 (checked above)
+            indptr.push(acc);
+        }
+        let mut indices = vec![0u32; nnz];
+        let mut data = vec![0.0f64; nnz];
+        // Pass 2: each view fills its own disjoint slice of the arrays.
+        let mut jobs = Vec::with_capacity(scan.n_views());
+        let (mut idx_rest, mut val_rest) = (&mut indices[..], &mut data[..]);
+        for (i, c) in counts.iter().enumerate() {
+            let len: usize = c.iter().map(|&k| k as usize).sum();
+            let (idx, r1) = std::mem::take(&mut idx_rest).split_at_mut(len);
+            let (val, r2) = std::mem::take(&mut val_rest).split_at_mut(len);
+            (idx_rest, val_rest) = (r1, r2);
+            jobs.push((i, c, idx, val));
+        }
+        let fill_view = |(i, c, idx, val): (usize, &Vec<u32>, &mut [u32], &mut [f64])| {
+            let (mut row_idx, mut row_val) = (Vec::new(), Vec::new());
+            let mut start = 0;
+            for (ray, &k) in kernel.rays(&views[i]).iter().zip(c) {
+                let k = k as usize;
+                // the same trace as in pass 1, so the same k entries
+                let written = kernel.trace_ray_into(ray, &mut row_idx, &mut row_val);
+                assert_eq!(written, k, "pass 1 and pass 2 disagree (internal error)");
+                let (ri, rv) = (&mut row_idx[..k], &mut row_val[..k]);
+                sort_row(ri, rv);
+                idx[start..start + k].copy_from_slice(ri);
+                val[start..start + k].copy_from_slice(rv);
+                start += k;
             }
-            indices.extend_from_slice(&idx);
-            data.extend_from_slice(&val);
+        };
+        match par {
+            Par::Seq => jobs.into_iter().for_each(fill_view),
+            Par::Rayon(_) => jobs.into_par_iter().for_each(fill_view),
         }
         let matrix = CsMatI::try_new((scan.data_len(), grid.len()), indptr, indices, data)
             .map_err(|(_, _, _, e)| Error::InvalidOption {
@@ -179,5 +186,121 @@ impl LinearOperator for SparseProjector {
                 }
             }
         });
+    }
+}
+
+/// Sorts one row's entries by column: [`order_row`], then a full sort if that was not enough.
+fn sort_row(idx: &mut [u32], val: &mut [f64]) {
+    order_row(idx, val);
+    if !is_sorted(idx) {
+        let mut pairs: Vec<(u32, f64)> = idx.iter().copied().zip(val.iter().copied()).collect();
+        pairs.sort_unstable_by_key(|p| p.0);
+        for (k, (c, v)) in pairs.into_iter().enumerate() {
+            idx[k] = c;
+            val[k] = v;
+        }
+    }
+}
+
+fn is_sorted(idx: &[u32]) -> bool {
+    idx.windows(2).all(|w| w[0] <= w[1])
+}
+
+/// Puts one row's entries in column order without sorting, in the usual case.
+///
+/// A ray's pixels come band by band: the pixel rows it meets are monotone along the ray, and
+/// within one pixel row its columns are contiguous and monotone. So reversing the whole row if it
+/// ends below where it starts, and then every maximal descending run, leaves it sorted. The
+/// caller checks the result and falls back to a sort, so correctness never depends on this.
+fn order_row(idx: &mut [u32], val: &mut [f64]) {
+    let n = idx.len();
+    if n < 2 || is_sorted(idx) {
+        return;
+    }
+    if idx[0] > idx[n - 1] {
+        idx.reverse();
+        val.reverse();
+    }
+    let mut k = 0;
+    while k + 1 < n {
+        if idx[k + 1] < idx[k] {
+            let start = k;
+            while k + 1 < n && idx[k + 1] < idx[k] {
+                k += 1;
+            }
+            idx[start..=k].reverse();
+            val[start..=k].reverse();
+        }
+        k += 1;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::{Detector, ViewParams};
+    use crate::projector::ray_weights;
+    use rand::{Rng, SeedableRng};
+
+    #[test]
+    fn rows_come_out_sorted_without_the_fallback_and_match_ray_weights() {
+        // oracle: `ray_weights` (the kernel's entries through `trace`, sorted by a full sort)
+        for (nx, ny) in [(1, 4), (4, 1), (7, 7), (32, 20)] {
+            let grid = ImageGrid::new(nx, ny, 0.5).unwrap();
+            let kernel = ViewProjector::new(grid, Detector::arc(33, 0.9).unwrap()).unwrap();
+            let (mut idx, mut val) = (Vec::new(), Vec::new());
+            for k in 0..72 {
+                let view = ViewParams::from_degrees(5.0 * k as f64 + 0.3 * (k % 3) as f64, 30.0);
+                for ray in kernel.rays(&view) {
+                    let n = kernel.trace_ray_into(&ray, &mut idx, &mut val);
+                    assert_eq!(n, kernel.count_ray(&ray));
+                    let (ri, rv) = (&mut idx[..n], &mut val[..n]);
+                    order_row(ri, rv);
+                    assert!(is_sorted(ri), "order_row left {ri:?} unsorted");
+                    let want = ray_weights(&grid, &ray);
+                    let got: Vec<(usize, f64)> = ri
+                        .iter()
+                        .zip(rv.iter())
+                        .map(|(&p, &l)| (p as usize, l))
+                        .collect();
+                    // (ray_weights renormalises the direction: equal up to rounding)
+                    assert_eq!(got.len(), want.len());
+                    for (a, b) in got.iter().zip(&want) {
+                        assert!(a.0 == b.0 && (a.1 - b.1).abs() <= 1e-12, "{a:?} {b:?}");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn sort_row_sorts_anything_and_keeps_pairs() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for len in [0usize, 1, 2, 3, 10, 100] {
+            for _ in 0..50 {
+                let mut idx: Vec<u32> = (0..len).map(|_| rng.random_range(0..1000)).collect();
+                idx.sort_unstable();
+                idx.dedup();
+                // a structured shuffle (reversed runs) or an arbitrary one
+                if rng.random_bool(0.5) {
+                    for chunk in idx.chunks_mut(rng.random_range(1..4)) {
+                        chunk.reverse();
+                    }
+                    if rng.random_bool(0.5) {
+                        idx.reverse();
+                    }
+                } else {
+                    for i in (1..idx.len()).rev() {
+                        idx.swap(i, rng.random_range(0..=i));
+                    }
+                }
+                let mut val: Vec<f64> = idx.iter().map(|&i| i as f64 * 0.5).collect();
+                let mut want = idx.clone();
+                want.sort_unstable();
+                sort_row(&mut idx, &mut val);
+                assert_eq!(idx, want);
+                assert!(idx.iter().zip(&val).all(|(&i, &v)| v == i as f64 * 0.5));
+            }
+        }
     }
 }

@@ -225,21 +225,32 @@ pub(crate) fn deterministic_adjoint(
             }
         }
         Par::Rayon(_) => {
-            let partials: Vec<Vec<f64>> = (0..chunks)
-                .into_par_iter()
-                .map(|k| {
-                    let mut buf = vec![0.0; n_pixels];
-                    for v in range(k) {
-                        scatter(v, &mut buf);
+            // chunk 0 goes straight into `out` (as in `Seq`), the others into fresh partials;
+            // the sum below adds them in chunk order, so the result is that of `Seq`
+            let (_, partials) = rayon::join(
+                || {
+                    for v in range(0) {
+                        scatter(v, out);
                     }
-                    buf
-                })
-                .collect();
+                },
+                || {
+                    (1..chunks)
+                        .into_par_iter()
+                        .map(|k| {
+                            let mut buf = vec![0.0; n_pixels];
+                            for v in range(k) {
+                                scatter(v, &mut buf);
+                            }
+                            buf
+                        })
+                        .collect::<Vec<Vec<f64>>>()
+                },
+            );
             out.par_chunks_mut(4096).enumerate().for_each(|(c, block)| {
                 let start = c * 4096;
                 for (i, o) in block.iter_mut().enumerate() {
-                    let mut acc = partials[0][start + i];
-                    for p in &partials[1..] {
+                    let mut acc = *o;
+                    for p in &partials {
                         acc += p[start + i];
                     }
                     *o = acc;

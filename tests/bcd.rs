@@ -157,6 +157,15 @@ fn every_accelerator_runs_and_irons_tuck_counts_two() {
     .run(&prob, &mut NoObserver)
     .unwrap();
     assert!(p.bounds.contains(&stacked.offsets));
+    // the paper's variant reports the accelerated offsets as they come; it runs to the end
+    let raw = driver(BcdOptions {
+        fixed_point: FixedPointOn::ImageAndGeometryUnprojected,
+        ..cold(3)
+    })
+    .run(&prob, &mut NoObserver)
+    .unwrap();
+    assert_eq!(raw.history.len(), 3);
+    assert!(raw.offsets.iter().all(|v| v.is_finite()));
 }
 
 #[test]

@@ -50,6 +50,11 @@ pub enum FixedPointOn {
     /// The stacked vector (image, geometry offsets); accelerated offsets are projected onto the
     /// bounds. The paper's table 3 shows why this is worse.
     ImageAndGeometry,
+    /// The stacked vector as the paper's old scripts did it: the accelerated offsets are kept
+    /// **unprojected** as the reported estimate (and the next warm start, which the nonlinear
+    /// solver projects). Offsets may leave the bounds; this exists only to reproduce the paper's
+    /// table 3.
+    ImageAndGeometryUnprojected,
 }
 
 /// How the image step applies `A(p)`.
@@ -318,12 +323,14 @@ where
                     let step = accel.step(&mut |xi, out| state.g_image(xi, out), &x)?;
                     (step.x, step.g_evals, step.safeguard.is_some())
                 }
-                FixedPointOn::ImageAndGeometry => {
+                FixedPointOn::ImageAndGeometry | FixedPointOn::ImageAndGeometryUnprojected => {
                     let mut z = x.clone();
                     z.extend_from_slice(&p);
                     let step = accel.step(&mut |zi, out| state.g_stacked(zi, out), &z)?;
                     let mut pz = step.x[n..].to_vec();
-                    problem.bounds.project(&mut pz);
+                    if self.options.fixed_point == FixedPointOn::ImageAndGeometry {
+                        problem.bounds.project(&mut pz);
+                    }
                     state.p = pz;
                     (step.x[..n].to_vec(), step.g_evals, step.safeguard.is_some())
                 }
@@ -512,9 +519,15 @@ where
         Ok(())
     }
 
-    /// `||A(p) x - b||`.
+    /// `||A(p) x - b||`, with `p` projected onto the bounds (only the unprojected stacked
+    /// variant ever passes offsets outside them).
     fn misfit(&self, p: &[f64], x: &[f64]) -> Result<f64> {
-        let views = self.problem.layout.apply(self.problem.nominal.views(), p)?;
+        let mut p = p.to_vec();
+        self.problem.bounds.project(&mut p);
+        let views = self
+            .problem
+            .layout
+            .apply(self.problem.nominal.views(), &p)?;
         let a =
             MatrixFreeProjector::new(self.problem.grid, self.problem.nominal.with_views(views)?)?;
         let mut r = vec![0.0; a.nrows()];

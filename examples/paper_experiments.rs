@@ -114,10 +114,10 @@ fn finish_table(dir: &Path, table: &str) -> Result<()> {
 fn size_line(args: &Args, n: usize, records: usize) -> String {
     format!(
         "{} run: N = {n}, {records} BCD records (1 initial reconstruction + {} sweeps)",
-        if args.small {
-            "reduced-size (`--small`)"
-        } else {
-            "full-size"
+        match (args.small, n >= 256) {
+            (true, _) => "reduced-size (`--small`)",
+            (false, true) => "full-size",
+            (false, false) => "reduced-size",
         },
         records - 1
     )
@@ -284,7 +284,7 @@ fn speedup(args: &Args) -> Result<()> {
 // Table 2 and the acceleration figure.
 
 fn spine_setup(args: &Args, width: f64) -> Result<(usize, usize, u64, TestProblem)> {
-    let n = if args.small { 64 } else { 256 };
+    let n = args.n.unwrap_or(if args.small { 64 } else { 256 });
     let records = args.iters.unwrap_or(if args.small { 8 } else { 20 });
     let seed = args.seed.unwrap_or(4);
     let x = load_spine(&args.spine, n)?;
@@ -543,7 +543,7 @@ fn fixedpoint(args: &Args, reuse: Option<&[Run]>) -> Result<()> {
 fn solvers_cmp(args: &Args) -> Result<()> {
     let dir = args.out_dir("solvers")?;
     // IRN spends up to 600 inner iterations per image solve: the reduced size is N = 32.
-    let n = if args.small { 32 } else { 256 };
+    let n = args.n.unwrap_or(if args.small { 32 } else { 256 });
     let records = args.iters.unwrap_or(if args.small { 5 } else { 20 });
     let seed = args.seed.unwrap_or(5);
     let widths = match args.interval {

@@ -39,6 +39,7 @@ pub struct Args {
     pub no_safeguard: bool,
     pub quiet: bool,
     pub methods: Option<Vec<String>>,
+    pub n: Option<usize>,
 }
 
 pub const USAGE: &str = "\
@@ -52,6 +53,8 @@ options:
                      experiments, 5 for the Shepp-Logan ones, as the paper's scripts)
   --spine PATH       the spine image (default ../shared/data/spine_256.npy)
   --iters K          BCD records per run (overrides the defaults: 20 full size)
+  --n N              image size of accelerators, fixedpoint, solvers, stopping (overrides the
+                     defaults: 256 full size; the spine needs a divisor of 256)
   --interval code|text
                      solvers: perturbation widths 0.5 and 1 (code, default) or 1 and 2 (text)
   --cold-start       start every image solve from zero, as the paper's code (default: warm start)
@@ -75,6 +78,7 @@ impl Args {
             no_safeguard: false,
             quiet: false,
             methods: None,
+            n: None,
         };
         let bad =
             |option: &'static str, value: String, expected: &'static str| Error::InvalidOption {
@@ -109,6 +113,16 @@ impl Args {
                 "--seed" => {
                     let v = value("--seed")?;
                     args.seed = Some(v.parse().map_err(|_| bad("--seed", v, "an integer"))?);
+                }
+                "--n" => {
+                    let v = value("--n")?;
+                    let n: usize = v
+                        .parse()
+                        .map_err(|_| bad("--n", v.clone(), "an image size >= 8"))?;
+                    if n < 8 {
+                        return Err(bad("--n", v, "an image size >= 8"));
+                    }
+                    args.n = Some(n);
                 }
                 "--iters" => {
                     let v = value("--iters")?;
@@ -175,10 +189,12 @@ impl Args {
             .collect()
     }
 
-    /// BCD options from the flags.
+    /// BCD options from the flags: exactly `max_iter` records (the paper ran a fixed number of
+    /// iterations, so the relative-change stop is off; the `stopping` experiment sets its own).
     pub fn bcd_options(&self, max_iter: usize, par: Par) -> BcdOptions {
         BcdOptions {
             max_iter,
+            stop_tol: 0.0,
             warm_start: !self.cold_start,
             safeguard: !self.no_safeguard,
             par,

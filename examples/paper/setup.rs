@@ -398,7 +398,11 @@ impl Run {
     }
 
     pub fn safeguards(&self) -> usize {
-        self.res.history.iter().filter(|r| r.safeguard).count()
+        self.res
+            .history
+            .iter()
+            .filter(|r| r.rejected || r.accel_safeguard)
+            .count()
     }
 
     pub fn secs(&self) -> f64 {
@@ -496,7 +500,7 @@ pub fn write_history(dir: &Path, run: &Run) -> Result<()> {
             r.linear_iterations,
             r.nls_evals,
             r.g_evals,
-            r.safeguard as u8,
+            (r.rejected || r.accel_safeguard) as u8,
             r.geometry_time.as_secs_f64(),
             r.image_time.as_secs_f64(),
             r.elapsed.as_secs_f64()

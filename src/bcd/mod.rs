@@ -74,8 +74,8 @@ pub enum ImageOperator {
 /// | `max_iter` | 10 | history records: the first reconstruction plus at most `max_iter - 1` steps |
 /// | `stop_tol` | 1e-3 | stop when `||x_k - x_{k-1}|| / ||x_{k-1}|| < stop_tol` |
 /// | `fixed_point` | image | accelerate the image alone, or (image, geometry) |
-/// | `warm_start` | true | start each image solve from the previous image (the paper: from zero) |
-/// | `safeguard` | true | reject an accelerated image that raises the data misfit |
+/// | `warm_start` | false | start each image solve from the previous image instead of zero (the paper's code: zero) |
+/// | `safeguard` | true | reject an accelerated image whose data misfit exceeds the last iterate's |
 /// | `operator` | matrix-free | how the image step applies `A(p)` |
 /// | `par` | all threads | parallelism of the geometry fits and the projections |
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -86,7 +86,11 @@ pub struct BcdOptions {
     pub stop_tol: f64,
     /// What the accelerator works on.
     pub fixed_point: FixedPointOn,
-    /// Warm-start the linear solver from the previous image.
+    /// Warm-start the linear solver from the previous image. Off by default: with hybrid LSQR the
+    /// GCV stopping rule then ends each image solve after 3-4 iterations (the regularization acts
+    /// on the update), and BCD stalls (spine N = 64, 8 records: image error 0.183 warm vs 0.051
+    /// cold, floor 0.046; see docs/paper-comparison.md). Useful with FISTA or fixed-iteration
+    /// solvers.
     pub warm_start: bool,
     /// Fall back to the plain sweep when acceleration raises the data misfit.
     pub safeguard: bool,
@@ -102,7 +106,7 @@ impl Default for BcdOptions {
             max_iter: 10,
             stop_tol: 1e-3,
             fixed_point: FixedPointOn::Image,
-            warm_start: true,
+            warm_start: false,
             safeguard: true,
             operator: ImageOperator::MatrixFree,
             par: Par::rayon(0),
@@ -304,7 +308,7 @@ where
         let mut p = problem.p_start();
         let mut x = state.solve_image(&p, None)?;
         let mut history = Vec::with_capacity(self.options.max_iter);
-        let first = state.record(1, &x, None, &p, &tracker, 1, start, false)?;
+        let first = state.record(1, &x, None, &p, &tracker, 0, start, (false, false))?;
         let x_initial = x.clone();
         history.push(first);
         let mut stop = BcdStop::MaxIter;
@@ -335,12 +339,17 @@ where
                     (step.x[..n].to_vec(), step.g_evals, step.safeguard.is_some())
                 }
             };
-            // Safeguard: keep the plain sweep's image if acceleration made the misfit worse.
+            // Safeguard: an accelerated image whose data misfit is larger than the last accepted
+            // iterate's is replaced by the plain sweep's image, and the accelerator restarts.
+            // (Comparing with the plain image at the same geometry would reject almost every
+            // step: the plain image is the regularized least-squares fit for that geometry.)
             let mut x_next = x_next;
             let mut rejected = false;
-            if self.options.safeguard && g_evals > 0 {
+            let previous = history.last().map_or(f64::INFINITY, |r| r.rel_residual);
+            if self.options.safeguard {
                 if let Some(plain) = state.last_plain.take() {
-                    if state.misfit(&state.p, &x_next)? > state.misfit(&state.p, &plain)? {
+                    let b_norm = norm2(problem.b).max(f64::MIN_POSITIVE);
+                    if plain != x_next && state.misfit(&state.p, &x_next)? / b_norm > previous {
                         x_next = plain;
                         accel.reset();
                         rejected = true;
@@ -357,7 +366,7 @@ where
                 &tracker,
                 g_evals,
                 start,
-                fired || rejected,
+                (fired, rejected),
             )?;
             x = x_next;
             let converged = rec.rel_change.is_some_and(|c| c < self.options.stop_tol);
@@ -548,7 +557,7 @@ where
         tracker: &ErrorTracker,
         g_evals: usize,
         start: Instant,
-        safeguard: bool,
+        (accel_safeguard, rejected): (bool, bool),
     ) -> Result<BcdRecord> {
         let rel_change = x_prev.map(|xp| {
             let d: f64 = x.iter().zip(xp).map(|(a, b)| (a - b).powi(2)).sum();
@@ -564,7 +573,8 @@ where
             reg_param: self.reg_param,
             nls_evals: self.nls_evals,
             g_evals,
-            safeguard,
+            accel_safeguard,
+            rejected,
             geometry_time: self.geometry_time,
             image_time: self.image_time,
             elapsed: start.elapsed(),

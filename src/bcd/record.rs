@@ -37,10 +37,14 @@ pub struct BcdRecord {
     pub reg_param: Option<f64>,
     /// Residual evaluations spent by the geometry fits in this record.
     pub nls_evals: usize,
-    /// Evaluations of the sweep `g` in this record (2 for Irons-Tuck).
+    /// Evaluations of the sweep `g` in this record (2 for Irons-Tuck; 0 for record 1, the
+    /// initial solve).
     pub g_evals: usize,
-    /// True when a safeguard replaced the accelerated iterate by the plain one.
-    pub safeguard: bool,
+    /// True when the accelerator's own safeguard took the plain step (tiny denominator, ...).
+    pub accel_safeguard: bool,
+    /// True when the driver rejected the accelerated image (its misfit exceeded the last
+    /// iterate's) and kept the plain sweep's image.
+    pub rejected: bool,
     /// Time in the geometry step.
     pub geometry_time: Duration,
     /// Time in the image step.
@@ -111,6 +115,7 @@ impl fmt::Display for BcdResult {
             "| iter | rel. change | rel. residual | image err | angle err | R err | param err | lin. its | nls evals | g | geometry s | image s |"
         )?;
         writeln!(f, "|---|---|---|---|---|---|---|---|---|---|---|---|")?;
+        // g column: `*` the driver rejected the accelerated image, `+` the accelerator fell back
         let opt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.4}"));
         for r in &self.history {
             let e = r.errors;
@@ -127,7 +132,13 @@ impl fmt::Display for BcdResult {
                 r.linear_iterations,
                 r.nls_evals,
                 r.g_evals,
-                if r.safeguard { "*" } else { "" },
+                if r.rejected {
+                    "*"
+                } else if r.accel_safeguard {
+                    "+"
+                } else {
+                    ""
+                },
                 r.geometry_time.as_secs_f64(),
                 r.image_time.as_secs_f64(),
             )?;

@@ -35,7 +35,7 @@ pub struct Args {
     pub spine: PathBuf,
     pub iters: Option<usize>,
     pub interval: Interval,
-    pub cold_start: bool,
+    pub warm_start: bool,
     pub no_safeguard: bool,
     pub quiet: bool,
     pub methods: Option<Vec<String>>,
@@ -57,7 +57,8 @@ options:
                      defaults: 256 full size; the spine needs a divisor of 256)
   --interval code|text
                      solvers: perturbation widths 0.5 and 1 (code, default) or 1 and 2 (text)
-  --cold-start       start every image solve from zero, as the paper's code (default: warm start)
+  --warm-start       start every image solve from the previous image (default: from zero, as the
+                     paper's code and the driver's default; --cold-start says so explicitly)
   --no-safeguard     accept accelerated images that raise the data misfit, as the paper's code
   --methods LIST     accelerators, fixedpoint: only these of BCD,CS,AA,IT (comma-separated)
   --quiet            no per-iteration progress lines";
@@ -74,7 +75,7 @@ impl Args {
             spine: PathBuf::from("../shared/data/spine_256.npy"),
             iters: None,
             interval: Interval::Code,
-            cold_start: false,
+            warm_start: false,
             no_safeguard: false,
             quiet: false,
             methods: None,
@@ -94,7 +95,8 @@ impl Args {
             match a.as_str() {
                 "--small" => args.small = true,
                 "--n512" => args.n512 = true,
-                "--cold-start" => args.cold_start = true,
+                "--warm-start" => args.warm_start = true,
+                "--cold-start" => args.warm_start = false,
                 "--no-safeguard" => args.no_safeguard = true,
                 "--quiet" => args.quiet = true,
                 "--out" => args.out = Some(PathBuf::from(value("--out")?)),
@@ -195,7 +197,7 @@ impl Args {
         BcdOptions {
             max_iter,
             stop_tol: 0.0,
-            warm_start: !self.cold_start,
+            warm_start: self.warm_start,
             safeguard: !self.no_safeguard,
             par,
             ..Default::default()
@@ -207,7 +209,7 @@ impl Args {
         format!(
             "image solves {} start; driver safeguard {}; implicit filtering with default options \
              (budget 800 per block fit)",
-            if self.cold_start {
+            if !self.warm_start {
                 "cold (zero, as the paper's code)"
             } else {
                 "warm (previous image)"

@@ -47,14 +47,14 @@ fn main() -> Result<(), Error> {
         ("CGLS (100 it.)", LinearMethod::Cgls(Cgls::default())),
         (
             "hybrid LSQR (mod. GCV)",
-            LinearMethod::HybridLsqr(HybridLsqr::default()),
+            LinearMethod::HybridLsqr(HybridLsqr::new(tomocal::linear::HybridLsqrOptions {
+                reg_param: RegParam::ModifiedGcv,
+                ..Default::default()
+            })?),
         ),
         (
             "hybrid LSQR (adapt. WGCV)",
-            LinearMethod::HybridLsqr(HybridLsqr::new(tomocal::linear::HybridLsqrOptions {
-                reg_param: RegParam::WeightedGcv(tomocal::linear::GcvWeight::Adaptive),
-                ..Default::default()
-            })?),
+            LinearMethod::HybridLsqr(HybridLsqr::default()),
         ),
         (
             "hybrid LSQR (discrep.)",

@@ -45,7 +45,7 @@ fn bcd_recovers_image_and_distances_at_n32() {
     println!("{res}");
     assert_eq!(first.angle, 1.0);
     assert_eq!(first.distance, 1.0);
-    // measured: image 0.454 -> 0.021, distance 0.009, angle 0.076 (hybrid LSQR, modified GCV)
+    // measured: image 0.452 -> 0.047 (true geometry: 0.037), distance 0.025, angle 0.16
     assert!(
         last.image < 0.2 * first.image,
         "image error {} -> {}",

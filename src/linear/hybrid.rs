@@ -31,7 +31,7 @@ pub enum GcvStop {
 /// | Name | Default | Meaning | Range |
 /// |---|---|---|---|
 /// | `max_iter` | 100 | iteration budget | ≥ 1 |
-/// | `reg_param` | `ModifiedGcv` (IR Tools: `WeightedGcv(Adaptive)`; see [`HybridLsqr`], *Default λ rule*) | choice of λ at each step | see [`RegParam`] |
+/// | `reg_param` | `WeightedGcv(Adaptive)` (IR Tools; see [`HybridLsqr`], *Choosing the λ rule*) | choice of λ at each step | see [`RegParam`] |
 /// | `gcv_stop` | `Values` | stopping rule with GCV choices | see [`GcvStop`] |
 /// | `gcv_flat_tol` | 1e-6 | flatness tolerance of the GCV stopping function | ≥ 0 |
 /// | `gcv_min_window` | 3 | iterations after a GCV minimum that must all be larger | ≥ 1 |
@@ -74,7 +74,7 @@ impl Default for HybridLsqrOptions {
     fn default() -> Self {
         Self {
             max_iter: 100,
-            reg_param: RegParam::ModifiedGcv,
+            reg_param: RegParam::WeightedGcv(GcvWeight::Adaptive),
             gcv_stop: GcvStop::Values,
             gcv_flat_tol: 1e-6,
             gcv_min_window: 3,
@@ -129,7 +129,8 @@ impl HybridLsqrOptions {
 ///
 /// through the SVD `B_k = U Σ Vᵀ` of the small bidiagonal (faer) and `b̂ = Uᵀβ₁e₁`. At full
 /// Krylov dimension this is the Tikhonov solution of `min ||A x − b||² + λ²||x − x₀||²`.
-/// λ_k comes from [`RegParam`]: by default modified GCV (IR Tools' `'modgcv'`),
+/// λ_k comes from [`RegParam`]: by default IR Tools' weighted GCV with the adaptive weight of
+/// Chung, Nagy and O'Leary (2008); one alternative is modified GCV (IR Tools' `'modgcv'`),
 ///
 /// ```text
 ///            Σ_{i≤k} (λ² b̂_i / (σ_i² + λ²))² + b̂_{k+1}²
@@ -139,15 +140,16 @@ impl HybridLsqrOptions {
 ///
 /// the GCV function of the whole estimator `b ↦ A x_λ` on the current Krylov subspace (its
 /// influence matrix has trace `Σ σ_i²/(σ_i² + λ²)` and the residual lives in `m` dimensions).
-/// It is the same function that the `GcvStop::Values` stopping rule monitors. Alternatives:
+/// It is the same function that the `GcvStop::Values` stopping rule monitors. The default is
 /// the weighted GCV function `G_ω` of the projected problem (see [`RegParam`]) with the
-/// adaptive weight of Chung, Nagy and O'Leary (2008), `ω = mean(ω_2, …, ω_k)`,
-/// `ω_j = min(1, ω*)` where `∂G_{ω*}/∂λ = 0` at `λ = σ_j(B_j)` (IR Tools' default; at the first
-/// step weighted GCV uses λ = 0, as IR Tools), plain projected GCV, the discrepancy principle or
-/// a fixed λ.
+/// adaptive weight `ω = mean(ω_2, …, ω_k)`, `ω_j = min(1, ω*)` where `∂G_{ω*}/∂λ = 0` at
+/// `λ = σ_j(B_j)` (at the first step weighted GCV uses λ = 0, as IR Tools); the others are plain
+/// projected GCV, the discrepancy principle and a fixed λ.
 ///
-/// **Default λ rule.** The default departs from IR Tools' `'wgcv'` + `'adapt'` because the
-/// adaptive weight fails on the crate's own test problems. On Shepp–Logan at N = 64 with 180
+/// **Choosing the λ rule.** Neither GCV variant is best everywhere, measured:
+///
+/// *Consistent, well-conditioned data: modified GCV is better.* The adaptive weight
+/// over-regularizes. On Shepp–Logan at N = 64 with 180
 /// views (a 16380 × 4096 system, 1% noise, true geometry) the matrix is overdetermined and well
 /// conditioned (σ_max ≈ 111, σ_min ≈ 1.8 from a dense eigendecomposition of `AᵀA`), and the
 /// best Tikhonov λ (≈ 0.75–1.0) lies *below* σ_min(A) ≤ σ_k(B_k). The adaptive rule assumes
@@ -164,14 +166,21 @@ impl HybridLsqrOptions {
 /// | adaptive WGCV with IR Tools' two quirks | 0.0492 / 0.0584 | 1.42 / 1.42 |
 /// | adaptive WGCV, no GCV stop, 100 reorthogonalized its | 0.0626 / 0.0527 | 1.80 / 1.28 |
 /// | discrepancy principle (η = 1.01, noise known) | 0.0661 / 0.0745 | 1.90 / 1.81 |
-/// | **modified GCV (default)** | **0.0353 / 0.0394** | **1.02 / 0.96** |
+/// | **modified GCV** | **0.0353 / 0.0394** | **1.02 / 0.96** |
 ///
 /// With fewer views (more ill-posed) modified GCV stays within 7%: 60 views 0.169 against a
 /// best 0.159 (adaptive WGCV 0.193), 32 views (underdetermined) 0.364 against 0.350 (adaptive
-/// WGCV 0.356). Its weak case is a badly wrong geometry (the nominal, uncalibrated operator
-/// of the default test problem): 0.861 against a best of 0.703 (adaptive WGCV 0.788 after 100
-/// iterations). To get IR Tools' behaviour, set
-/// `reg_param: RegParam::WeightedGcv(GcvWeight::Adaptive)`.
+/// WGCV 0.356).
+///
+/// *Inconsistent data: adaptive WGCV is safe, modified GCV is not.* With a wrong geometry (the
+/// first image step of self-calibration) modified GCV picks a tiny λ and never stops: spine
+/// image at N = 256, 180 per-view perturbations U(-0.5, 0.5), nominal geometry: modified GCV
+/// λ = 6.8e-3, 100 iterations, error **18.3**; adaptive WGCV λ = 45.7, 15 iterations, error
+/// **0.416**. On the nominal operator of the N = 64 Shepp–Logan problem: modified GCV 0.861,
+/// adaptive WGCV 0.788 (best 0.703).
+///
+/// The default stays IR Tools' adaptive WGCV because it is safe on inconsistent data, which is
+/// what the BCD driver feeds it; use `RegParam::ModifiedGcv` for known, accurate geometries.
 ///
 /// **λ minimization.** IR Tools calls MATLAB's `fminbnd` on `[0, σ₁(B_k)]`, which finds *a*
 /// local minimum of a function that is often flat and multi-modal in λ. Here the GCV function
@@ -620,13 +629,13 @@ mod tests {
     }
 
     /// The issue's criterion: on Shepp–Logan, N = 64, 180 views, 1% noise, reconstructed with
-    /// the true geometry, the default hybrid LSQR image error is within 10% of the best error of
+    /// the true geometry, hybrid LSQR with modified GCV has an image error within 10% of the best error of
     /// full-dimension Tikhonov over a fine λ grid (0 and 161 log-spaced values in [1e-2, 1e2]).
     /// Checked for the default test problem (perturbed true geometry) and for zero perturbations.
     /// Oracle cross-check (not run here: 53 s): a dense eigendecomposition of `AᵀA` for the first
     /// problem gives the same best, 0.0347 at λ ≈ 0.75.
     #[test]
-    fn default_rule_on_shepp_logan_is_within_10_percent_of_the_best_lambda() {
+    fn modified_gcv_on_shepp_logan_is_within_10_percent_of_the_best_lambda() {
         for perturbation in [0.5, 0.0] {
             let (tp, op) = shepp_logan_64(perturbation);
             let (e_best, l_best, cert, _) =
@@ -636,9 +645,13 @@ mod tests {
                 "basis too short: normal-equation residual {cert:.2e}"
             );
             let problem = LinearProblem::new(&op, &tp.b).with_x_true(&tp.x_true);
-            let r = HybridLsqr::default()
-                .solve(&problem, &mut NoObserver)
-                .unwrap();
+            let r = HybridLsqr::new(HybridLsqrOptions {
+                reg_param: RegParam::ModifiedGcv,
+                ..Default::default()
+            })
+            .unwrap()
+            .solve(&problem, &mut NoObserver)
+            .unwrap();
             let e = crate::linop::norm2(
                 &r.x.iter()
                     .zip(&tp.x_true)
@@ -653,7 +666,7 @@ mod tests {
                 r.info.at_stop.iter,
                 r.info.at_stop.reg_param.unwrap()
             );
-            assert!(e <= 1.1 * e_best, "default {e} vs best {e_best}");
+            assert!(e <= 1.1 * e_best, "modified GCV {e} vs best {e_best}");
         }
     }
 

@@ -14,7 +14,7 @@
 //! |---|---|---|---|
 //! | [`Lsqr`] | none (semi-convergence) | max iterations, `||A^T r||` tolerance | `IRlsqr` / LSQR |
 //! | [`Cgls`] | none (semi-convergence) | max iterations, `||A^T r||` tolerance | `IRcgls` |
-//! | [`HybridLsqr`] | Tikhonov on the Krylov subspace, λ by modified GCV (or weighted GCV, plain GCV, discrepancy, fixed) | GCV flat / GCV minimum | `IRhybrid_lsqr` |
+//! | [`HybridLsqr`] | Tikhonov on the Krylov subspace, λ by weighted GCV with the adaptive weight (or modified GCV, plain GCV, discrepancy, fixed) | GCV flat / GCV minimum | `IRhybrid_lsqr` |
 //! | [`Irn`] | ℓ1 by iteratively reweighted norms | outer stabilisation | `IRirn` |
 //! | [`Fista`] | box constraint (default `x >= 0`), optional Tikhonov or ℓ1 | relative change | `IRfista` |
 //!
@@ -481,7 +481,7 @@ pub enum LinearMethod {
 }
 
 impl Default for LinearMethod {
-    /// Hybrid LSQR (the paper's default image solver; here λ by modified GCV by default).
+    /// Hybrid LSQR (the paper's default image solver, with its λ rule: adaptive weighted GCV).
     fn default() -> Self {
         LinearMethod::HybridLsqr(HybridLsqr::default())
     }

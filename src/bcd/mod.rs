@@ -21,8 +21,10 @@
 
 mod record;
 mod residuals;
+mod varpro;
 
 pub use record::{BcdRecord, BcdResult, BcdStop, Progress, TruthErrors};
+pub use varpro::{CommonShiftScan, VarProOptions};
 
 use crate::accel::FixedPointAccelerator;
 use crate::bounds::Bounds;
@@ -57,6 +59,26 @@ pub enum FixedPointOn {
     ImageAndGeometryUnprojected,
 }
 
+/// How the geometry step updates the offsets.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum GeometryStep {
+    /// The paper's step: each block's offsets fitted by the bounded nonlinear solver against the
+    /// current image, in parallel. Cheap per sweep, but it cannot see how the image would change
+    /// with the geometry, so it stalls or runs to the bounds when the first image is poor.
+    PerBlock,
+    /// One Gauss-Newton step of variable projection on `min_p min_x ||A(p) x - b||^2` (the image
+    /// re-solved inside, see [`VarProOptions`]), with an optional scan of the common distance
+    /// offset. The default: it converges on draws where the per-block step fails (see
+    /// `docs/calibration.md`). The bounded nonlinear solver is not used.
+    VariableProjection(VarProOptions),
+}
+
+impl Default for GeometryStep {
+    fn default() -> Self {
+        GeometryStep::VariableProjection(VarProOptions::default())
+    }
+}
+
 /// How the image step applies `A(p)`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum ImageOperator {
@@ -73,6 +95,7 @@ pub enum ImageOperator {
 /// |---|---|---|
 /// | `max_iter` | 10 | history records: the first reconstruction plus at most `max_iter - 1` steps |
 /// | `stop_tol` | 1e-3 | stop when `||x_k - x_{k-1}|| / ||x_{k-1}|| < stop_tol` |
+/// | `geometry_step` | variable projection | how the geometry is updated (the paper: per block) |
 /// | `fixed_point` | image | accelerate the image alone, or (image, geometry) |
 /// | `warm_start` | false | start each image solve from the previous image instead of zero (the paper's code: zero) |
 /// | `safeguard` | true | reject an accelerated image whose data misfit exceeds the last iterate's |
@@ -84,6 +107,8 @@ pub struct BcdOptions {
     pub max_iter: usize,
     /// Relative-change tolerance.
     pub stop_tol: f64,
+    /// How the geometry step updates the offsets.
+    pub geometry_step: GeometryStep,
     /// What the accelerator works on.
     pub fixed_point: FixedPointOn,
     /// Warm-start the linear solver from the previous image. Off by default: with hybrid LSQR the
@@ -105,6 +130,7 @@ impl Default for BcdOptions {
         Self {
             max_iter: 10,
             stop_tol: 1e-3,
+            geometry_step: GeometryStep::default(),
             fixed_point: FixedPointOn::Image,
             warm_start: false,
             safeguard: true,
@@ -133,6 +159,9 @@ impl BcdOptions {
                 value: self.stop_tol.to_string(),
                 expected: "a finite number >= 0",
             });
+        }
+        if let GeometryStep::VariableProjection(v) = &self.geometry_step {
+            v.validate()?;
         }
         Ok(())
     }
@@ -318,6 +347,7 @@ where
 
         let mut accel = self.accel.clone();
         accel.reset();
+        let mut scanned = false;
         let n = problem.grid.len();
         while stop == BcdStop::MaxIter && history.len() < self.options.max_iter {
             state.reset_counters();
@@ -369,9 +399,39 @@ where
                 (fired, rejected),
             )?;
             x = x_next;
-            let converged = rec.rel_change.is_some_and(|c| c < self.options.stop_tol);
+            let mut converged = rec.rel_change.is_some_and(|c| c < self.options.stop_tol);
             history.push(rec);
-            if observer.on_iter(history.last().expect("just pushed")) == Control::Stop {
+            let cancelled = observer.on_iter(history.last().expect("just pushed")) == Control::Stop;
+            // the scan runs once, after its record or at convergence, whichever comes first
+            if let (
+                GeometryStep::VariableProjection(VarProOptions {
+                    scan: Some(scan), ..
+                }),
+                false,
+            ) = (self.options.geometry_step, scanned || cancelled)
+            {
+                let settled = history
+                    .last()
+                    .and_then(|r| r.rel_change)
+                    .is_some_and(|c| c < scan.settled_below);
+                if (history.len() >= scan.after_record || settled || converged)
+                    && history.len() < self.options.max_iter
+                {
+                    scanned = true;
+                    state.p = p.clone();
+                    let t = Instant::now();
+                    let found = state.common_shift_scan(&x, &scan)?;
+                    state.geometry_time += t.elapsed();
+                    if let Some((shift, q, xq)) = found {
+                        x = xq;
+                        p = q;
+                        accel.reset();
+                        converged = false;
+                        state.pending_shift = Some(shift);
+                    }
+                }
+            }
+            if cancelled {
                 stop = BcdStop::Cancelled;
             } else if converged {
                 stop = BcdStop::RelChange;
@@ -391,12 +451,16 @@ where
     }
 }
 
+/// A common distance shift the scan kept: (shift, offsets, re-solved image).
+type ShiftFound = (f64, Vec<f64>, Vec<f64>);
+
 /// The mutable state of one run: current offsets, the last plain sweep, counters and timers.
 struct Sweep<'a, 'p, L, N, A> {
     bcd: &'a Bcd<L, N, A>,
     problem: &'a BcdProblem<'p>,
     p: Vec<f64>,
     last_plain: Option<Vec<f64>>,
+    pending_shift: Option<f64>,
     nls_evals: usize,
     linear_iterations: usize,
     reg_param: Option<f64>,
@@ -415,6 +479,7 @@ where
             problem,
             p: problem.p_start(),
             last_plain: None,
+            pending_shift: None,
             nls_evals: 0,
             linear_iterations: 0,
             reg_param: None,
@@ -461,9 +526,118 @@ where
         Ok(res.x)
     }
 
-    /// The geometry step: fits every block's offsets to image `x`, warm-started from `self.p`.
+    /// The geometry step for image `x`, from `self.p`.
     fn fit_geometry(&mut self, x: &[f64]) -> Result<()> {
         let t = Instant::now();
+        match self.bcd.options.geometry_step {
+            GeometryStep::PerBlock => self.fit_blocks(x)?,
+            GeometryStep::VariableProjection(v) => self.varpro_step(x, &v)?,
+        }
+        ensure_finite("geometry step offsets", &self.p)?;
+        self.geometry_time += t.elapsed();
+        Ok(())
+    }
+
+    /// One variable-projection Gauss-Newton step (see [`VarProOptions`]).
+    fn varpro_step(&mut self, x: &[f64], options: &VarProOptions) -> Result<()> {
+        let problem = self.problem;
+        let par = self.bcd.options.par;
+        let layout = problem.layout;
+        let views = layout.apply(problem.nominal.views(), &self.p)?;
+        let kernel =
+            crate::projector::ViewProjector::new(problem.grid, *problem.nominal.detector())?;
+        let r_mean = views.iter().map(|v| v.distance).sum::<f64>() / views.len() as f64;
+        let steps = varpro::fd_steps(&problem.grid, r_mean, options.fd_pixels);
+        let block_views: Vec<_> = (0..layout.n_blocks()).map(|k| layout.views_of(k)).collect();
+        let blocks = varpro::jacobian_blocks(&kernel, &views, &block_views, x, steps, par)?;
+        self.nls_evals += 4 * layout.n_blocks();
+        let a = self.operator(&self.p)?;
+        let op = varpro::ProjectedOperator {
+            a: a.as_ref(),
+            blocks: &blocks,
+        };
+        let mut pb = problem.b.to_vec();
+        op.project_out(&mut pb);
+        let mut lp = LinearProblem::new(&op, &pb).with_par(par);
+        if self.bcd.options.warm_start {
+            lp = lp.with_x0(x);
+        }
+        let z = self.bcd.linear.solve(&lp, &mut NoObserver)?;
+        self.linear_iterations += z.info.iterations;
+        let mut r = vec![0.0; a.nrows()];
+        a.apply(&z.x, &mut r, par);
+        r.iter_mut()
+            .zip(problem.b)
+            .for_each(|(ri, bi)| *ri = bi - *ri);
+        let delta = varpro::increments(&blocks, &r);
+        ensure_finite("variable-projection increments", &delta)?;
+        self.p.iter_mut().zip(&delta).for_each(|(pi, di)| *pi += di);
+        problem.bounds.project(&mut self.p);
+        Ok(())
+    }
+
+    /// The common-distance scan (see [`CommonShiftScan`]): `Some((shift, offsets, image))` when
+    /// a shifted geometry's re-solved image fits the data better than `(self.p, x)`.
+    fn common_shift_scan(
+        &mut self,
+        x: &[f64],
+        scan: &CommonShiftScan,
+    ) -> Result<Option<ShiftFound>> {
+        let problem = self.problem;
+        let (lower, upper) = (problem.bounds.lower(), problem.bounds.upper());
+        let nb = problem.layout.n_blocks();
+        let p = self.p.clone();
+        let lo = (0..nb)
+            .map(|k| lower[2 * k + 1] - p[2 * k + 1])
+            .fold(f64::MIN, f64::max);
+        let hi = (0..nb)
+            .map(|k| upper[2 * k + 1] - p[2 * k + 1])
+            .fold(f64::MAX, f64::min);
+        let views = problem.layout.apply(problem.nominal.views(), &p)?;
+        let r_mean = views.iter().map(|v| v.distance).sum::<f64>() / views.len() as f64;
+        let dc =
+            scan.step_pixels * problem.grid.pixel_size() * r_mean / problem.grid.circumradius();
+        let (first, last) = ((lo / dc).ceil() as i64, (hi / dc).floor() as i64);
+        if last <= first {
+            return Ok(None);
+        }
+        let start = problem.p_start();
+        let shifted = |c: f64| -> Vec<f64> {
+            let mut q = p.clone();
+            for k in 0..nb {
+                q[2 * k] = start[2 * k];
+                q[2 * k + 1] += c;
+            }
+            problem.bounds.project(&mut q);
+            q
+        };
+        let shifts: Vec<f64> = (first..=last).map(|i| i as f64 * dc).collect();
+        let mut scores = Vec::with_capacity(shifts.len());
+        for &c in &shifts {
+            let xc = varpro::magnify(&problem.grid, x, (r_mean + c) / r_mean);
+            scores.push(self.misfit(&shifted(c), &xc)?);
+        }
+        let mut best: Option<ShiftFound> = None;
+        let mut best_misfit = self.misfit(&p, x)?;
+        for i in varpro::local_minima(&scores)
+            .into_iter()
+            .filter(|&i| shifts[i].abs() > 0.5 * dc)
+            .take(scan.candidates)
+        {
+            let q = shifted(shifts[i]);
+            let xq = self.solve_image(&q, None)?;
+            let m = self.misfit(&q, &xq)?;
+            if m < best_misfit {
+                best_misfit = m;
+                best = Some((shifts[i], q, xq));
+            }
+        }
+        Ok(best)
+    }
+
+    /// The paper's geometry step: fits every block's offsets to image `x`, warm-started from
+    /// `self.p`.
+    fn fit_blocks(&mut self, x: &[f64]) -> Result<()> {
         let problem = self.problem;
         let layout = problem.layout;
         let kernel =
@@ -493,11 +667,9 @@ where
             p_new.extend_from_slice(&pk);
             self.nls_evals += evals;
         }
-        ensure_finite("geometry step offsets", &p_new)?;
         // the solvers keep their iterates inside the bounds; clamp rounding at the faces
         problem.bounds.project(&mut p_new);
         self.p = p_new;
-        self.geometry_time += t.elapsed();
         Ok(())
     }
 
@@ -549,7 +721,7 @@ where
 
     #[allow(clippy::too_many_arguments)]
     fn record(
-        &self,
+        &mut self,
         iter: usize,
         x: &[f64],
         x_prev: Option<&[f64]>,
@@ -575,6 +747,7 @@ where
             g_evals,
             accel_safeguard,
             rejected,
+            common_shift: self.pending_shift.take(),
             geometry_time: self.geometry_time,
             image_time: self.image_time,
             elapsed: start.elapsed(),

@@ -45,6 +45,9 @@ pub struct BcdRecord {
     /// True when the driver rejected the accelerated image (its misfit exceeded the last
     /// iterate's) and kept the plain sweep's image.
     pub rejected: bool,
+    /// The shift added to every distance offset by the common-distance scan just before this
+    /// record's sweep ([`super::CommonShiftScan`]), when it found one.
+    pub common_shift: Option<f64>,
     /// Time in the geometry step.
     pub geometry_time: Duration,
     /// Time in the image step.

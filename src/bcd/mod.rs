@@ -618,7 +618,8 @@ where
             scores.push(self.misfit(&shifted(c), &xc)?);
         }
         let mut best: Option<ShiftFound> = None;
-        let mut best_misfit = self.misfit(&p, x)?;
+        // a shift must explain the data clearly better than the local descent's state
+        let mut best_misfit = scan.accept_below * self.misfit(&p, x)?;
         for i in varpro::local_minima(&scores)
             .into_iter()
             .filter(|&i| shifts[i].abs() > 0.5 * dc)

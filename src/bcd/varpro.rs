@@ -84,6 +84,13 @@ impl VarProOptions {
         positive("fd_pixels", self.fd_pixels)?;
         if let Some(s) = &self.scan {
             positive("step_pixels", s.step_pixels)?;
+            if !(s.accept_below > 0.0 && s.accept_below <= 1.0) {
+                return Err(crate::Error::InvalidOption {
+                    option: "accept_below",
+                    value: s.accept_below.to_string(),
+                    expected: "a number in (0, 1]",
+                });
+            }
             if !(s.settled_below.is_finite() && s.settled_below >= 0.0) {
                 return Err(crate::Error::InvalidOption {
                     option: "settled_below",
@@ -116,6 +123,7 @@ impl VarProOptions {
 /// | `after_record` | 8 | ... or after this history record, whichever comes first |
 /// | `step_pixels` | 0.25 | grid spacing, as the magnification change at the circumradius, in pixels |
 /// | `candidates` | 3 | local minima of the cheap score that get a full image solve |
+/// | `accept_below` | 0.75 | keep a shift only if its misfit is below this fraction of the current one |
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CommonShiftScan {
     /// The scan runs once the relative change of the image falls below this: scanning before
@@ -127,6 +135,11 @@ pub struct CommonShiftScan {
     pub step_pixels: f64,
     /// How many candidate shifts get a full image solve.
     pub candidates: usize,
+    /// A candidate is kept only when its re-solved misfit is below `accept_below` times the
+    /// current misfit. At the true shift the misfit drops to near the noise level (measured on
+    /// the appendix family: 0.29-0.44 of the current misfit); a marginal gain is more often a
+    /// wrong local minimum found while the descent is still under way (one case: 0.88).
+    pub accept_below: f64,
 }
 
 impl Default for CommonShiftScan {
@@ -136,6 +149,7 @@ impl Default for CommonShiftScan {
             after_record: 8,
             step_pixels: 0.25,
             candidates: 3,
+            accept_below: 0.75,
         }
     }
 }

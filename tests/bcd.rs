@@ -1,7 +1,11 @@
 //! End-to-end tests of the BCD driver on small test problems.
 
 use tomocal::accel::{Anderson, IronsTuck, NoAcceleration};
-use tomocal::bcd::{Bcd, BcdOptions, BcdProblem, BcdRecord, BcdStop, FixedPointOn};
+use tomocal::bcd::{
+    Bcd, BcdOptions, BcdProblem, BcdRecord, BcdStop, CommonShiftScan, FixedPointOn, GeometryStep,
+    VarProOptions,
+};
+use tomocal::calibration::{run_seed, Family};
 use tomocal::linear::HybridLsqr;
 use tomocal::nonlinear::ImplicitFiltering;
 use tomocal::observe::{from_fn, Control, NoObserver};
@@ -26,10 +30,12 @@ fn driver(opts: BcdOptions) -> Bcd<HybridLsqr, ImplicitFiltering, Anderson> {
     .with_options(opts)
 }
 
+/// The paper's setting: per-block geometry fits, cold-started image solves.
 fn cold(max_iter: usize) -> BcdOptions {
     BcdOptions {
         max_iter,
         warm_start: false,
+        geometry_step: GeometryStep::PerBlock,
         ..Default::default()
     }
 }
@@ -69,25 +75,33 @@ fn zero_perturbation_keeps_the_true_geometry() {
     }
     .build()
     .unwrap();
-    let res = driver(cold(3))
-        .run(&BcdProblem::from_test(&p), &mut NoObserver)
-        .unwrap();
-    let (lo, hi) = (p.bounds.lower(), p.bounds.upper());
-    for (i, o) in res.offsets.iter().enumerate() {
-        // within 10% of the half-width of the box around the truth (0)
-        assert!(o.abs() < 0.1 * (hi[i] - lo[i]) / 2.0, "offset {i} = {o}");
+    for opts in [cold(3), varpro(6, true)] {
+        let res = driver(opts)
+            .run(&BcdProblem::from_test(&p), &mut NoObserver)
+            .unwrap();
+        let (lo, hi) = (p.bounds.lower(), p.bounds.upper());
+        for (i, o) in res.offsets.iter().enumerate() {
+            // within 10% of the half-width of the box around the truth (0)
+            assert!(o.abs() < 0.1 * (hi[i] - lo[i]) / 2.0, "offset {i} = {o}");
+        }
+        let e0 = res.history[0].errors.unwrap().image;
+        let e1 = res.history.last().unwrap().errors.unwrap().image;
+        assert!(e1 < 1.1 * e0, "image error grew from {e0} to {e1}");
     }
-    let e0 = res.history[0].errors.unwrap().image;
-    let e1 = res.history.last().unwrap().errors.unwrap().image;
-    assert!(e1 < 1.1 * e0, "image error grew from {e0} to {e1}");
 }
 
 #[test]
 fn sequential_and_parallel_runs_agree() {
+    for opts in [cold(3), varpro(3, true)] {
+        seq_equals_par(opts);
+    }
+}
+
+fn seq_equals_par(opts: BcdOptions) {
     let p = appendix(24, 3);
     let seq = driver(BcdOptions {
         par: Par::Seq,
-        ..cold(3)
+        ..opts
     })
     .run(&BcdProblem::from_test(&p), &mut NoObserver)
     .unwrap();
@@ -96,7 +110,7 @@ fn sequential_and_parallel_runs_agree() {
         .build()
         .unwrap();
     let par = pool
-        .install(|| driver(cold(3)).run(&BcdProblem::from_test(&p), &mut NoObserver))
+        .install(|| driver(opts).run(&BcdProblem::from_test(&p), &mut NoObserver))
         .unwrap();
     assert_eq!(seq.offsets.len(), par.offsets.len());
     for (a, b) in seq.x.iter().zip(&par.x) {
@@ -250,4 +264,153 @@ fn bad_input_gives_clear_errors() {
         )
         .unwrap_err();
     assert!(e.to_string().contains("circumscribed"), "{e}");
+}
+
+fn varpro(max_iter: usize, scan: bool) -> BcdOptions {
+    BcdOptions {
+        max_iter,
+        geometry_step: GeometryStep::VariableProjection(VarProOptions {
+            scan: scan.then(CommonShiftScan::default),
+            ..Default::default()
+        }),
+        ..Default::default()
+    }
+}
+
+#[test]
+fn variable_projection_succeeds_where_the_per_block_step_falls_short() {
+    // Appendix family at N = 32, seed 2: the paper's per-block step (implicit filtering with
+    // Anderson) ends 16% above the floor; variable projection ends within 2% of it.
+    let family = Family::appendix().with_size(32);
+    let linear = HybridLsqr::default();
+    let paper = Bcd::new(
+        linear.clone(),
+        ImplicitFiltering::default(),
+        Anderson::default(),
+    )
+    .with_options(BcdOptions {
+        max_iter: 10,
+        geometry_step: GeometryStep::PerBlock,
+        ..Default::default()
+    });
+    let ours = Bcd::new(linear, ImplicitFiltering::default(), NoAcceleration::new())
+        .with_options(varpro(12, true));
+    let a = run_seed(&paper, &family, 2).unwrap();
+    let b = run_seed(&ours, &family, 2).unwrap();
+    println!("paper {a:?}\nvarpro {b:?}");
+    assert!(
+        !a.success,
+        "the per-block step was expected to fall short here"
+    );
+    assert!(b.success);
+    assert!(b.image < 1.02 * b.floor, "{} vs floor {}", b.image, b.floor);
+    assert!(b.distance_abs < 0.2 * a.distance_abs.max(1e-3));
+}
+
+#[test]
+fn the_scan_recovers_a_common_distance_offset() {
+    // Appendix example, seed 2: the true distance offsets share a large common part (+0.067
+    // widths). The Gauss-Newton steps alone settle on the wrong magnification (the image rescaled
+    // to match, all blocks off by about -0.1 widths); the scan finds the shift back.
+    let p = appendix(64, 2);
+    let run = |scan: bool| {
+        Bcd::new(
+            HybridLsqr::default(),
+            ImplicitFiltering::default(),
+            NoAcceleration::new(),
+        )
+        .with_options(varpro(12, scan))
+        .run(&BcdProblem::from_test(&p), &mut NoObserver)
+        .unwrap()
+    };
+    let (with, without) = (run(true), run(false));
+    let last = |r: &tomocal::bcd::BcdResult| r.history.last().unwrap().errors.unwrap();
+    let shift: Vec<f64> = with.history.iter().filter_map(|r| r.common_shift).collect();
+    println!(
+        "with scan: {:?}, shift {shift:?}\nwithout: {:?}",
+        last(&with),
+        last(&without)
+    );
+    assert_eq!(shift.len(), 1, "one shift expected, got {shift:?}");
+    // measured: +0.088 widths (the grid spacing is 0.011 widths)
+    assert!(
+        (shift[0] / p.width() - 0.09).abs() < 0.02,
+        "shift {}",
+        shift[0] / p.width()
+    );
+    assert!(last(&with).distance < 0.05 && last(&with).image < 0.08);
+    assert!(
+        last(&without).distance > 0.5,
+        "without the scan the offsets should stay wrong"
+    );
+    assert!(last(&without).image > 0.5);
+}
+
+#[test]
+fn variable_projection_options_are_checked() {
+    let p = appendix(16, 1);
+    let bad = |v: VarProOptions| {
+        let opts = BcdOptions {
+            geometry_step: GeometryStep::VariableProjection(v),
+            ..Default::default()
+        };
+        match driver(opts).run(&BcdProblem::from_test(&p), &mut NoObserver) {
+            Err(Error::InvalidOption { option, .. }) => option,
+            other => panic!("expected an option error, got {other:?}"),
+        }
+    };
+    let scan = CommonShiftScan::default();
+    let with = |s: CommonShiftScan| VarProOptions {
+        scan: Some(s),
+        ..Default::default()
+    };
+    assert_eq!(
+        bad(VarProOptions {
+            fd_pixels: 0.0,
+            ..Default::default()
+        }),
+        "fd_pixels"
+    );
+    assert_eq!(
+        bad(VarProOptions {
+            fd_pixels: f64::NAN,
+            ..Default::default()
+        }),
+        "fd_pixels"
+    );
+    assert_eq!(
+        bad(with(CommonShiftScan {
+            step_pixels: -1.0,
+            ..scan
+        })),
+        "step_pixels"
+    );
+    assert_eq!(
+        bad(with(CommonShiftScan {
+            candidates: 0,
+            ..scan
+        })),
+        "candidates"
+    );
+    assert_eq!(
+        bad(with(CommonShiftScan {
+            after_record: 0,
+            ..scan
+        })),
+        "after_record"
+    );
+    assert_eq!(
+        bad(with(CommonShiftScan {
+            accept_below: 1.5,
+            ..scan
+        })),
+        "accept_below"
+    );
+    assert_eq!(
+        bad(with(CommonShiftScan {
+            settled_below: f64::INFINITY,
+            ..scan
+        })),
+        "settled_below"
+    );
 }

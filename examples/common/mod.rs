@@ -155,3 +155,89 @@ pub fn mosaic(path: &Path, n: usize, images: &[&[f64]], window: (f64, f64)) -> R
     }
     tomocal::io::write_png(path, n, cols, &data, Some(window))
 }
+
+/// Box plots (quartiles, min-max whiskers, every draw as a dot) of image error / floor, log scale.
+pub fn box_plot(path: &Path, groups: &[(String, Vec<f64>)]) -> Result<()> {
+    let text = font_available();
+    let err = |e: &dyn std::fmt::Display| plot_err(path, e);
+    let root =
+        BitMapBackend::new(path, (260 * groups.len().max(2) as u32, 600)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let hi = groups
+        .iter()
+        .flat_map(|g| g.1.iter().copied())
+        .fold(2.0, f64::max)
+        * 1.2;
+    let mut builder = ChartBuilder::on(&root);
+    builder
+        .margin(20)
+        .x_label_area_size(60)
+        .y_label_area_size(70);
+    if text {
+        builder.caption(
+            "image error / floor per draw (red: the 1.1 success line)",
+            ("sans-serif", 20),
+        );
+    }
+    let mut chart = builder
+        .build_cartesian_2d(-0.5f64..groups.len() as f64 - 0.5, (0.9f64..hi).log_scale())
+        .map_err(|e| err(&e))?;
+    let names: Vec<String> = groups.iter().map(|g| g.0.clone()).collect();
+    let mut mesh = chart.configure_mesh();
+    if !text {
+        mesh.x_labels(0).y_labels(0);
+    }
+    mesh.x_labels(if text { groups.len() } else { 0 })
+        .x_label_formatter(&|x| {
+            let i = x.round() as usize;
+            if (x - x.round()).abs() < 1e-9 && i < names.len() {
+                names[i].clone()
+            } else {
+                String::new()
+            }
+        })
+        .y_desc("image error / floor")
+        .draw()
+        .map_err(|e| err(&e))?;
+    chart
+        .draw_series(LineSeries::new(
+            [(-0.5, 1.1), (groups.len() as f64 - 0.5, 1.1)],
+            RED.stroke_width(1),
+        ))
+        .map_err(|e| err(&e))?;
+    for (i, (_, v)) in groups.iter().enumerate() {
+        let mut s = v.clone();
+        s.sort_by(f64::total_cmp);
+        if s.is_empty() {
+            continue;
+        }
+        let q = |f: f64| s[((s.len() - 1) as f64 * f).round() as usize];
+        let x = i as f64;
+        chart
+            .draw_series(std::iter::once(Rectangle::new(
+                [(x - 0.25, q(0.25)), (x + 0.25, q(0.75))],
+                BLUE.mix(0.25).filled(),
+            )))
+            .map_err(|e| err(&e))?;
+        chart
+            .draw_series([
+                PathElement::new(
+                    vec![(x - 0.25, q(0.5)), (x + 0.25, q(0.5))],
+                    BLUE.stroke_width(2),
+                ),
+                PathElement::new(vec![(x, s[0]), (x, s[s.len() - 1])], BLACK.stroke_width(1)),
+            ])
+            .map_err(|e| err(&e))?;
+        chart
+            .draw_series(s.iter().enumerate().map(|(j, &y)| {
+                Circle::new(
+                    (x + 0.3 * ((j % 7) as f64 / 6.0 - 0.5), y),
+                    3,
+                    BLACK.filled(),
+                )
+            }))
+            .map_err(|e| err(&e))?;
+    }
+    root.present().map_err(|e| err(&e))?;
+    Ok(())
+}

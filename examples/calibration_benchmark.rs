@@ -1,0 +1,197 @@
+//! The success-rate protocol of `tomocal::calibration`: BCD on many random draws of several
+//! problem families, tomocal's default method against the paper's.
+//!
+//! ```text
+//! cargo run --release --example calibration_benchmark -- [--seeds S] [--families a,b,...]
+//!     [--methods tomocal,no-scan,paper] [--out DIR]
+//! ```
+//!
+//! Families: `appendix` (the paper's appendix example, N = 64, 4 blocks), `pv64` / `pv128`
+//! (per-view U(-0.25, 0.25) at N = 64 / 128), `pv64w` / `pv128w` (per-view U(-0.5, 0.5)),
+//! `spine128` (the spine image at N = 128, per-view U(-0.25, 0.25); needs
+//! `../shared/data/spine_256.npy`), `small` (the appendix at N = 32). Methods: `tomocal` (the
+//! default: variable projection with the common-distance scan, no acceleration), `no-scan`
+//! (variable projection alone), `paper` (per-block implicit filtering with Anderson, the paper's
+//! appendix setting). All use hybrid LSQR with its defaults for the image. Writes `table.md`,
+//! `outcomes.csv` and `ratio.png` (image error over the floor per draw, as box plots) into
+//! `results/calibration/` or `--out DIR`.
+
+#[path = "common/mod.rs"]
+mod common;
+
+use common::box_plot;
+use std::fmt::Write as _;
+use std::path::Path;
+use std::time::Instant;
+use tomocal::accel::{Anderson, NoAcceleration};
+use tomocal::bcd::{Bcd, BcdOptions, GeometryStep, VarProOptions};
+use tomocal::calibration::{run_family, Family, SeedOutcome, Summary};
+use tomocal::linear::HybridLsqr;
+use tomocal::nonlinear::ImplicitFiltering;
+use tomocal::problem::PhantomChoice;
+use tomocal::{Error, Result};
+
+fn family(name: &str) -> Result<Family> {
+    Ok(match name {
+        "appendix" => Family::appendix(),
+        "small" => Family::appendix().with_size(32),
+        "pv64" => Family::per_view(64, 0.5),
+        "pv128" => Family::per_view(128, 0.5),
+        "pv64w" => Family::per_view(64, 1.0),
+        "pv128w" => Family::per_view(128, 1.0),
+        "spine128" => {
+            let spine = load_spine(Path::new("../shared/data/spine_256.npy"), 128)?;
+            Family::per_view(128, 0.5).with_phantom("spine", PhantomChoice::Image(spine))
+        }
+        other => {
+            return Err(Error::InvalidOption {
+                option: "--families",
+                value: other.into(),
+                expected: "appendix, small, pv64, pv128, pv64w, pv128w, spine128",
+            })
+        }
+    })
+}
+
+/// The spine image box-averaged to `n x n`.
+fn load_spine(path: &Path, n: usize) -> Result<Vec<f64>> {
+    let a = tomocal::io::read_npy(path)?;
+    let m = a.shape[0];
+    let f = m / n;
+    Ok((0..n * n)
+        .map(|i| {
+            let (r, c) = (i / n, i % n);
+            let mut s = 0.0;
+            for di in 0..f {
+                for dj in 0..f {
+                    s += a.data[(r * f + di) * m + c * f + dj];
+                }
+            }
+            s / (f * f) as f64
+        })
+        .collect())
+}
+
+fn run(method: &str, fam: &Family, seeds: u64) -> Result<Vec<SeedOutcome>> {
+    let options = |geometry_step| BcdOptions {
+        max_iter: 12,
+        geometry_step,
+        ..Default::default()
+    };
+    let linear = HybridLsqr::default();
+    match method {
+        "tomocal" => run_family(
+            &Bcd::new(linear, ImplicitFiltering::default(), NoAcceleration::new())
+                .with_options(options(GeometryStep::default())),
+            fam,
+            0..seeds,
+        ),
+        "no-scan" => run_family(
+            &Bcd::new(linear, ImplicitFiltering::default(), NoAcceleration::new()).with_options(
+                options(GeometryStep::VariableProjection(VarProOptions {
+                    scan: None,
+                    ..Default::default()
+                })),
+            ),
+            fam,
+            0..seeds,
+        ),
+        "paper" => run_family(
+            &Bcd::new(linear, ImplicitFiltering::default(), Anderson::default()).with_options(
+                BcdOptions {
+                    max_iter: 10,
+                    geometry_step: GeometryStep::PerBlock,
+                    ..Default::default()
+                },
+            ),
+            fam,
+            0..seeds,
+        ),
+        other => Err(Error::InvalidOption {
+            option: "--methods",
+            value: other.into(),
+            expected: "tomocal, no-scan, paper",
+        }),
+    }
+}
+
+fn main() -> Result<()> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let flag = |name: &str| {
+        args.iter()
+            .position(|a| a == name)
+            .and_then(|i| args.get(i + 1).cloned())
+    };
+    let seeds: u64 = flag("--seeds").map_or(Ok(20), |s| {
+        s.parse().map_err(|_| Error::InvalidOption {
+            option: "--seeds",
+            value: s.clone(),
+            expected: "a number of seeds",
+        })
+    })?;
+    let families = flag("--families").unwrap_or_else(|| "appendix,pv64,pv64w".into());
+    let methods = flag("--methods").unwrap_or_else(|| "tomocal,paper".into());
+    let out = flag("--out").unwrap_or_else(|| "results/calibration".into());
+    std::fs::create_dir_all(&out).map_err(|e| Error::Io {
+        path: out.clone(),
+        message: e.to_string(),
+    })?;
+    let out = Path::new(&out);
+
+    let mut table = String::from(Summary::markdown_header());
+    table.push('\n');
+    let mut csv = String::from(
+        "family,method,seed,floor,initial_image,image,angle_rel,distance_rel,distance_abs_widths,\
+         angle_abs_deg,angle_abs_steps,records,seconds,success\n",
+    );
+    let mut groups: Vec<(String, Vec<f64>)> = Vec::new();
+    for fname in families.split(',') {
+        let fam = family(fname)?;
+        for method in methods.split(',') {
+            let t = Instant::now();
+            let outcomes = run(method, &fam, seeds)?;
+            let wall = t.elapsed().as_secs_f64();
+            let s = Summary::new(&outcomes);
+            let row = s.markdown_row(&fam.name, method);
+            println!("{row}  (wall {wall:.1} s for {seeds} seeds)");
+            let _ = writeln!(table, "{row}");
+            for o in &outcomes {
+                let _ = writeln!(
+                    csv,
+                    "{},{method},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{:.3},{}",
+                    fam.name,
+                    o.seed,
+                    o.floor,
+                    o.initial_image,
+                    o.image,
+                    o.angle_rel,
+                    o.distance_rel,
+                    o.distance_abs,
+                    o.angle_abs_deg,
+                    o.angle_abs_steps,
+                    o.records,
+                    o.seconds,
+                    o.success
+                );
+            }
+            groups.push((
+                format!("{} / {method}", fam.name),
+                outcomes.iter().map(|o| o.image / o.floor).collect(),
+            ));
+        }
+    }
+    let write = |name: &str, text: &str| {
+        std::fs::write(out.join(name), text).map_err(|e| Error::Io {
+            path: out.join(name).display().to_string(),
+            message: e.to_string(),
+        })
+    };
+    write("table.md", &table)?;
+    write("outcomes.csv", &csv)?;
+    box_plot(&out.join("ratio.png"), &groups)?;
+    println!(
+        "\nwrote table.md, outcomes.csv and ratio.png to {}",
+        out.display()
+    );
+    Ok(())
+}

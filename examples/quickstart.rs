@@ -6,17 +6,19 @@
 //! amounts drawn from U(-0.125, 0.125) (degrees and image widths), plus 1% Gaussian noise.
 //!
 //! It reconstructs with the true geometry (the floor), with the nominal geometry (what one gets
-//! without calibration), and with BCD (hybrid LSQR + implicit filtering + Anderson, 10 iterations,
-//! bounds +-0.25), prints the per-iteration error table, and writes the paper's five figures as
-//! PNG files into `out/quickstart/` (or the folder given as the first argument).
+//! without calibration), and with BCD (bounds +-0.25): tomocal's default (hybrid LSQR for the
+//! image, variable-projection geometry steps with the common-distance scan) and, for comparison,
+//! the paper's setting (hybrid LSQR + per-block implicit filtering + Anderson, 10 iterations).
+//! It prints the per-iteration error table and writes the paper's five figures as PNG files into
+//! `out/quickstart/` (or the folder given as the first argument).
 
 #[path = "common/mod.rs"]
 mod common;
 
 use common::{line_plot, mosaic, out_dir, Series};
 use std::time::Instant;
-use tomocal::accel::Anderson;
-use tomocal::bcd::{Bcd, BcdOptions, BcdProblem, Progress};
+use tomocal::accel::{Anderson, NoAcceleration};
+use tomocal::bcd::{Bcd, BcdOptions, BcdProblem, GeometryStep, Progress};
 use tomocal::io::write_png;
 use tomocal::linear::{HybridLsqr, LinearProblem, LinearSolver};
 use tomocal::nonlinear::ImplicitFiltering;
@@ -46,9 +48,23 @@ fn main() -> Result<()> {
     )?;
     let floor_err = floor.info.at_stop.rel_error.unwrap_or(f64::NAN);
 
-    let bcd = Bcd::new(linear, ImplicitFiltering::default(), Anderson::default()).with_options(
+    // The paper's method, for comparison.
+    let paper = Bcd::new(
+        linear.clone(),
+        ImplicitFiltering::default(),
+        Anderson::default(),
+    )
+    .with_options(BcdOptions {
+        max_iter: 10,
+        geometry_step: GeometryStep::PerBlock,
+        ..Default::default()
+    })
+    .run(&BcdProblem::from_test(&p), &mut NoObserver)?;
+
+    // tomocal's default geometry step (variable projection with the common-distance scan).
+    let bcd = Bcd::new(linear, ImplicitFiltering::default(), NoAcceleration::new()).with_options(
         BcdOptions {
-            max_iter: 10,
+            max_iter: 12,
             ..Default::default()
         },
     );
@@ -57,16 +73,31 @@ fn main() -> Result<()> {
     println!("{res}");
 
     let first = res.history[0].errors.expect("truth known");
-    let last = res
-        .history
-        .last()
-        .and_then(|r| r.errors)
-        .expect("truth known");
-    println!("| image | relative error |");
-    println!("|---|---|");
-    println!("| true geometry (floor) | {floor_err:.4} |");
-    println!("| nominal geometry | {:.4} |", first.image);
-    println!("| after BCD | {:.4} |", last.image);
+    let last = |r: &tomocal::bcd::BcdResult| {
+        r.history
+            .last()
+            .and_then(|h| h.errors)
+            .expect("truth known")
+    };
+    let (ours, theirs) = (last(&res), last(&paper));
+    println!("| reconstruction | image error | R error | angle error | time (s) |");
+    println!("|---|---|---|---|---|");
+    println!("| true geometry (floor) | {floor_err:.4} | 0 | 0 | |");
+    println!("| nominal geometry | {:.4} | 1 | 1 | |", first.image);
+    println!(
+        "| BCD, the paper's method (per-block imfil + Anderson) | {:.4} | {:.4} | {:.4} | {:.1} |",
+        theirs.image,
+        theirs.distance,
+        theirs.angle,
+        paper.elapsed.as_secs_f64()
+    );
+    println!(
+        "| BCD, tomocal (variable projection + scan) | {:.4} | {:.4} | {:.4} | {:.1} |",
+        ours.image,
+        ours.distance,
+        ours.angle,
+        res.elapsed.as_secs_f64()
+    );
     println!();
     let (ta, td) = p.true_offsets_paper_units();
     println!("| block | angle offset (deg): true | estimated | distance offset (widths): true | estimated |");
@@ -99,6 +130,13 @@ fn main() -> Result<()> {
         Some(window),
     )?;
     write_png(out.join("4_after_bcd.png"), n, n, &res.x, Some(window))?;
+    write_png(
+        out.join("6_paper_method.png"),
+        n,
+        n,
+        &paper.x,
+        Some(window),
+    )?;
     let curve = |f: fn(&tomocal::bcd::TruthErrors) -> f64| -> Vec<(f64, f64)> {
         res.history
             .iter()
@@ -133,13 +171,14 @@ fn main() -> Result<()> {
     mosaic(
         &out.join("mosaic.png"),
         n,
-        &[&p.x_true, &floor.x, &res.x_initial, &res.x],
+        &[&p.x_true, &floor.x, &res.x_initial, &paper.x, &res.x],
         window,
     )?;
     println!();
     println!(
         "wrote 1_true_image.png, 2_true_geometry.png, 3_initial_geometry.png, 4_after_bcd.png, \
-         5_errors.png and mosaic.png (true | true geometry | nominal | BCD) to {} in {:.1} s",
+         5_errors.png, 6_paper_method.png and mosaic.png (true | true geometry | nominal | paper's \
+         BCD | tomocal's BCD) to {} in {:.1} s",
         out.display(),
         start.elapsed().as_secs_f64()
     );

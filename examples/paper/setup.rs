@@ -7,7 +7,9 @@ use tomocal::accel::{
     AccelStep, Anderson, CrossedSecant, FixedPointAccelerator, FixedPointMap, IronsTuck,
     NoAcceleration,
 };
-use tomocal::bcd::{Bcd, BcdOptions, BcdProblem, BcdRecord, BcdResult, FixedPointOn, Progress};
+use tomocal::bcd::{
+    Bcd, BcdOptions, BcdProblem, BcdRecord, BcdResult, FixedPointOn, GeometryStep, Progress,
+};
 use tomocal::linear::{Fista, HybridLsqr, Irn, LinearMethod, LinearProblem, LinearSolver};
 use tomocal::nonlinear::ImplicitFiltering;
 use tomocal::observe::{Control, NoObserver, Observer};
@@ -37,6 +39,7 @@ pub struct Args {
     pub interval: Interval,
     pub warm_start: bool,
     pub no_safeguard: bool,
+    pub varpro: bool,
     pub quiet: bool,
     pub methods: Option<Vec<String>>,
     pub n: Option<usize>,
@@ -60,6 +63,8 @@ options:
   --warm-start       start every image solve from the previous image (default: from zero, as the
                      paper's code and the driver's default; --cold-start says so explicitly)
   --no-safeguard     accept accelerated images that raise the data misfit, as the paper's code
+  --varpro           tomocal's default geometry step (variable projection with the
+                     common-distance scan) instead of the paper's per-block implicit filtering
   --methods LIST     accelerators, fixedpoint: only these of BCD,CS,AA,IT (comma-separated)
   --quiet            no per-iteration progress lines";
 
@@ -77,6 +82,7 @@ impl Args {
             interval: Interval::Code,
             warm_start: false,
             no_safeguard: false,
+            varpro: false,
             quiet: false,
             methods: None,
             n: None,
@@ -98,6 +104,7 @@ impl Args {
                 "--warm-start" => args.warm_start = true,
                 "--cold-start" => args.warm_start = false,
                 "--no-safeguard" => args.no_safeguard = true,
+                "--varpro" => args.varpro = true,
                 "--quiet" => args.quiet = true,
                 "--out" => args.out = Some(PathBuf::from(value("--out")?)),
                 "--spine" => args.spine = PathBuf::from(value("--spine")?),
@@ -199,6 +206,12 @@ impl Args {
             stop_tol: 0.0,
             warm_start: self.warm_start,
             safeguard: !self.no_safeguard,
+            // the paper's experiments use the paper's geometry step unless asked otherwise
+            geometry_step: if self.varpro {
+                GeometryStep::default()
+            } else {
+                GeometryStep::PerBlock
+            },
             par,
             ..Default::default()
         }

@@ -1068,3 +1068,219 @@ fn projector_problems_match_dense_oracles() {
         }
     }
 }
+
+// ---------------------------------------------------------------------------------------------
+// The GCV functions of hybrid LSQR against dense oracles, and the weight rules.
+
+/// An overdetermined Gaussian blur (`m = 2n` samples of a width-`0.03 n` kernel): severely
+/// ill-conditioned, 1% white noise.
+fn blur_overdetermined(n: usize, seed: u64) -> Blur {
+    let width = 0.03 * n as f64;
+    let a = Mat::from_fn(2 * n, n, |i, j| {
+        let d = (0.5 * i as f64 - j as f64) / width;
+        (-0.5 * d * d).exp() / (width * (2.0 * std::f64::consts::PI).sqrt())
+    });
+    let x_true: Vec<f64> = (0..n)
+        .map(|i| {
+            let t = i as f64 / n as f64;
+            (-((t - 0.3) / 0.08).powi(2)).exp() + if (0.55..0.8).contains(&t) { 0.7 } else { 0.0 }
+        })
+        .collect();
+    let b_exact = apply(&a, &x_true);
+    let e = rand_vec(2 * n, seed);
+    let scale = 0.01 * norm(&b_exact) / norm(&e);
+    let b = b_exact.iter().zip(&e).map(|(b, e)| b + scale * e).collect();
+    Blur { a, x_true, b }
+}
+
+/// The dense GCV functions of the full Tikhonov problem, from faer's SVD of `A` (`m > n`):
+/// numerator `||A x_λ − b||² = Σ (λ² c_i/(s_i² + λ²))² + ||b − U_n U_nᵀ b||²`, trace
+/// `Σ s_i²/(s_i² + λ²)`; `g(λ, d)` is numerator / (d − trace)².
+struct DenseGcv {
+    s: Vec<f64>,
+    c: Vec<f64>,
+    perp: f64,
+}
+
+impl DenseGcv {
+    fn new(a: &Mat<f64>, b: &[f64]) -> Self {
+        let svd = a.svd().unwrap();
+        let n = a.ncols();
+        let s: Vec<f64> = (0..n).map(|i| svd.S()[i]).collect();
+        let u = svd.U();
+        let c: Vec<f64> = (0..n)
+            .map(|i| (0..a.nrows()).map(|r| u[(r, i)] * b[r]).sum())
+            .collect();
+        let perp = norm(b).powi(2) - c.iter().map(|v| v * v).sum::<f64>();
+        Self { s, c, perp }
+    }
+    fn numerator(&self, l: f64) -> f64 {
+        let l2 = l * l;
+        self.s
+            .iter()
+            .zip(&self.c)
+            .map(|(s, c)| (l2 * c / (s * s + l2)).powi(2))
+            .sum::<f64>()
+            + self.perp
+    }
+    fn trace(&self, l: f64) -> f64 {
+        self.s.iter().map(|s| s * s / (s * s + l * l)).sum()
+    }
+    fn g(&self, l: f64, d: f64) -> f64 {
+        self.numerator(l) / (d - self.trace(l)).powi(2)
+    }
+    /// The minimizer of `g(·, d)`: a 2000-point scan of `ln λ` over `[1e-8 s_1, s_1]`, refined
+    /// by golden sections (independent of the solver's minimizer).
+    fn argmin(&self, d: f64) -> f64 {
+        let (lo, hi) = ((1e-8 * self.s[0]).ln(), self.s[0].ln());
+        let f = |t: f64| self.g(t.exp(), d);
+        let h = (hi - lo) / 2000.0;
+        let i = (0..=2000)
+            .min_by(|&i, &j| f(lo + h * i as f64).total_cmp(&f(lo + h * j as f64)))
+            .unwrap();
+        let (mut a, mut b) = (lo + h * (i as f64 - 1.0), lo + h * (i as f64 + 1.0));
+        let r = 0.5 * (5f64.sqrt() - 1.0);
+        while b - a > 1e-10 {
+            let (c, d2) = (b - r * (b - a), a + r * (b - a));
+            if f(c) < f(d2) {
+                b = d2;
+            } else {
+                a = c;
+            }
+        }
+        (0.5 * (a + b)).exp()
+    }
+}
+
+/// At full Krylov dimension (`k = n`, reorthogonalized) the projected GCV functions are functions
+/// of the full problem: modified GCV is the standard GCV `||r||²/(m − trace)²`, plain projected
+/// GCV is `||r||²/(n + 1 − trace)²`, and weighted GCV with ω = (n+1)/m equals modified GCV.
+/// Oracle: faer's dense SVD of `A`. Checks the recorded GCV values, the chosen λ (the minimizer
+/// of the dense function), and that plain GCV is *not* the standard GCV when `m > n + 1`.
+#[test]
+fn gcv_functions_at_full_dimension_equal_dense_gcv() {
+    let p = blur_overdetermined(60, 21);
+    let (m, n) = (p.a.nrows(), p.a.ncols());
+    let dense = DenseGcv::new(&p.a, &p.b);
+    let run = |reg_param| {
+        let r = hybrid(HybridLsqrOptions {
+            reg_param,
+            gcv_stop: GcvStop::Off,
+            reorth: true,
+            max_iter: n,
+            ..Default::default()
+        })
+        .solve(&LinearProblem::new(&p.a, &p.b), &mut NoObserver)
+        .unwrap();
+        assert_eq!(r.info.iterations, n);
+        let last = *r.info.history.last().unwrap();
+        (last.reg_param.unwrap(), last.gcv_value.unwrap())
+    };
+    let l_std = dense.argmin(m as f64);
+    let (l_mod, g_mod) = run(RegParam::ModifiedGcv);
+    // The recorded value is the standard GCV function (IR Tools' `GCVstopfun`, without its
+    // constant factor n) at the chosen λ.
+    let g_ref = dense.g(l_mod, m as f64);
+    assert!((g_mod / g_ref - 1.0).abs() < 1e-8, "{g_mod} vs {g_ref}");
+    assert!((l_mod / l_std - 1.0).abs() < 1e-4, "{l_mod} vs {l_std}");
+    // ω = (n+1)/m: the same function up to the factor ((n+1)/m)², hence the same λ.
+    let (l_w, _) = run(RegParam::WeightedGcv(GcvWeight::Fixed(
+        (n + 1) as f64 / m as f64,
+    )));
+    assert!((l_w / l_mod - 1.0).abs() < 1e-6, "{l_w} vs {l_mod}");
+    // Plain projected GCV: its own dense function, and a different (larger) λ.
+    let l_one = dense.argmin((n + 1) as f64);
+    let (l_gcv, g_gcv) = run(RegParam::Gcv);
+    assert!((l_gcv / l_one - 1.0).abs() < 1e-4, "{l_gcv} vs {l_one}");
+    assert!((g_gcv / dense.g(l_gcv, m as f64) - 1.0).abs() < 1e-8);
+    assert!(l_gcv > 1.5 * l_std, "plain GCV {l_gcv} vs standard {l_std}");
+}
+
+/// For `m ≤ n` the cap `min(1, (n+1)/m)` of [`GcvWeight::AdaptiveConsistent`] is 1, so the run is
+/// IR Tools' adaptive weighted GCV exactly; for `m > n` the weight is capped, and where every
+/// stationarity weight exceeds the cap it is the fixed weight `(n+1)/m` from step 2 on.
+#[test]
+fn adaptive_consistent_weight_is_ir_tools_for_m_le_n_and_capped_otherwise() {
+    let lambdas = |a: &Mat<f64>, b: &[f64], w: GcvWeight| -> Vec<Option<f64>> {
+        hybrid(HybridLsqrOptions {
+            reg_param: RegParam::WeightedGcv(w),
+            gcv_stop: GcvStop::Off,
+            max_iter: 25,
+            ..Default::default()
+        })
+        .solve(&LinearProblem::new(a, b), &mut NoObserver)
+        .unwrap()
+        .info
+        .history
+        .iter()
+        .map(|h| h.reg_param)
+        .collect()
+    };
+    // Square (blur) and underdetermined (random 30 × 50) problems.
+    let sq = blur(60, 0.01, 3);
+    let wide = rand_mat(30, 50, 4);
+    let b_wide = rand_vec(30, 5);
+    for (a, b) in [(&sq.a, &sq.b), (&wide, &b_wide)] {
+        assert_eq!(
+            lambdas(a, b, GcvWeight::AdaptiveConsistent),
+            lambdas(a, b, GcvWeight::Adaptive)
+        );
+    }
+    // Overdetermined, well conditioned (random 400 × 20, cap 21/400).
+    let a = rand_mat(400, 20, 6);
+    let x: Vec<f64> = (0..20).map(|i| (i as f64 * 0.4).cos()).collect();
+    let noise = rand_vec(400, 7);
+    let b: Vec<f64> = apply(&a, &x)
+        .iter()
+        .zip(&noise)
+        .map(|(v, e)| v + 0.05 * e)
+        .collect();
+    let capped = lambdas(&a, &b, GcvWeight::AdaptiveConsistent);
+    let fixed = lambdas(&a, &b, GcvWeight::Fixed(21.0 / 400.0));
+    let adaptive = lambdas(&a, &b, GcvWeight::Adaptive);
+    assert_eq!(capped.len(), 25);
+    // Equal up to the rounding of the mean of equal weights.
+    for (k, (c, f)) in capped.iter().zip(&fixed).enumerate().skip(1) {
+        let (c, f) = (c.unwrap(), f.unwrap());
+        assert!((c / f - 1.0).abs() < 1e-6, "k = {}: {c} vs {f}", k + 1);
+    }
+    assert_ne!(capped, adaptive);
+}
+
+/// Safety on inconsistent data: Shepp–Logan at N = 128 reconstructed with the *nominal*
+/// geometry (the first image step of self-calibration; 4 blocks, perturbations U(-0.25, 0.25)).
+/// Modified GCV fits the model error and diverges (relative error about 1.9: a test that it
+/// still does, so that this problem keeps showing the failure mode); the adaptive and the
+/// capped adaptive weights stay near the best iterate (about 0.70; they give about 0.76 and
+/// 0.77).
+#[test]
+fn weighted_gcv_does_not_diverge_on_inconsistent_data() {
+    use tomocal::problem::TestProblemOptions;
+    use tomocal::projector::SparseProjector;
+    let tp = TestProblemOptions {
+        n: 128,
+        ..Default::default()
+    }
+    .build()
+    .unwrap();
+    let op = SparseProjector::build(tp.grid, &tp.nominal, Par::rayon(0)).unwrap();
+    let problem = LinearProblem::new(&op, &tp.b).with_x_true(&tp.x_true);
+    let err = |reg_param| {
+        let r = hybrid(HybridLsqrOptions {
+            reg_param,
+            ..Default::default()
+        })
+        .solve(&problem, &mut NoObserver)
+        .unwrap();
+        (
+            r.info.at_stop.rel_error.unwrap(),
+            r.info.best.unwrap().rel_error.unwrap(),
+        )
+    };
+    let (e_mod, best) = err(RegParam::ModifiedGcv);
+    assert!(e_mod > 1.5, "modified GCV no longer diverges here: {e_mod}");
+    for w in [GcvWeight::Adaptive, GcvWeight::AdaptiveConsistent] {
+        let (e, _) = err(RegParam::WeightedGcv(w));
+        assert!(e < 1.15 * best, "{w:?}: {e} vs best iterate {best}");
+    }
+}

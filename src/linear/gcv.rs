@@ -238,6 +238,61 @@ mod tests {
     }
 
     #[test]
+    fn gcv_functions_equal_dense_influence_matrix_evaluations() {
+        // Oracle: the influence matrix H = B (BᵀB + λ²I)⁻¹ Bᵀ of the projected problem formed
+        // densely (faer LU), G_ω = ||(I − H) β₁e₁||² / ((k+1) − ω tr H)² and the modified
+        // G = ||(I − H) β₁e₁||² / (m − tr H)², for several λ, ω and m.
+        let alphas = [3.0, 1.5, 0.7, 0.2, 0.05];
+        let betas = [2.0, 1.0, 0.5, 0.3, 0.1, 0.02];
+        let k = 5;
+        let p = Projected::new(&alphas, &betas, k).unwrap();
+        let mut b = Mat::<f64>::zeros(k + 1, k);
+        for i in 0..k {
+            b[(i, i)] = alphas[i];
+            b[(i + 1, i)] = betas[i + 1];
+        }
+        for lambda in [1e-3, 0.04, 0.3, 2.5] {
+            let mut nmat = b.transpose() * &b;
+            for i in 0..k {
+                nmat[(i, i)] += lambda * lambda;
+            }
+            let h = &b * nmat.partial_piv_lu().solve(b.transpose());
+            let tr: f64 = (0..=k).map(|i| h[(i, i)]).sum();
+            let resid: f64 = (0..=k)
+                .map(|i| {
+                    let e = if i == 0 { betas[0] } else { 0.0 };
+                    (e - h[(i, 0)] * betas[0]).powi(2)
+                })
+                .sum();
+            assert!((p.trace(lambda) - tr).abs() < 1e-12, "trace at {lambda}");
+            assert!(
+                (p.resid_sq(lambda) / resid - 1.0).abs() < 1e-10,
+                "resid at {lambda}"
+            );
+            for omega in [1.0, 0.3, 6.0 / 1000.0] {
+                let g = resid / ((k + 1) as f64 - omega * tr).powi(2);
+                assert!(
+                    (p.wgcv(lambda, omega) / g - 1.0).abs() < 1e-10,
+                    "{lambda} {omega}"
+                );
+            }
+            for m in [6, 1000] {
+                let g = resid / (m as f64 - tr).powi(2);
+                assert!(
+                    (p.full_gcv(lambda, m) / g - 1.0).abs() < 1e-10,
+                    "{lambda} {m}"
+                );
+            }
+            // ω = (k+1)/m is modified GCV up to the constant factor ((k+1)/m)².
+            let scale = (6.0f64 / 1000.0).powi(2);
+            assert!(
+                (p.wgcv(lambda, 6.0 / 1000.0) * scale / p.full_gcv(lambda, 1000) - 1.0).abs()
+                    < 1e-10
+            );
+        }
+    }
+
+    #[test]
     fn adaptive_omega_makes_wgcv_stationary_at_smallest_singular_value() {
         // Oracle: central finite difference of G_ω in λ at λ = σ_k, with the unclamped ω.
         let p = projected_example();

@@ -31,7 +31,7 @@ pub enum GcvStop {
 /// | Name | Default | Meaning | Range |
 /// |---|---|---|---|
 /// | `max_iter` | 100 | iteration budget | ≥ 1 |
-/// | `reg_param` | `WeightedGcv(Adaptive)` (IR Tools; see [`HybridLsqr`], *Choosing the λ rule*) | choice of λ at each step | see [`RegParam`] |
+/// | `reg_param` | `WeightedGcv(Adaptive)` (IR Tools; `WeightedGcv(AdaptiveConsistent)` for edge-dominated images on overdetermined systems, see [`HybridLsqr`], *Choosing the λ rule*) | choice of λ at each step | see [`RegParam`] |
 /// | `gcv_stop` | `Values` | stopping rule with GCV choices | see [`GcvStop`] |
 /// | `gcv_flat_tol` | 1e-6 | flatness tolerance of the GCV stopping function | ≥ 0 |
 /// | `gcv_min_window` | 3 | iterations after a GCV minimum that must all be larger | ≥ 1 |
@@ -130,7 +130,9 @@ impl HybridLsqrOptions {
 /// through the SVD `B_k = U Σ Vᵀ` of the small bidiagonal (faer) and `b̂ = Uᵀβ₁e₁`. At full
 /// Krylov dimension this is the Tikhonov solution of `min ||A x − b||² + λ²||x − x₀||²`.
 /// λ_k comes from [`RegParam`]: by default IR Tools' weighted GCV with the adaptive weight of
-/// Chung, Nagy and O'Leary (2008); one alternative is modified GCV (IR Tools' `'modgcv'`),
+/// Chung, Nagy and O'Leary (2008); alternatives are the same weight capped at the
+/// full-dimension weight ([`GcvWeight::AdaptiveConsistent`]) and modified GCV (IR Tools'
+/// `'modgcv'`),
 ///
 /// ```text
 ///            Σ_{i≤k} (λ² b̂_i / (σ_i² + λ²))² + b̂_{k+1}²
@@ -144,43 +146,47 @@ impl HybridLsqrOptions {
 /// the weighted GCV function `G_ω` of the projected problem (see [`RegParam`]) with the
 /// adaptive weight `ω = mean(ω_2, …, ω_k)`, `ω_j = min(1, ω*)` where `∂G_{ω*}/∂λ = 0` at
 /// `λ = σ_j(B_j)` (at the first step weighted GCV uses λ = 0, as IR Tools); the others are plain
-/// projected GCV, the discrepancy principle and a fixed λ.
+/// projected GCV, a fixed weight, the discrepancy principle and a fixed λ.
 ///
-/// **Choosing the λ rule.** Neither GCV variant is best everywhere, measured:
+/// **Choosing the λ rule.** No GCV variant is best everywhere; measured in
+/// `docs/parameter-choice.md` (`cargo run --release --example known_geometry -- rules`), relative
+/// image errors, 180 views, 1% noise unless stated, best = full-dimension Tikhonov over λ = 0
+/// and 161 log-spaced λ in [1e-2, 1e2] (certified by normal-equation residuals):
 ///
-/// *Consistent, well-conditioned data: modified GCV is better.* The adaptive weight
-/// over-regularizes. On Shepp–Logan at N = 64 with 180
-/// views (a 16380 × 4096 system, 1% noise, true geometry) the matrix is overdetermined and well
-/// conditioned (σ_max ≈ 111, σ_min ≈ 1.8 from a dense eigendecomposition of `AᵀA`), and the
-/// best Tikhonov λ (≈ 0.75–1.0) lies *below* σ_min(A) ≤ σ_k(B_k). The adaptive rule assumes
-/// `λ_opt ≈ σ_k(B_k)` (a discrete ill-posed problem); here that needs `ω* > 1` at every step
-/// (1.29 at k = 2 falling to 1.01 at k = 40), so the clamp gives ω = 1, i.e. plain projected
-/// GCV, whose `k + 1` degrees of freedom over-regularize (λ ≈ 2.4, stop at k ≈ 22–24). Measured
-/// relative image errors (full-dimension Tikhonov best over 161 log-spaced λ, certified by
-/// normal-equation residuals ≤ 2e-9; default perturbations / zero perturbations):
+/// | problem (m × n) | best | adaptive (default) | `AdaptiveConsistent` | modified GCV |
+/// |---|---|---|---|---|
+/// | Shepp–Logan 64 (16380 × 4096) | 0.0347 | 0.0656 (1.89×) | **0.0352 (1.01×)** | 0.0353 |
+/// | Shepp–Logan 64, zero perturbations | 0.0412 | 0.0792 | 0.0393 | 0.0394 |
+/// | Shepp–Logan 64, 0.5% / 2% noise | 0.0164 / 0.0677 | 0.0239 / 0.1172 | 0.0174 / 0.0676 | 0.0174 / 0.0680 |
+/// | random ellipses 64 | 0.0328 | 0.0660 | 0.0363 | 0.0362 |
+/// | smooth phantom 64 | 0.0317 | **0.0233** | 0.0453 | 0.0477 |
+/// | Shepp–Logan 128 (32580 × 16384) | 0.0894 | 0.1091 | 0.0958 | 0.0978 |
+/// | random ellipses 128, 2% noise | 0.0910 | **0.0882** | 0.1573 | 0.1782 |
+/// | spine 128, true geometry | 0.0679 | **0.0649** | 0.1225 | 0.1369 |
+/// | spine 256, true geometry (65160 × 65536) | – | 0.0840 | 0.0840 | 0.3956 |
+/// | spine 256, nominal geometry (BCD start) | – | 0.4158 | 0.4158 | **18.47** |
+/// | Shepp–Logan 128, nominal geometry | – | 0.7564 | 0.7732 | **1.938** |
 ///
-/// | rule | error | vs best |
-/// |---|---|---|
-/// | full-dimension Tikhonov, best λ | 0.0347 / 0.0412 | 1 |
-/// | adaptive WGCV (IR Tools' default) | 0.0656 / 0.0792 | 1.89 / 1.92 |
-/// | adaptive WGCV with IR Tools' two quirks | 0.0492 / 0.0584 | 1.42 / 1.42 |
-/// | adaptive WGCV, no GCV stop, 100 reorthogonalized its | 0.0626 / 0.0527 | 1.80 / 1.28 |
-/// | discrepancy principle (η = 1.01, noise known) | 0.0661 / 0.0745 | 1.90 / 1.81 |
-/// | **modified GCV** | **0.0353 / 0.0394** | **1.02 / 0.96** |
+/// *Why the default over-regularizes Shepp–Logan at N = 64.* The system is overdetermined and
+/// well conditioned (σ_max ≈ 111, σ_min ≈ 1.8), the best λ ≈ 0.75 lies below σ_min(A) ≤
+/// σ_k(B_k), and every λ ≲ 1.5 is within 10% of the best. The adaptive rule assumes `λ_opt ≈ σ_k`;
+/// here the stationarity weight `ω* > 1` at every step up to k ≈ 47, so the clamp
+/// `min(1, ω*)` (IR Tools' and HyBR's rule, not a bug here) gives ω = 1, plain projected GCV,
+/// λ ≈ 2.4–3.4, and the GCV stopping function has its minimum at k = 24, where even the best λ
+/// on that Krylov subspace gives 0.048 (1.39×): the λ costs 0.0656/0.0483 and the stopping
+/// iteration 0.0483/0.0347. The projected GCV counts the least-squares residual, `(m − n)`
+/// noise dimensions, as one observation; with the weight (n+1)/m it counts them as the
+/// standard GCV of the full problem does (exactly so at full Krylov dimension).
 ///
-/// With fewer views (more ill-posed) modified GCV stays within 7%: 60 views 0.169 against a
-/// best 0.159 (adaptive WGCV 0.193), 32 views (underdetermined) 0.364 against 0.350 (adaptive
-/// WGCV 0.356).
-///
-/// *Inconsistent data: adaptive WGCV is safe, modified GCV is not.* With a wrong geometry (the
-/// first image step of self-calibration) modified GCV picks a tiny λ and never stops: spine
-/// image at N = 256, 180 per-view perturbations U(-0.5, 0.5), nominal geometry: modified GCV
-/// λ = 6.8e-3, 100 iterations, error **18.3**; adaptive WGCV λ = 45.7, 15 iterations, error
-/// **0.416**. On the nominal operator of the N = 64 Shepp–Logan problem: modified GCV 0.861,
-/// adaptive WGCV 0.788 (best 0.703).
-///
-/// The default stays IR Tools' adaptive WGCV because it is safe on inconsistent data, which is
-/// what the BCD driver feeds it; use `RegParam::ModifiedGcv` for known, accurate geometries.
+/// *Why the capped weight is not the default.* For `m ≤ n` (the spine at N = 256, the paper's
+/// BCD experiments) it *is* the default rule. For `m > n` it is a predictive-risk criterion
+/// like modified GCV and under-regularizes images whose best reconstruction is strongly
+/// regularized (smooth phantom, spine and ellipses at N = 128: 1.4–1.8× the best, while the
+/// adaptive rule, with its early stop, lands below the best Tikhonov error). It stays safe on
+/// inconsistent data (the nominal-geometry rows), where modified GCV fits the model error and
+/// diverges. Use `WeightedGcv(AdaptiveConsistent)` for edge-dominated images on
+/// overdetermined, well-conditioned systems; the default stays IR Tools' adaptive WGCV, the
+/// rule of the paper.
 ///
 /// **λ minimization.** IR Tools calls MATLAB's `fminbnd` on `[0, σ₁(B_k)]`, which finds *a*
 /// local minimum of a function that is often flat and multi-modal in λ. Here the GCV function
@@ -385,8 +391,12 @@ pub(crate) fn run_core(
             RegParam::WeightedGcv(w) => {
                 let omega = match w {
                     GcvWeight::Fixed(w) => w,
-                    GcvWeight::Adaptive => {
-                        omegas.push(p.find_omega());
+                    GcvWeight::Adaptive | GcvWeight::AdaptiveConsistent => {
+                        let cap = match w {
+                            GcvWeight::AdaptiveConsistent => full_dim_weight(m, n),
+                            _ => 1.0,
+                        };
+                        omegas.push(p.find_omega().min(cap));
                         let sum: f64 = omegas.iter().sum();
                         if o.irtools_omega_average {
                             sum / (omegas.len() + 1) as f64
@@ -528,6 +538,12 @@ pub(crate) fn run_core(
     }
 }
 
+/// `ω_full = min(1, (n+1)/m)`: the weight for which weighted GCV at full Krylov dimension is the
+/// standard GCV of the full `m × n` Tikhonov problem (see [`GcvWeight::AdaptiveConsistent`]).
+pub(crate) fn full_dim_weight(m: usize, n: usize) -> f64 {
+    ((n as f64 + 1.0) / m as f64).min(1.0)
+}
+
 /// Minimizes a GCV function of λ over `[max(1e-3 σ_k, 1e-14 σ_1), σ_1]` (see [`HybridLsqr`]).
 fn choose_lambda(p: &Projected, f: impl Fn(f64) -> f64) -> f64 {
     let s1 = p.s[0];
@@ -629,13 +645,16 @@ mod tests {
     }
 
     /// The issue's criterion: on Shepp–Logan, N = 64, 180 views, 1% noise, reconstructed with
-    /// the true geometry, hybrid LSQR with modified GCV has an image error within 10% of the best error of
-    /// full-dimension Tikhonov over a fine λ grid (0 and 161 log-spaced values in [1e-2, 1e2]).
-    /// Checked for the default test problem (perturbed true geometry) and for zero perturbations.
-    /// Oracle cross-check (not run here: 53 s): a dense eigendecomposition of `AᵀA` for the first
-    /// problem gives the same best, 0.0347 at λ ≈ 0.75.
+    /// the true geometry, hybrid LSQR with the capped adaptive weight
+    /// ([`GcvWeight::AdaptiveConsistent`]) and with modified GCV has an image error within 10%
+    /// of the best error of full-dimension Tikhonov over a fine λ grid (0 and 161 log-spaced
+    /// values in [1e-2, 1e2]). Checked for the default test problem (perturbed true geometry)
+    /// and for zero perturbations. Oracle cross-check (not run here: 53 s): a dense
+    /// eigendecomposition of `AᵀA` for the first problem gives the same best, 0.0347 at
+    /// λ ≈ 0.75. IR Tools' adaptive weight (the default) fails it (0.0656 and 0.0792, see
+    /// `adaptive_weight_clamps_to_one_on_shepp_logan`).
     #[test]
-    fn modified_gcv_on_shepp_logan_is_within_10_percent_of_the_best_lambda() {
+    fn capped_weight_and_modified_gcv_on_shepp_logan_are_within_10_percent_of_the_best_lambda() {
         for perturbation in [0.5, 0.0] {
             let (tp, op) = shepp_logan_64(perturbation);
             let (e_best, l_best, cert, _) =
@@ -645,28 +664,34 @@ mod tests {
                 "basis too short: normal-equation residual {cert:.2e}"
             );
             let problem = LinearProblem::new(&op, &tp.b).with_x_true(&tp.x_true);
-            let r = HybridLsqr::new(HybridLsqrOptions {
-                reg_param: RegParam::ModifiedGcv,
-                ..Default::default()
-            })
-            .unwrap()
-            .solve(&problem, &mut NoObserver)
-            .unwrap();
-            let e = crate::linop::norm2(
-                &r.x.iter()
-                    .zip(&tp.x_true)
-                    .map(|(a, b)| a - b)
-                    .collect::<Vec<_>>(),
-            ) / crate::linop::norm2(&tp.x_true);
-            assert!((e - r.info.at_stop.rel_error.unwrap()).abs() < 1e-12);
-            eprintln!(
-                "perturbation {perturbation}: best Tikhonov {e_best:.4} at lambda {l_best:.3e} \
-                 (certificate {cert:.1e}); default {e:.4} ({}, k = {}, lambda {:.3e})",
-                r.info.stop,
-                r.info.at_stop.iter,
-                r.info.at_stop.reg_param.unwrap()
-            );
-            assert!(e <= 1.1 * e_best, "modified GCV {e} vs best {e_best}");
+            for reg_param in [
+                RegParam::WeightedGcv(GcvWeight::AdaptiveConsistent),
+                RegParam::ModifiedGcv,
+            ] {
+                let r = HybridLsqr::new(HybridLsqrOptions {
+                    reg_param,
+                    ..Default::default()
+                })
+                .unwrap()
+                .solve(&problem, &mut NoObserver)
+                .unwrap();
+                let e = crate::linop::norm2(
+                    &r.x.iter()
+                        .zip(&tp.x_true)
+                        .map(|(a, b)| a - b)
+                        .collect::<Vec<_>>(),
+                ) / crate::linop::norm2(&tp.x_true);
+                assert!((e - r.info.at_stop.rel_error.unwrap()).abs() < 1e-12);
+                eprintln!(
+                    "perturbation {perturbation}: best Tikhonov {e_best:.4} at lambda \
+                     {l_best:.3e} (certificate {cert:.1e}); {reg_param:?} {e:.4} ({}, k = {}, \
+                     lambda {:.3e})",
+                    r.info.stop,
+                    r.info.at_stop.iter,
+                    r.info.at_stop.reg_param.unwrap()
+                );
+                assert!(e <= 1.1 * e_best, "{reg_param:?}: {e} vs best {e_best}");
+            }
         }
     }
 

@@ -14,7 +14,7 @@
 //! |---|---|---|---|
 //! | [`Lsqr`] | none (semi-convergence) | max iterations, `||A^T r||` tolerance | `IRlsqr` / LSQR |
 //! | [`Cgls`] | none (semi-convergence) | max iterations, `||A^T r||` tolerance | `IRcgls` |
-//! | [`HybridLsqr`] | Tikhonov on the Krylov subspace, λ by weighted GCV with the adaptive weight (or modified GCV, plain GCV, discrepancy, fixed) | GCV flat / GCV minimum | `IRhybrid_lsqr` |
+//! | [`HybridLsqr`] | Tikhonov on the Krylov subspace, λ by weighted GCV with the adaptive weight (or the capped adaptive weight, a fixed weight, modified GCV, plain GCV, discrepancy, fixed λ) | GCV flat / GCV minimum | `IRhybrid_lsqr` |
 //! | [`Irn`] | ℓ1 by iteratively reweighted norms | outer stabilisation | `IRirn` |
 //! | [`Fista`] | box constraint (default `x >= 0`), optional Tikhonov or ℓ1 | relative change | `IRfista` |
 //!
@@ -380,7 +380,10 @@ pub enum RegParam {
     Gcv,
     /// Weighted GCV (Chung, Nagy and O'Leary 2008) with the given weight.
     WeightedGcv(GcvWeight),
-    /// Modified GCV: denominator `(m − Σ σ_i²/(σ_i² + λ²))²` with `m` the length of `b`.
+    /// Modified GCV: denominator `(m − Σ σ_i²/(σ_i² + λ²))²` with `m` the length of `b`. Good
+    /// on well-conditioned consistent problems, but it fits model error and diverges on
+    /// inconsistent data (relative error 18.5 on the spine's nominal-geometry start); see
+    /// [`HybridLsqr`], *Choosing the λ rule*.
     ModifiedGcv,
     /// The discrepancy principle: λ updated by IR Tools' secant rule until
     /// `||r_k|| / ||b|| < eta * noise_level`; `noise_level = ||e|| / ||b||`.
@@ -393,12 +396,36 @@ pub enum RegParam {
 }
 
 /// The weight ω of weighted GCV.
+///
+/// A weight ω < 1 lowers the λ that the weighted GCV function `G_ω` picks (less
+/// regularization), ω = 1 is plain projected GCV. For an `m × n` operator the identity
+/// `(k+1) − ω·trace = ((k+1)/m)·(m − (ω m/(k+1))·trace)` shows what a weight means on the full
+/// problem: each unit of projected trace is charged `ω m/(k+1)` of the `m` residual degrees of
+/// freedom, so ω = (k+1)/m is [`RegParam::ModifiedGcv`], and at full Krylov dimension (`k = n`,
+/// `m > n`) the weight ω = (n+1)/m gives exactly the standard GCV function of the full
+/// Tikhonov problem, `||A x_λ − b||² / (m − trace)²`. See [`HybridLsqr`], *Choosing the λ
+/// rule*, for measurements.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum GcvWeight {
-    /// The adaptive weight of Chung, Nagy and O'Leary (2008): at each step ω_k is the weight for
-    /// which `G_ω` is stationary at `λ = σ_k(B_k)`, and the mean of ω_2..ω_k is used (see
-    /// [`HybridLsqrOptions::irtools_omega_average`]).
+    /// The adaptive weight of Chung, Nagy and O'Leary (2008), as IR Tools and HyBR compute it:
+    /// at each step `ω*_k` is the weight for which `G_ω` is stationary at `λ = σ_k(B_k)`,
+    /// `ω_k = min(1, ω*_k)`, and the mean of ω_2..ω_k is used (see
+    /// [`HybridLsqrOptions::irtools_omega_average`]). The default.
     Adaptive,
+    /// The adaptive weight of [`GcvWeight::Adaptive`] with every `ω_k` capped at
+    /// `ω_full = min(1, (n+1)/m)` instead of 1: `ω_k = min(ω_full, ω*_k)`, where `n` is the
+    /// number of unknowns and `m` the length of `b`. `ω_full` is the weight at which weighted
+    /// GCV at full Krylov dimension is the standard GCV of the full Tikhonov problem (see the
+    /// identity above), so the cap counters the over-regularization of projected GCV on
+    /// overdetermined systems (`m > n`), where the `(k+1)`-dimensional projected problem
+    /// counts the whole least-squares residual, `(m − n)` noise dimensions, as one
+    /// observation. For `m ≤ n` the cap is 1 and this is [`GcvWeight::Adaptive`] exactly.
+    ///
+    /// Not the default: it meets the 10% criterion on the Shepp–Logan test problem at N = 64
+    /// and stays safe on inconsistent data, but it under-regularizes smooth images on
+    /// overdetermined systems (about 1.9× the adaptive rule's error on the smooth phantom at
+    /// N = 64 and on the spine at N = 128); see [`HybridLsqr`].
+    AdaptiveConsistent,
     /// A fixed weight ω in (0, 1].
     Fixed(f64),
 }
@@ -440,7 +467,9 @@ impl RegParam {
                     });
                 }
             }
-            RegParam::Gcv | RegParam::ModifiedGcv | RegParam::WeightedGcv(GcvWeight::Adaptive) => {}
+            RegParam::Gcv
+            | RegParam::ModifiedGcv
+            | RegParam::WeightedGcv(GcvWeight::Adaptive | GcvWeight::AdaptiveConsistent) => {}
         }
         Ok(())
     }

@@ -3,13 +3,14 @@
 //!
 //! ```text
 //! cargo run --release --example calibration_benchmark -- [--seeds S] [--families a,b,...]
-//!     [--methods tomocal,no-scan,paper] [--out DIR]
+//!     [--methods tomocal,no-scan,paper] [--first-seed K] [--out DIR]
 //! ```
 //!
 //! Families: `appendix` (the paper's appendix example, N = 64, 4 blocks), `pv64` / `pv128`
 //! (per-view U(-0.25, 0.25) at N = 64 / 128), `pv64w` / `pv128w` (per-view U(-0.5, 0.5)),
 //! `spine128` (the spine image at N = 128, per-view U(-0.25, 0.25); needs
-//! `../shared/data/spine_256.npy`), `small` (the appendix at N = 32). Methods: `tomocal` (the
+//! `../shared/data/spine_256.npy`), `small` (the appendix at N = 32), `sl256` (Shepp-Logan at
+//! N = 256, 4 blocks, U(-0.25, 0.25), the paper's default test problem). Methods: `tomocal` (the
 //! default: variable projection with the common-distance scan, no acceleration), `no-scan`
 //! (variable projection alone), `paper` (per-block implicit filtering with Anderson, the paper's
 //! appendix setting). All use hybrid LSQR with its defaults for the image. Writes `table.md`,
@@ -38,6 +39,13 @@ fn family(name: &str) -> Result<Family> {
         "pv64" => Family::per_view(64, 0.5),
         "pv128" => Family::per_view(128, 0.5),
         "pv64w" => Family::per_view(64, 1.0),
+        "sl256" => Family {
+            name: "Shepp-Logan 4 blocks U(+-0.25) N=256".into(),
+            options: tomocal::problem::TestProblemOptions {
+                n: 256,
+                ..Default::default()
+            },
+        },
         "pv128w" => Family::per_view(128, 1.0),
         "spine128" => {
             let spine = load_spine(Path::new("../shared/data/spine_256.npy"), 128)?;
@@ -47,7 +55,7 @@ fn family(name: &str) -> Result<Family> {
             return Err(Error::InvalidOption {
                 option: "--families",
                 value: other.into(),
-                expected: "appendix, small, pv64, pv128, pv64w, pv128w, spine128",
+                expected: "appendix, small, pv64, pv128, pv64w, pv128w, spine128, sl256",
             })
         }
     })
@@ -72,7 +80,7 @@ fn load_spine(path: &Path, n: usize) -> Result<Vec<f64>> {
         .collect())
 }
 
-fn run(method: &str, fam: &Family, seeds: u64) -> Result<Vec<SeedOutcome>> {
+fn run(method: &str, fam: &Family, seeds: std::ops::Range<u64>) -> Result<Vec<SeedOutcome>> {
     let options = |geometry_step| BcdOptions {
         max_iter: 12,
         geometry_step,
@@ -84,7 +92,7 @@ fn run(method: &str, fam: &Family, seeds: u64) -> Result<Vec<SeedOutcome>> {
             &Bcd::new(linear, ImplicitFiltering::default(), NoAcceleration::new())
                 .with_options(options(GeometryStep::default())),
             fam,
-            0..seeds,
+            seeds.clone(),
         ),
         "no-scan" => run_family(
             &Bcd::new(linear, ImplicitFiltering::default(), NoAcceleration::new()).with_options(
@@ -94,7 +102,7 @@ fn run(method: &str, fam: &Family, seeds: u64) -> Result<Vec<SeedOutcome>> {
                 })),
             ),
             fam,
-            0..seeds,
+            seeds.clone(),
         ),
         "paper" => run_family(
             &Bcd::new(linear, ImplicitFiltering::default(), Anderson::default()).with_options(
@@ -105,7 +113,7 @@ fn run(method: &str, fam: &Family, seeds: u64) -> Result<Vec<SeedOutcome>> {
                 },
             ),
             fam,
-            0..seeds,
+            seeds.clone(),
         ),
         other => Err(Error::InvalidOption {
             option: "--methods",
@@ -122,6 +130,9 @@ fn main() -> Result<()> {
             .position(|a| a == name)
             .and_then(|i| args.get(i + 1).cloned())
     };
+    let first: u64 = flag("--first-seed")
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
     let seeds: u64 = flag("--seeds").map_or(Ok(20), |s| {
         s.parse().map_err(|_| Error::InvalidOption {
             option: "--seeds",
@@ -149,7 +160,7 @@ fn main() -> Result<()> {
         let fam = family(fname)?;
         for method in methods.split(',') {
             let t = Instant::now();
-            let outcomes = run(method, &fam, seeds)?;
+            let outcomes = run(method, &fam, first..first + seeds)?;
             let wall = t.elapsed().as_secs_f64();
             let s = Summary::new(&outcomes);
             let row = s.markdown_row(&fam.name, method);

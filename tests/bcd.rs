@@ -414,3 +414,34 @@ fn variable_projection_options_are_checked() {
         "settled_below"
     );
 }
+
+#[test]
+fn fixed_point_on_the_image_beats_the_stacked_vector_on_a_fixed_seed() {
+    // The paper's table 3 finding, with the paper's setting (per-block implicit filtering,
+    // Anderson, no safeguard) on the appendix family at N = 32, seed 2. Measured: parameter error
+    // 0.12 accelerating the image, 2.2 accelerating (image, offsets) with the offsets projected
+    // onto the bounds, 7.5 unprojected (the paper's old scripts). Over seeds 0-9 the image wins
+    // on 5 of 10 (docs/paper-comparison.md): it holds on this seed, it is not a law.
+    let p = appendix(32, 2);
+    let run = |fixed_point| {
+        driver(BcdOptions {
+            fixed_point,
+            safeguard: false,
+            ..cold(10)
+        })
+        .run(&BcdProblem::from_test(&p), &mut NoObserver)
+        .unwrap()
+        .history
+        .last()
+        .unwrap()
+        .errors
+        .unwrap()
+        .combined
+    };
+    let image = run(FixedPointOn::Image);
+    let stacked = run(FixedPointOn::ImageAndGeometry);
+    let unprojected = run(FixedPointOn::ImageAndGeometryUnprojected);
+    println!("parameter error: image {image}, stacked {stacked}, unprojected {unprojected}");
+    assert!(image < 0.5 * stacked, "{image} vs {stacked}");
+    assert!(stacked <= unprojected, "{stacked} vs {unprojected}");
+}

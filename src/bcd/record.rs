@@ -146,6 +146,15 @@ impl fmt::Display for BcdResult {
                 r.image_time.as_secs_f64(),
             )?;
         }
+        for r in &self.history {
+            if let Some(shift) = r.common_shift {
+                writeln!(
+                    f,
+                    "common-distance scan: every distance offset shifted by {shift:+.4} before record {}",
+                    r.iter
+                )?;
+            }
+        }
         Ok(())
     }
 }

@@ -82,7 +82,7 @@ fn load_spine(path: &Path, n: usize) -> Result<Vec<f64>> {
 
 fn run(method: &str, fam: &Family, seeds: std::ops::Range<u64>) -> Result<Vec<SeedOutcome>> {
     let options = |geometry_step| BcdOptions {
-        max_iter: 12,
+        max_iter: 16,
         geometry_step,
         ..Default::default()
     };

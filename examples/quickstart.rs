@@ -64,7 +64,7 @@ fn main() -> Result<()> {
     // tomocal's default geometry step (variable projection with the common-distance scan).
     let bcd = Bcd::new(linear, ImplicitFiltering::default(), NoAcceleration::new()).with_options(
         BcdOptions {
-            max_iter: 12,
+            max_iter: 16,
             ..Default::default()
         },
     );
@@ -130,13 +130,7 @@ fn main() -> Result<()> {
         Some(window),
     )?;
     write_png(out.join("4_after_bcd.png"), n, n, &res.x, Some(window))?;
-    write_png(
-        out.join("6_paper_method.png"),
-        n,
-        n,
-        &paper.x,
-        Some(window),
-    )?;
+    write_png(out.join("6_paper_method.png"), n, n, &paper.x, Some(window))?;
     let curve = |f: fn(&tomocal::bcd::TruthErrors) -> f64| -> Vec<(f64, f64)> {
         res.history
             .iter()

@@ -315,6 +315,24 @@ where
         self
     }
 
+    /// The scan's options when the common-distance scan is due after the last record of
+    /// `history`: the image has settled, the run has converged, or the record limit of the scan
+    /// is reached, and a record is left to use its result.
+    fn scan_due(&self, history: &[BcdRecord], converged: bool) -> Option<CommonShiftScan> {
+        let GeometryStep::VariableProjection(VarProOptions {
+            scan: Some(scan), ..
+        }) = self.options.geometry_step
+        else {
+            return None;
+        };
+        let settled = history
+            .last()
+            .and_then(|r| r.rel_change)
+            .is_some_and(|c| c < scan.settled_below);
+        let due = history.len() >= scan.after_record || settled || converged;
+        (due && history.len() < self.options.max_iter).then_some(scan)
+    }
+
     /// Runs BCD, reporting each record to `observer` (which may cancel: the run then ends with
     /// [`BcdStop::Cancelled`] and the state so far).
     ///
@@ -402,33 +420,22 @@ where
             let mut converged = rec.rel_change.is_some_and(|c| c < self.options.stop_tol);
             history.push(rec);
             let cancelled = observer.on_iter(history.last().expect("just pushed")) == Control::Stop;
-            // the scan runs once, after its record or at convergence, whichever comes first
-            if let (
-                GeometryStep::VariableProjection(VarProOptions {
-                    scan: Some(scan), ..
-                }),
-                false,
-            ) = (self.options.geometry_step, scanned || cancelled)
+            // the common-distance scan, once, when it is due
+            if let Some(scan) = (!scanned && !cancelled)
+                .then(|| self.scan_due(&history, converged))
+                .flatten()
             {
-                let settled = history
-                    .last()
-                    .and_then(|r| r.rel_change)
-                    .is_some_and(|c| c < scan.settled_below);
-                if (history.len() >= scan.after_record || settled || converged)
-                    && history.len() < self.options.max_iter
-                {
-                    scanned = true;
-                    state.p = p.clone();
-                    let t = Instant::now();
-                    let found = state.common_shift_scan(&x, &scan)?;
-                    state.geometry_time += t.elapsed();
-                    if let Some((shift, q, xq)) = found {
-                        x = xq;
-                        p = q;
-                        accel.reset();
-                        converged = false;
-                        state.pending_shift = Some(shift);
-                    }
+                scanned = true;
+                state.p = p.clone();
+                let t = Instant::now();
+                let found = state.common_shift_scan(&x, &scan)?;
+                state.geometry_time += t.elapsed();
+                if let Some((shift, q, xq)) = found {
+                    x = xq;
+                    p = q;
+                    accel.reset();
+                    converged = false;
+                    state.pending_shift = Some(shift);
                 }
             }
             if cancelled {

@@ -5,6 +5,7 @@
 pub mod accel;
 pub mod bcd;
 pub mod bounds;
+pub mod data;
 pub mod error;
 pub mod geometry;
 pub mod io;

@@ -17,11 +17,12 @@
 //! cargo run --release --example real_data -- --sweep 1,2,3   # steps 3-4 only, several seeds
 //! ```
 //!
-//! Options: `--seed S` (1), `--blocks K` (12), `--iters K` (BCD records at full resolution, 5),
+//! Options: `--seed S` (1), `--blocks K` (12), `--iters K` (BCD records at full resolution, 4),
 //! `--coarse K` (first K BCD records on the scan reduced to half resolution in views, detector
 //! pixels and grid; their offsets start the full-resolution run; 0 = off; 10),
-//! `--solver imfil|trf` (imfil), `--accel none|aa|aa-stacked` (Anderson on the image, or on
-//! (image, geometry) = the default `aa-stacked`), `--fista-iters K` (100),
+//! `--solver imfil|trf` (implicit filtering or trust-region reflective; trf),
+//! `--accel none|aa|aa-stacked` (none, Anderson on the image, or Anderson on (image, geometry);
+//! aa-stacked), `--fista-iters K` (100),
 //! `--data DIR` (../shared/data/real/htc2022_ta), `--out DIR` (out/real_data), `--quiet`.
 //! See docs/real-data.md for the measured results.
 
@@ -82,9 +83,9 @@ impl Args {
             seed: 1,
             sweep: None,
             blocks: 12,
-            iters: 5,
+            iters: 4,
             coarse: 10,
-            solver: "imfil".into(),
+            solver: "trf".into(),
             accel: "aa-stacked".into(),
             fista_iters: 100,
             data: PathBuf::from("../shared/data/real/htc2022_ta"),

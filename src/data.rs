@@ -332,6 +332,22 @@ impl MeasuredScan {
     /// [`Error::InvalidOption`] for a zero factor, a `pixel_bin` that does not divide the number
     /// of detector pixels, or a `grid_bin` that does not divide both grid sizes; the errors of
     /// [`MeasuredScan::load`] for a reduced geometry that no longer fits (a source inside the grid).
+    ///
+    /// # Example
+    /// ```
+    /// use tomocal::data::{MeasuredScan, Reduction};
+    /// use tomocal::io::NpyArray;
+    /// let json = r#"{"source_to_origin_mm": 400, "source_to_detector_mm": 550,
+    ///   "files": {"s.npy": {"views": 2, "detector_pixels": 4, "detector_pixel_size_mm": 0.5,
+    ///     "axis_offset_px": 0, "angles_deg": {"values": [0, 90]},
+    ///     "suggested_grid": {"size": [4, 4], "pixel_size_mm": 0.3}}}}"#;
+    /// let sino = NpyArray { shape: vec![2, 4], data: vec![1.0, 3.0, 5.0, 7.0, 0.0, 2.0, 4.0, 6.0] };
+    /// let scan = MeasuredScan::from_json_str(json, "s.npy", sino).unwrap();
+    /// let r = scan.reduced(&Reduction { view_step: 2, pixel_bin: 2, grid_bin: 2 }).unwrap();
+    /// assert_eq!(r.sinogram, [2.0, 6.0]); // view 0, pixel pairs averaged
+    /// assert_eq!((r.grid.nx(), r.grid.pixel_size()), (2, 0.6));
+    /// assert!(scan.reduced(&Reduction { pixel_bin: 3, ..Default::default() }).is_err());
+    /// ```
     pub fn reduced(&self, r: &Reduction) -> Result<Self> {
         let bad = |option: &'static str, value: usize, expected: &'static str| {
             Err(Error::InvalidOption {

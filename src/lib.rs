@@ -6,6 +6,7 @@ pub mod accel;
 pub mod bcd;
 pub mod bounds;
 pub mod calibration;
+pub mod data;
 pub mod error;
 pub mod geometry;
 pub mod io;

@@ -20,7 +20,8 @@
 //! Options: `--seed S` (1), `--blocks K` (12), `--iters K` (BCD records at full resolution, 4),
 //! `--coarse K` (first K BCD records on the scan reduced to half resolution in views, detector
 //! pixels and grid; their offsets start the full-resolution run; 0 = off; 10),
-//! `--solver imfil|trf` (implicit filtering or trust-region reflective; trf),
+//! `--solver imfil|trf|varpro` (the paper's per-block geometry step with implicit filtering or
+//! trust-region reflective, or tomocal's default variable-projection step; trf),
 //! `--accel none|aa|aa-stacked` (none, Anderson on the image, or Anderson on (image, geometry);
 //! aa-stacked), `--fista-iters K` (100),
 //! `--data DIR` (../shared/data/real/htc2022_ta), `--out DIR` (out/real_data), `--quiet`.
@@ -33,7 +34,9 @@ use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::time::Instant;
 use tomocal::accel::{Anderson, FixedPointAccelerator, NoAcceleration};
-use tomocal::bcd::{Bcd, BcdOptions, BcdProblem, BcdRecord, BcdResult, FixedPointOn, Progress};
+use tomocal::bcd::{
+    Bcd, BcdOptions, BcdProblem, BcdRecord, BcdResult, FixedPointOn, GeometryStep, Progress,
+};
 use tomocal::data::{Corruption, MeasuredScan, Reduction};
 use tomocal::geometry::{FanBeam, ImageGrid, ParamLayout};
 use tomocal::io::{read_npy, write_png};
@@ -46,7 +49,7 @@ use tomocal::projector::MatrixFreeProjector;
 use tomocal::{Bounds, Error, LinearOperator, Par, Result};
 
 const USAGE: &str = "usage: real_data [--full] [--seed S] [--sweep S1,S2,..] [--blocks K] \
-[--iters K] [--coarse K] [--solver imfil|trf] [--accel none|aa|aa-stacked] [--fista-iters K] \
+[--iters K] [--coarse K] [--solver imfil|trf|varpro] [--accel none|aa|aa-stacked] [--fista-iters K] \
 [--data DIR] [--out DIR] [--quiet]";
 
 /// Gray window of the PNGs, attenuation in 1/mm (acrylic is about 0.032 / mm).
@@ -132,8 +135,8 @@ impl Args {
                 other => return Err(bad("flag", other.to_string(), "a flag listed by --help")),
             }
         }
-        if !["imfil", "trf"].contains(&a.solver.as_str()) {
-            return Err(bad("--solver", a.solver, "imfil or trf"));
+        if !["imfil", "trf", "varpro"].contains(&a.solver.as_str()) {
+            return Err(bad("--solver", a.solver, "imfil, trf or varpro"));
         }
         if !["none", "aa", "aa-stacked"].contains(&a.accel.as_str()) {
             return Err(bad("--accel", a.accel, "none, aa or aa-stacked"));
@@ -158,10 +161,10 @@ impl Args {
             } else {
                 String::new()
             },
-            if self.solver == "trf" {
-                "trust-region reflective"
-            } else {
-                "implicit filtering"
+            match self.solver.as_str() {
+                "trf" => "per block, trust-region reflective",
+                "varpro" => "variable projection with the common-distance scan",
+                _ => "per block, implicit filtering",
             },
             match self.accel.as_str() {
                 "none" => "none",
@@ -276,6 +279,12 @@ where
             FixedPointOn::ImageAndGeometry
         } else {
             FixedPointOn::Image
+        },
+        // the results in docs/real-data.md were measured with the per-block step
+        geometry_step: if args.solver == "varpro" {
+            GeometryStep::default()
+        } else {
+            GeometryStep::PerBlock
         },
         ..Default::default()
     };

@@ -9,7 +9,7 @@ use serde_json::{json, Value};
 use std::f64::consts::PI;
 use std::path::PathBuf;
 use tomocal::accel::Anderson;
-use tomocal::bcd::{Bcd, BcdOptions, BcdProblem};
+use tomocal::bcd::{Bcd, BcdOptions, BcdProblem, GeometryStep};
 use tomocal::data::{Corruption, MeasuredScan, Reduction, ScanDescription};
 use tomocal::geometry::{FanBeam, ImageGrid, ParamLayout};
 use tomocal::io::{read_npy, NpyArray};
@@ -719,6 +719,10 @@ fn bcd_recovers_corrupted_source_distances_on_the_solid_disc() {
         BcdOptions {
             max_iter: 8,
             stop_tol: 0.0,
+            // the paper's per-block step; the variable-projection default gives a larger
+            // distance error here (0.174 vs 0.054: the part opposite blocks share is weakly
+            // determined, see docs/real-data.md) with the misfit below the stated geometry's
+            geometry_step: GeometryStep::PerBlock,
             ..Default::default()
         },
     );

@@ -20,7 +20,7 @@
 #[path = "common/mod.rs"]
 mod common;
 
-use common::box_plot;
+use common::{box_plot, load_spine};
 use std::fmt::Write as _;
 use std::path::Path;
 use std::time::Instant;
@@ -61,25 +61,6 @@ fn family(name: &str) -> Result<Family> {
     })
 }
 
-/// The spine image box-averaged to `n x n`.
-fn load_spine(path: &Path, n: usize) -> Result<Vec<f64>> {
-    let a = tomocal::io::read_npy(path)?;
-    let m = a.shape[0];
-    let f = m / n;
-    Ok((0..n * n)
-        .map(|i| {
-            let (r, c) = (i / n, i % n);
-            let mut s = 0.0;
-            for di in 0..f {
-                for dj in 0..f {
-                    s += a.data[(r * f + di) * m + c * f + dj];
-                }
-            }
-            s / (f * f) as f64
-        })
-        .collect())
-}
-
 fn run(method: &str, fam: &Family, seeds: std::ops::Range<u64>) -> Result<Vec<SeedOutcome>> {
     let options = |geometry_step| BcdOptions {
         max_iter: 16,
@@ -105,13 +86,8 @@ fn run(method: &str, fam: &Family, seeds: std::ops::Range<u64>) -> Result<Vec<Se
             seeds.clone(),
         ),
         "paper" => run_family(
-            &Bcd::new(linear, ImplicitFiltering::default(), Anderson::default()).with_options(
-                BcdOptions {
-                    max_iter: 10,
-                    geometry_step: GeometryStep::PerBlock,
-                    ..Default::default()
-                },
-            ),
+            &Bcd::new(linear, ImplicitFiltering::default(), Anderson::default())
+                .with_options(BcdOptions::paper()),
             fam,
             seeds.clone(),
         ),

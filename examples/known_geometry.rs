@@ -19,6 +19,9 @@
 //! cargo run --release --example known_geometry -- rules --spine ../shared/data/spine_256.npy
 //! ```
 
+#[path = "common/mod.rs"]
+mod common;
+
 use std::path::PathBuf;
 use std::time::Instant;
 use tomocal::linear::{
@@ -161,22 +164,7 @@ fn spine(path: &std::path::Path, n: usize) -> Result<Option<Vec<f64>>, Error> {
     if !path.exists() {
         return Ok(None);
     }
-    let a = tomocal::io::read_npy(path)?;
-    let m = a.shape[0];
-    let f = m / n;
-    let mut out = vec![0.0; n * n];
-    for r in 0..n {
-        for c in 0..n {
-            let mut s = 0.0;
-            for i in 0..f {
-                for j in 0..f {
-                    s += a.data[(r * f + i) * m + c * f + j];
-                }
-            }
-            out[r * n + c] = s / (f * f) as f64;
-        }
-    }
-    Ok(Some(out))
+    common::load_spine(path, n).map(Some)
 }
 
 fn rules(spine_path: &std::path::Path) -> Result<(), Error> {

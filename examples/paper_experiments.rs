@@ -26,8 +26,8 @@ mod setup;
 
 use common::{line_plot, mosaic, Series};
 use setup::{
-    floor, load_spine, opt, problem, run_bcd, solvers, window, write_history, write_text, Accel,
-    Args, Interval, Run, USAGE,
+    floor, opt, problem, run_bcd, solvers, window, write_history, write_text, Accel, Args,
+    Interval, Run, USAGE,
 };
 use std::fmt::Write as _;
 use std::path::Path;
@@ -287,7 +287,7 @@ fn spine_setup(args: &Args, width: f64) -> Result<(usize, usize, u64, TestProble
     let n = args.n.unwrap_or(if args.small { 64 } else { 256 });
     let records = args.iters.unwrap_or(if args.small { 8 } else { 20 });
     let seed = args.seed.unwrap_or(4);
-    let x = load_spine(&args.spine, n)?;
+    let x = common::load_spine(&args.spine, n)?;
     // bounds equal to the support: +-width/2 image widths (R = 2) and +-width/2 degrees (step 2)
     let b = width / 4.0;
     let p = problem(n, PhantomChoice::Image(x), 180, width, b, b, seed)?;

@@ -18,7 +18,7 @@ mod common;
 use common::{line_plot, mosaic, out_dir, Series};
 use std::time::Instant;
 use tomocal::accel::{Anderson, NoAcceleration};
-use tomocal::bcd::{Bcd, BcdOptions, BcdProblem, GeometryStep, Progress};
+use tomocal::bcd::{Bcd, BcdOptions, BcdProblem, Progress};
 use tomocal::io::write_png;
 use tomocal::linear::{HybridLsqr, LinearProblem, LinearSolver};
 use tomocal::nonlinear::ImplicitFiltering;
@@ -54,11 +54,7 @@ fn main() -> Result<()> {
         ImplicitFiltering::default(),
         Anderson::default(),
     )
-    .with_options(BcdOptions {
-        max_iter: 10,
-        geometry_step: GeometryStep::PerBlock,
-        ..Default::default()
-    })
+    .with_options(BcdOptions::paper())
     .run(&BcdProblem::from_test(&p), &mut NoObserver)?;
 
     // tomocal's default geometry step (variable projection with the common-distance scan).

@@ -288,11 +288,7 @@ fn variable_projection_succeeds_where_the_per_block_step_falls_short() {
         ImplicitFiltering::default(),
         Anderson::default(),
     )
-    .with_options(BcdOptions {
-        max_iter: 10,
-        geometry_step: GeometryStep::PerBlock,
-        ..Default::default()
-    });
+    .with_options(BcdOptions::paper());
     let ours = Bcd::new(linear, ImplicitFiltering::default(), NoAcceleration::new())
         .with_options(varpro(12, true));
     let a = run_seed(&paper, &family, 2).unwrap();

@@ -2,7 +2,7 @@
 //! seeds, tomocal's default geometry step against the paper's per-block step.
 
 use tomocal::accel::{Anderson, NoAcceleration};
-use tomocal::bcd::{Bcd, BcdOptions, GeometryStep};
+use tomocal::bcd::{Bcd, BcdOptions};
 use tomocal::calibration::{run_family, Family, Summary};
 use tomocal::linear::HybridLsqr;
 use tomocal::nonlinear::ImplicitFiltering;
@@ -25,11 +25,7 @@ fn default_method_succeeds_on_the_small_appendix_family() {
         ImplicitFiltering::default(),
         Anderson::default(),
     )
-    .with_options(BcdOptions {
-        max_iter: 10,
-        geometry_step: GeometryStep::PerBlock,
-        ..Default::default()
-    });
+    .with_options(BcdOptions::paper());
     let a = run_family(&ours, &family, seeds.clone()).unwrap();
     let b = run_family(&paper, &family, seeds).unwrap();
     let (sa, sb) = (Summary::new(&a), Summary::new(&b));

@@ -241,3 +241,45 @@ pub fn box_plot(path: &Path, groups: &[(String, Vec<f64>)]) -> Result<()> {
     root.present().map_err(|e| err(&e))?;
     Ok(())
 }
+
+/// Reads the spine image and box-averages it to `n x n` (`n` must divide its size).
+pub fn load_spine(path: &Path, n: usize) -> Result<Vec<f64>> {
+    if !path.exists() {
+        return Err(Error::Io {
+            path: path.display().to_string(),
+            message: "the spine image is missing: the accelerators, fixedpoint and stopping \
+                      experiments need the 256 x 256 spine image of the paper (run from the \
+                      repository root next to ../shared/data/, or pass --spine PATH)"
+                .into(),
+        });
+    }
+    let a = tomocal::io::read_npy(path)?;
+    if a.shape.len() != 2 || a.shape[0] != a.shape[1] {
+        return Err(Error::Format {
+            path: path.display().to_string(),
+            reason: format!("expected a square 2-D image, found shape {:?}", a.shape),
+        });
+    }
+    let m = a.shape[0];
+    if n == 0 || m % n != 0 {
+        return Err(Error::InvalidOption {
+            option: "spine size",
+            value: n.to_string(),
+            expected: "a divisor of the stored image size (256)",
+        });
+    }
+    let f = m / n;
+    let mut out = vec![0.0; n * n];
+    for r in 0..n {
+        for c in 0..n {
+            let mut s = 0.0;
+            for i in 0..f {
+                for j in 0..f {
+                    s += a.data[(r * f + i) * m + c * f + j];
+                }
+            }
+            out[r * n + c] = s / (f * f) as f64;
+        }
+    }
+    Ok(out)
+}

@@ -141,6 +141,23 @@ impl Default for BcdOptions {
 }
 
 impl BcdOptions {
+    /// The paper's setting: the per-block geometry step and 10 records, everything else the
+    /// default. With implicit filtering and Anderson this is the paper's appendix method.
+    ///
+    /// # Example
+    /// ```
+    /// use tomocal::bcd::{BcdOptions, GeometryStep};
+    /// let o = BcdOptions::paper();
+    /// assert_eq!((o.max_iter, o.geometry_step), (10, GeometryStep::PerBlock));
+    /// ```
+    pub fn paper() -> Self {
+        Self {
+            max_iter: 10,
+            geometry_step: GeometryStep::PerBlock,
+            ..Default::default()
+        }
+    }
+
     /// Checks the options.
     ///
     /// # Errors

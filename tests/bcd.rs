@@ -441,3 +441,44 @@ fn fixed_point_on_the_image_beats_the_stacked_vector_on_a_fixed_seed() {
     assert!(image < 0.5 * stacked, "{image} vs {stacked}");
     assert!(stacked <= unprojected, "{stacked} vs {unprojected}");
 }
+
+#[test]
+fn variable_projection_steps_from_near_the_truth_close_the_gap() {
+    // Gauss-Newton near the solution: start the blocks +-0.02 image widths and +-0.02 degrees off
+    // the true offsets (alternating signs: no common part, which is the slow direction). Measured:
+    // the worst distance error goes 0.02 -> 0.008 after one step and -> 0.001 after three.
+    let p = appendix(32, 4);
+    let start: Vec<f64> = p
+        .true_offsets
+        .iter()
+        .enumerate()
+        .map(|(i, &v)| {
+            let sign = if (i / 2) % 2 == 0 { 1.0 } else { -1.0 };
+            if i % 2 == 1 {
+                v + sign * 0.02 * p.width()
+            } else {
+                v + sign * 0.02f64.to_radians()
+            }
+        })
+        .collect();
+    let problem = BcdProblem {
+        p0: Some(&start),
+        ..BcdProblem::from_test(&p)
+    };
+    let res = driver(varpro(4, false))
+        .run(&problem, &mut NoObserver)
+        .unwrap();
+    let gap = |o: &[f64]| -> f64 {
+        (0..p.layout.n_blocks())
+            .map(|k| (o[2 * k + 1] - p.true_offsets[2 * k + 1]).abs())
+            .fold(0.0, f64::max)
+            / p.width()
+    };
+    println!("distance gap {} -> {}", gap(&start), gap(&res.offsets));
+    assert!((gap(&start) - 0.02).abs() < 1e-12);
+    assert!(
+        gap(&res.offsets) < 0.1 * gap(&start),
+        "gap {}",
+        gap(&res.offsets)
+    );
+}

@@ -288,15 +288,18 @@ pub(crate) fn jacobian_blocks(
         let (mut plus, mut minus) = (vec![0.0; n_rays], vec![0.0; n_rays]);
         for (i, v) in views[range.clone()].iter().enumerate() {
             let out = i * n_rays..(i + 1) * n_rays;
-            for (col, h, step) in [
-                (0, h_theta, ViewParams::new(h_theta, 0.0)),
-                (1, h_r, ViewParams::new(0.0, h_r)),
-            ] {
-                let shifted = |s: f64| {
-                    ViewParams::new(v.angle + s * step.angle, v.distance + s * step.distance)
-                };
-                kernel.forward_view(&shifted(1.0), x, &mut plus)?;
-                kernel.forward_view(&shifted(-1.0), x, &mut minus)?;
+            // column 0: the angle, column 1: the distance
+            for (col, (dt, dr), h) in [(0, (h_theta, 0.0), h_theta), (1, (0.0, h_r), h_r)] {
+                kernel.forward_view(
+                    &ViewParams::new(v.angle + dt, v.distance + dr),
+                    x,
+                    &mut plus,
+                )?;
+                kernel.forward_view(
+                    &ViewParams::new(v.angle - dt, v.distance - dr),
+                    x,
+                    &mut minus,
+                )?;
                 cols[col][out.clone()]
                     .iter_mut()
                     .zip(plus.iter().zip(&minus))

@@ -302,7 +302,7 @@ impl<'a> BcdProblem<'a> {
 pub struct Bcd<L, N, A> {
     /// The image solver.
     pub linear: L,
-    /// The geometry solver.
+    /// The geometry solver of [`GeometryStep::PerBlock`] (unused by the variable-projection step).
     pub nonlinear: N,
     /// The accelerator (cloned and reset at the start of each run).
     pub accel: A,

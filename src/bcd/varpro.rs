@@ -27,7 +27,8 @@
 //! the [`CommonShiftScan`] looks for it: it samples shifts of all distance offsets on a grid fine
 //! enough not to step over the dip, scores each by the misfit of the current image rescaled to
 //! the shifted magnification (one projection each), and re-solves the image only for the best few
-//! local minima. A shift is kept only when its re-solved misfit beats the current one.
+//! local minima. A shift is kept only when its re-solved misfit is clearly below the current one
+//! ([`CommonShiftScan::accept_below`]).
 
 use crate::error::{ensure_finite, Result};
 use crate::geometry::{ImageGrid, ViewParams};
@@ -68,7 +69,21 @@ impl VarProOptions {
     ///
     /// # Errors
     /// [`crate::Error::InvalidOption`] for a `fd_pixels` or `step_pixels` that is not positive and
-    /// finite, or a scan with `after_record == 0` or `candidates == 0`.
+    /// finite, an `accept_below` outside `(0, 1]`, a negative or non-finite `settled_below`, or a
+    /// scan with `after_record == 0` or `candidates == 0`.
+    ///
+    /// # Example
+    /// ```
+    /// use tomocal::bcd::{CommonShiftScan, VarProOptions};
+    /// assert!(VarProOptions::default().validate().is_ok());
+    /// let no_scan = VarProOptions { scan: None, ..Default::default() };
+    /// assert!(no_scan.validate().is_ok());
+    /// let bad = VarProOptions {
+    ///     scan: Some(CommonShiftScan { accept_below: 2.0, ..Default::default() }),
+    ///     ..Default::default()
+    /// };
+    /// assert!(bad.validate().is_err());
+    /// ```
     pub fn validate(&self) -> Result<()> {
         let positive = |option: &'static str, v: f64| -> Result<()> {
             if v.is_finite() && v > 0.0 {

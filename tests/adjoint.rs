@@ -63,11 +63,14 @@ proptest! {
         sp.apply(&x, &mut f3, Par::rayon(0));
         prop_assert_eq!(&f1, &f2);
         prop_assert!(rel_diff(&f1, &f3) <= 1e-12);
-        let (mut b1, mut b2, mut b3) = (vec![0.0; x.len()], vec![0.0; x.len()], vec![0.0; x.len()]);
+        let (mut b1, mut b2) = (vec![0.0; x.len()], vec![0.0; x.len()]);
+        let (mut b3, mut b4) = (vec![0.0; x.len()], vec![0.0; x.len()]);
         mf.apply_adjoint(&y, &mut b1, Par::Seq);
         mf.apply_adjoint(&y, &mut b2, Par::rayon(0));
         sp.apply_adjoint(&y, &mut b3, Par::Seq);
+        sp.apply_adjoint(&y, &mut b4, Par::rayon(0));
         prop_assert_eq!(&b1, &b2);
+        prop_assert_eq!(&b3, &b4);
         prop_assert!(rel_diff(&b1, &b3) <= 1e-12);
     }
 }

@@ -1,4 +1,4 @@
-use super::{deterministic_adjoint, ViewProjector};
+use super::ViewProjector;
 use crate::error::{Error, Result};
 use crate::geometry::{FanBeam, ImageGrid};
 use crate::linop::{check_len, LinearOperator};
@@ -6,11 +6,17 @@ use faer::Par;
 use rayon::prelude::*;
 use sprs::CsMatI;
 
-/// The fan-beam system matrix assembled in CSR form (`f64` values, `u32` indices).
+/// The fan-beam system matrix assembled in CSR form (`f64` values, `u32` indices), with its
+/// transpose.
 ///
 /// Each view's rows are traced in parallel into their own arrays and then concatenated: the
 /// column indices of a row come out of the traversal in ray order and are sorted per row (a ray
 /// never visits a pixel twice), so no global triplet sort is needed.
+///
+/// The transpose is stored too (a counting sort of the entries by column), so that the adjoint
+/// is a gather, one dot product per pixel, instead of a scatter into per-thread partial images:
+/// about 3x faster, deterministic for any thread count, for twice the memory (12 bytes per
+/// nonzero each).
 ///
 /// # Example
 /// ```
@@ -30,8 +36,59 @@ use sprs::CsMatI;
 #[derive(Debug, Clone)]
 pub struct SparseProjector {
     matrix: CsMatI<f64, u32>,
-    n_views: usize,
+    transpose: Transpose,
     n_rays: usize,
+}
+
+/// `A^T` in CSR form: for every pixel, the rows that cross it (ascending) and their lengths.
+#[derive(Debug, Clone)]
+struct Transpose {
+    indptr: Vec<u32>,
+    rows: Vec<u32>,
+    values: Vec<f64>,
+}
+
+impl Transpose {
+    /// A counting sort of `matrix`'s entries by column; within a column the rows come out in
+    /// ascending order because the rows are visited in order.
+    fn of(matrix: &CsMatI<f64, u32>) -> Self {
+        let ip = matrix.indptr();
+        let ip = ip.raw_storage();
+        let (indices, data) = (matrix.indices(), matrix.data());
+        let mut indptr = vec![0u32; matrix.cols() + 1];
+        for &c in indices {
+            indptr[c as usize + 1] += 1;
+        }
+        for j in 0..matrix.cols() {
+            indptr[j + 1] += indptr[j];
+        }
+        let mut next: Vec<u32> = indptr[..matrix.cols()].to_vec();
+        let mut rows = vec![0u32; indices.len()];
+        let mut values = vec![0.0; indices.len()];
+        for row in 0..matrix.rows() {
+            for k in ip[row] as usize..ip[row + 1] as usize {
+                let slot = &mut next[indices[k] as usize];
+                rows[*slot as usize] = row as u32; // rows fit in u32: checked at assembly
+                values[*slot as usize] = data[k];
+                *slot += 1;
+            }
+        }
+        Self {
+            indptr,
+            rows,
+            values,
+        }
+    }
+
+    #[inline]
+    fn column_dot(&self, col: usize, y: &[f64]) -> f64 {
+        let (a, b) = (self.indptr[col] as usize, self.indptr[col + 1] as usize);
+        self.rows[a..b]
+            .iter()
+            .zip(&self.values[a..b])
+            .map(|(&r, &v)| v * y[r as usize])
+            .sum()
+    }
 }
 
 impl SparseProjector {
@@ -39,7 +96,8 @@ impl SparseProjector {
     ///
     /// # Errors
     /// [`Error::InvalidGeometry`] if a source is not outside the image's circumscribed circle, and
-    /// [`Error::InvalidOption`] if the matrix would have more than `u32::MAX` nonzeros or columns.
+    /// [`Error::InvalidOption`] if the matrix would have more than `u32::MAX` nonzeros, rows or
+    /// columns.
     pub fn build(grid: ImageGrid, scan: &FanBeam, par: Par) -> Result<Self> {
         scan.validate_for(&grid)?;
         if grid.len() > u32::MAX as usize {
@@ -47,6 +105,13 @@ impl SparseProjector {
                 option: "grid",
                 value: format!("{} pixels", grid.len()),
                 expected: "at most u32::MAX pixels for a sparse matrix",
+            });
+        }
+        if scan.data_len() > u32::MAX as usize {
+            return Err(Error::InvalidOption {
+                option: "scan",
+                value: format!("{} rays", scan.data_len()),
+                expected: "at most u32::MAX rays for a sparse matrix",
             });
         }
         let kernel = ViewProjector::new(grid, *scan.detector())?;
@@ -121,8 +186,8 @@ impl SparseProjector {
                 expected: "a valid CSR matrix (internal error, please report)",
             })?;
         Ok(Self {
+            transpose: Transpose::of(&matrix),
             matrix,
-            n_views: scan.n_views(),
             n_rays,
         })
     }
@@ -172,20 +237,18 @@ impl LinearOperator for SparseProjector {
     fn apply_adjoint(&self, y: &[f64], out: &mut [f64], par: Par) {
         check_len("y", self.nrows(), y.len());
         check_len("out", self.ncols(), out.len());
-        let ip = self.matrix.indptr();
-        let ip = ip.raw_storage();
-        let (indices, data) = (self.matrix.indices(), self.matrix.data());
-        let p = self.n_rays;
-        deterministic_adjoint(self.n_views, out, par, |i, buf| {
-            for row in i * p..(i + 1) * p {
-                let w = y[row];
-                if w != 0.0 {
-                    for k in ip[row] as usize..ip[row + 1] as usize {
-                        buf[indices[k] as usize] += w * data[k];
-                    }
-                }
-            }
-        });
+        let t = &self.transpose;
+        match par {
+            Par::Seq => out
+                .iter_mut()
+                .enumerate()
+                .for_each(|(j, o)| *o = t.column_dot(j, y)),
+            Par::Rayon(_) => out
+                .par_iter_mut()
+                .with_min_len(256)
+                .enumerate()
+                .for_each(|(j, o)| *o = t.column_dot(j, y)),
+        }
     }
 }
 

@@ -3,7 +3,7 @@
 //!
 //! ```text
 //! cargo run --release --example calibration_benchmark -- [--seeds S] [--families a,b,...]
-//!     [--methods tomocal,no-scan,paper] [--first-seed K] [--out DIR]
+//!     [--methods tomocal,no-scan,no-outliers,paper] [--first-seed K] [--records R] [--out DIR]
 //! ```
 //!
 //! Families: `appendix` (the paper's appendix example, N = 64, 4 blocks), `pv64` / `pv128`
@@ -11,9 +11,10 @@
 //! `spine128` (the spine image at N = 128, per-view U(-0.25, 0.25); needs
 //! `../shared/data/spine_256.npy`), `small` (the appendix at N = 32), `sl256` (Shepp-Logan at
 //! N = 256, 4 blocks, U(-0.25, 0.25), the paper's default test problem). Methods: `tomocal` (the
-//! default: variable projection with the common-distance scan, no acceleration), `no-scan`
-//! (variable projection alone), `paper` (per-block implicit filtering with Anderson, the paper's
-//! appendix setting). All use hybrid LSQR with its defaults for the image. Writes `table.md`,
+//! default: variable projection with the common-distance scan and the outlier search, no
+//! acceleration, `--records` records, default 16), `no-scan` (without the scan), `no-outliers`
+//! (without the outlier search), `paper` (per-block implicit filtering with Anderson, the paper's
+//! appendix setting, 10 records). All use hybrid LSQR with its defaults for the image. Writes `table.md`,
 //! `outcomes.csv` and `ratio.png` (image error over the floor per draw, as box plots) into
 //! `results/calibration/` or `--out DIR`.
 
@@ -61,9 +62,14 @@ fn family(name: &str) -> Result<Family> {
     })
 }
 
-fn run(method: &str, fam: &Family, seeds: std::ops::Range<u64>) -> Result<Vec<SeedOutcome>> {
+fn run(
+    method: &str,
+    fam: &Family,
+    seeds: std::ops::Range<u64>,
+    records: usize,
+) -> Result<Vec<SeedOutcome>> {
     let options = |geometry_step| BcdOptions {
-        max_iter: 16,
+        max_iter: records,
         geometry_step,
         ..Default::default()
     };
@@ -85,6 +91,16 @@ fn run(method: &str, fam: &Family, seeds: std::ops::Range<u64>) -> Result<Vec<Se
             fam,
             seeds.clone(),
         ),
+        "no-outliers" => run_family(
+            &Bcd::new(linear, ImplicitFiltering::default(), NoAcceleration::new()).with_options(
+                options(GeometryStep::VariableProjection(VarProOptions {
+                    outliers: None,
+                    ..Default::default()
+                })),
+            ),
+            fam,
+            seeds.clone(),
+        ),
         "paper" => run_family(
             &Bcd::new(linear, ImplicitFiltering::default(), Anderson::default())
                 .with_options(BcdOptions::paper()),
@@ -94,7 +110,7 @@ fn run(method: &str, fam: &Family, seeds: std::ops::Range<u64>) -> Result<Vec<Se
         other => Err(Error::InvalidOption {
             option: "--methods",
             value: other.into(),
-            expected: "tomocal, no-scan, paper",
+            expected: "tomocal, no-scan, no-outliers, paper",
         }),
     }
 }
@@ -109,6 +125,14 @@ fn main() -> Result<()> {
     let first: u64 = flag("--first-seed")
         .and_then(|s| s.parse().ok())
         .unwrap_or(0);
+    let records: usize = flag("--records").map_or(Ok(16), |s| match s.parse() {
+        Ok(r) if r > 0 => Ok(r),
+        _ => Err(Error::InvalidOption {
+            option: "--records",
+            value: s.clone(),
+            expected: "a positive number of records",
+        }),
+    })?;
     let seeds: u64 = flag("--seeds").map_or(Ok(20), |s| {
         s.parse().map_err(|_| Error::InvalidOption {
             option: "--seeds",
@@ -136,7 +160,7 @@ fn main() -> Result<()> {
         let fam = family(fname)?;
         for method in methods.split(',') {
             let t = Instant::now();
-            let outcomes = run(method, &fam, first..first + seeds)?;
+            let outcomes = run(method, &fam, first..first + seeds, records)?;
             let wall = t.elapsed().as_secs_f64();
             let s = Summary::new(&outcomes);
             let row = s.markdown_row(&fam.name, method);

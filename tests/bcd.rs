@@ -3,7 +3,7 @@
 use tomocal::accel::{Anderson, IronsTuck, NoAcceleration};
 use tomocal::bcd::{
     Bcd, BcdOptions, BcdProblem, BcdRecord, BcdStop, CommonShiftScan, FixedPointOn, GeometryStep,
-    VarProOptions,
+    OutlierSearch, VarProOptions,
 };
 use tomocal::calibration::{run_seed, Family};
 use tomocal::linear::HybridLsqr;
@@ -409,6 +409,33 @@ fn variable_projection_options_are_checked() {
         })),
         "settled_below"
     );
+    let search = |o: OutlierSearch| VarProOptions {
+        outliers: Some(o),
+        ..Default::default()
+    };
+    for ratio in [1.0, f64::NAN] {
+        assert_eq!(
+            bad(search(OutlierSearch {
+                ratio,
+                ..Default::default()
+            })),
+            "ratio"
+        );
+    }
+    assert_eq!(
+        bad(search(OutlierSearch {
+            grid: 1,
+            ..Default::default()
+        })),
+        "grid"
+    );
+    assert_eq!(
+        bad(search(OutlierSearch {
+            settled_below: -0.1,
+            ..Default::default()
+        })),
+        "settled_below"
+    );
 }
 
 #[test]
@@ -481,4 +508,66 @@ fn variable_projection_steps_from_near_the_truth_close_the_gap() {
         "gap {}",
         gap(&res.offsets)
     );
+}
+
+#[test]
+fn the_outlier_search_moves_a_view_out_of_the_wrong_valley() {
+    // Per-view offsets at N = 32: every view starts at its true offsets except view 7, which
+    // starts in the far corner of its bounds. Gauss-Newton alone leaves it there; the outlier
+    // search finds it by its misfit and moves it near the truth.
+    let p = TestProblemOptions {
+        seed: 3,
+        ..Family::per_view(32, 0.5).options
+    }
+    .build()
+    .unwrap();
+    let k = 7;
+    let mut start = p.true_offsets.clone();
+    let (lo, hi) = (p.bounds.lower(), p.bounds.upper());
+    let far = |i: usize| {
+        if p.true_offsets[i] > 0.5 * (lo[i] + hi[i]) {
+            lo[i]
+        } else {
+            hi[i]
+        }
+    };
+    start[2 * k] = far(2 * k);
+    start[2 * k + 1] = far(2 * k + 1);
+    let problem = BcdProblem {
+        p0: Some(&start),
+        ..BcdProblem::from_test(&p)
+    };
+    let run = |outliers: Option<OutlierSearch>| {
+        Bcd::new(
+            HybridLsqr::default(),
+            ImplicitFiltering::default(),
+            NoAcceleration::new(),
+        )
+        .with_options(BcdOptions {
+            max_iter: 5,
+            stop_tol: 0.0,
+            geometry_step: GeometryStep::VariableProjection(VarProOptions {
+                outliers,
+                ..Default::default()
+            }),
+            ..Default::default()
+        })
+        .run(&problem, &mut NoObserver)
+        .unwrap()
+    };
+    let (with, without) = (run(Some(OutlierSearch::default())), run(None));
+    let err = |r: &tomocal::bcd::BcdResult| {
+        (r.offsets[2 * k + 1] - p.true_offsets[2 * k + 1]).abs() / p.width()
+    };
+    let moved: usize = with.history.iter().map(|r| r.reseeded).sum();
+    println!(
+        "view {k}: start error {:.4} widths; with the search {:.4} (moved {moved}), without {:.4}",
+        (start[2 * k + 1] - p.true_offsets[2 * k + 1]).abs() / p.width(),
+        err(&with),
+        err(&without)
+    );
+    assert!(moved >= 1);
+    assert!(without.history.iter().all(|r| r.reseeded == 0));
+    assert!(err(&with) < 0.02, "{}", err(&with));
+    assert!(err(&without) > 2.0 * err(&with).max(0.01));
 }

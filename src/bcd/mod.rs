@@ -24,7 +24,7 @@ mod residuals;
 mod varpro;
 
 pub use record::{BcdRecord, BcdResult, BcdStop, Progress, TruthErrors};
-pub use varpro::{CommonShiftScan, VarProOptions};
+pub use varpro::{CommonShiftScan, OutlierSearch, VarProOptions};
 
 use crate::accel::FixedPointAccelerator;
 use crate::bounds::Bounds;
@@ -32,7 +32,7 @@ use crate::error::{ensure_finite, ensure_len, Error, Result};
 use crate::geometry::{FanBeam, ImageGrid, ParamLayout};
 use crate::linear::{LinearProblem, LinearSolver};
 use crate::linop::{norm2, LinearOperator};
-use crate::nonlinear::BoundedLeastSquares;
+use crate::nonlinear::{BoundedLeastSquares, Residuals};
 use crate::observe::{Control, NoObserver, Observer};
 use crate::problem::TestProblem;
 use crate::projector::{MatrixFreeProjector, SparseProjector};
@@ -80,12 +80,17 @@ impl Default for GeometryStep {
 }
 
 /// How the image step applies `A(p)`.
+///
+/// An image solve applies `A(p)` and its adjoint tens of times for one geometry, so assembling
+/// the matrix once pays: on the appendix problem (N = 64, single thread) a whole BCD run takes
+/// 2.2-2.5x less time with the sparse matrix (see `docs/benchmarks.md`). The matrix and its
+/// transpose cost 24 bytes per nonzero (about 36 MB at N = 64 with 180 views, 600 MB at N = 256).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum ImageOperator {
-    /// Traced on the fly (the default: a new geometry costs nothing).
-    #[default]
+    /// Traced on the fly at every product (no memory beyond the image and the data).
     MatrixFree,
-    /// Assembled as a sparse matrix after each geometry step.
+    /// Assembled as a sparse matrix (with its transpose) for every new geometry (the default).
+    #[default]
     Sparse,
 }
 
@@ -99,7 +104,7 @@ pub enum ImageOperator {
 /// | `fixed_point` | image | accelerate the image alone, or (image, geometry) |
 /// | `warm_start` | false | start each image solve from the previous image instead of zero (the paper's code: zero) |
 /// | `safeguard` | true | reject an accelerated image whose data misfit exceeds the last iterate's |
-/// | `operator` | matrix-free | how the image step applies `A(p)` |
+/// | `operator` | sparse | how the image step applies `A(p)` (assembled once per geometry) |
 /// | `par` | all threads | parallelism of the geometry fits and the projections |
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BcdOptions {
@@ -134,7 +139,7 @@ impl Default for BcdOptions {
             fixed_point: FixedPointOn::Image,
             warm_start: false,
             safeguard: true,
-            operator: ImageOperator::MatrixFree,
+            operator: ImageOperator::Sparse,
             par: Par::rayon(0),
         }
     }
@@ -435,6 +440,7 @@ where
             )?;
             x = x_next;
             let mut converged = rec.rel_change.is_some_and(|c| c < self.options.stop_tol);
+            state.settled_change = rec.rel_change;
             history.push(rec);
             let cancelled = observer.on_iter(history.last().expect("just pushed")) == Control::Stop;
             // the common-distance scan, once, when it is due
@@ -486,6 +492,10 @@ struct Sweep<'a, 'p, L, N, A> {
     last_plain: Option<Vec<f64>>,
     pending_shift: Option<f64>,
     nls_evals: usize,
+    /// Blocks moved by the outlier search since the last record.
+    reseeded: usize,
+    /// The last record's relative image change.
+    settled_change: Option<f64>,
     linear_iterations: usize,
     reg_param: Option<f64>,
     geometry_time: Duration,
@@ -505,6 +515,8 @@ where
             last_plain: None,
             pending_shift: None,
             nls_evals: 0,
+            reseeded: 0,
+            settled_change: None,
             linear_iterations: 0,
             reg_param: None,
             geometry_time: Duration::ZERO,
@@ -514,6 +526,7 @@ where
 
     fn reset_counters(&mut self) {
         self.nls_evals = 0;
+        self.reseeded = 0;
         self.linear_iterations = 0;
         self.geometry_time = Duration::ZERO;
         self.image_time = Duration::ZERO;
@@ -564,6 +577,14 @@ where
 
     /// One variable-projection Gauss-Newton step (see [`VarProOptions`]).
     fn varpro_step(&mut self, x: &[f64], options: &VarProOptions) -> Result<()> {
+        if let Some(search) = &options.outliers {
+            if self
+                .settled_change
+                .is_some_and(|c| c < search.settled_below)
+            {
+                self.search_outliers(x, search)?;
+            }
+        }
         let problem = self.problem;
         let par = self.bcd.options.par;
         let layout = problem.layout;
@@ -597,6 +618,71 @@ where
         ensure_finite("variable-projection increments", &delta)?;
         self.p.iter_mut().zip(&delta).for_each(|(pi, di)| *pi += di);
         problem.bounds.project(&mut self.p);
+        Ok(())
+    }
+
+    /// Moves every block whose misfit against `x` stands out to the best point of a lattice
+    /// over its bounds, when that point fits better (see [`OutlierSearch`]).
+    fn search_outliers(&mut self, x: &[f64], search: &OutlierSearch) -> Result<()> {
+        let problem = self.problem;
+        let layout = problem.layout;
+        let kernel =
+            crate::projector::ViewProjector::new(problem.grid, *problem.nominal.detector())?;
+        let n_rays = problem.nominal.n_rays();
+        let residuals = |k: usize| {
+            let views = layout.views_of(k);
+            BlockResiduals {
+                kernel: &kernel,
+                nominal: &problem.nominal.views()[views.clone()],
+                x,
+                b: &problem.b[views.start * n_rays..views.end * n_rays],
+            }
+        };
+        let misfit = |k: usize, q: [f64; 2]| -> Result<f64> {
+            let res = residuals(k);
+            let mut r = vec![0.0; res.b.len()];
+            res.eval(&q, &mut r)?;
+            Ok(norm2(&r))
+        };
+        let p = &self.p;
+        let current = |k: usize| misfit(k, [p[2 * k], p[2 * k + 1]]);
+        let nb = layout.n_blocks();
+        let now: Vec<f64> = match self.bcd.options.par {
+            Par::Seq => (0..nb).map(current).collect::<Result<_>>()?,
+            Par::Rayon(_) => (0..nb)
+                .into_par_iter()
+                .map(current)
+                .collect::<Result<_>>()?,
+        };
+        let mut sorted = now.clone();
+        sorted.sort_by(f64::total_cmp);
+        let median = sorted[nb / 2];
+        let flagged: Vec<usize> = (0..nb)
+            .filter(|&k| now[k] > search.ratio * median)
+            .collect();
+        let (lower, upper) = (problem.bounds.lower(), problem.bounds.upper());
+        let search_block = |&k: &usize| -> Result<Option<(usize, [f64; 2])>> {
+            let (q, m) = varpro::lattice_minimum(
+                [lower[2 * k], lower[2 * k + 1]],
+                [upper[2 * k], upper[2 * k + 1]],
+                search.grid,
+                |q| misfit(k, q),
+            )?;
+            Ok((m < now[k]).then_some((k, q)))
+        };
+        let moves: Vec<Option<(usize, [f64; 2])>> = match self.bcd.options.par {
+            Par::Seq => flagged.iter().map(search_block).collect::<Result<_>>()?,
+            Par::Rayon(_) => flagged
+                .par_iter()
+                .map(search_block)
+                .collect::<Result<_>>()?,
+        };
+        self.nls_evals += nb + flagged.len() * search.grid * search.grid;
+        for (k, q) in moves.into_iter().flatten() {
+            self.p[2 * k] = q[0];
+            self.p[2 * k + 1] = q[1];
+            self.reseeded += 1;
+        }
         Ok(())
     }
 
@@ -773,6 +859,7 @@ where
             accel_safeguard,
             rejected,
             common_shift: self.pending_shift.take(),
+            reseeded: self.reseeded,
             geometry_time: self.geometry_time,
             image_time: self.image_time,
             elapsed: start.elapsed(),

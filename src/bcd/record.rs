@@ -48,6 +48,8 @@ pub struct BcdRecord {
     /// The shift added to every distance offset by the common-distance scan just before this
     /// record's sweep ([`super::CommonShiftScan`]), when it found one.
     pub common_shift: Option<f64>,
+    /// Blocks the outlier search moved in this record's geometry step.
+    pub reseeded: usize,
     /// Time in the geometry step.
     pub geometry_time: Duration,
     /// Time in the image step.

@@ -29,6 +29,11 @@
 //! the shifted magnification (one projection each), and re-solves the image only for the best few
 //! local minima. A shift is kept only when its re-solved misfit is clearly below the current one
 //! ([`CommonShiftScan::accept_below`]).
+//!
+//! With many blocks (per-view offsets) a few blocks can start in the wrong valley of their own
+//! misfit and stay there, and their misfit makes the image step's lambda rule regularize the
+//! whole image more. The [`OutlierSearch`] moves such blocks, found by their misfit against the
+//! current image, to the best point of a lattice over their bounds before the Gauss-Newton step.
 
 use crate::error::{ensure_finite, Result};
 use crate::geometry::{ImageGrid, ViewParams};
@@ -44,6 +49,7 @@ use std::ops::Range;
 /// |---|---|---|
 /// | `fd_pixels` | 0.25 | central-difference step: how far it moves a ray at the image's circumradius, in pixels |
 /// | `scan` | `Some(default)` | the common-distance scan; `None` turns it off |
+/// | `outliers` | `Some(default)` | the grid search for blocks whose misfit stands out; `None` turns it off |
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct VarProOptions {
     /// Central-difference step of the Jacobian, as the displacement (pixels) of a ray at the
@@ -53,6 +59,8 @@ pub struct VarProOptions {
     pub fd_pixels: f64,
     /// The common-distance scan.
     pub scan: Option<CommonShiftScan>,
+    /// The grid search for outlying blocks, before each Gauss-Newton step.
+    pub outliers: Option<OutlierSearch>,
 }
 
 impl Default for VarProOptions {
@@ -60,6 +68,7 @@ impl Default for VarProOptions {
         Self {
             fd_pixels: 0.25,
             scan: Some(CommonShiftScan::default()),
+            outliers: Some(OutlierSearch::default()),
         }
     }
 }
@@ -126,8 +135,89 @@ impl VarProOptions {
                 }
             }
         }
+        if let Some(o) = &self.outliers {
+            if !(o.ratio.is_finite() && o.ratio > 1.0) {
+                return Err(crate::Error::InvalidOption {
+                    option: "ratio",
+                    value: o.ratio.to_string(),
+                    expected: "a finite number > 1",
+                });
+            }
+            if !(o.settled_below.is_finite() && o.settled_below >= 0.0) {
+                return Err(crate::Error::InvalidOption {
+                    option: "settled_below",
+                    value: o.settled_below.to_string(),
+                    expected: "a finite number >= 0",
+                });
+            }
+            if o.grid < 2 {
+                return Err(crate::Error::InvalidOption {
+                    option: "grid",
+                    value: o.grid.to_string(),
+                    expected: "at least 2 points per axis",
+                });
+            }
+        }
         Ok(())
     }
+}
+
+/// A grid search over the bounds of the blocks whose misfit stands out.
+///
+/// Gauss-Newton is local: a block that starts in the wrong valley of its own misfit (measured
+/// per view at N = 128: one view 0.05 image widths and 0.14 degrees off, its misfit 6x the median
+/// view's) stays there, and its misfit inflates the image step's GCV choice of lambda for the
+/// whole image. Before each step, every block whose misfit against the current image exceeds
+/// `ratio` times the median block's is evaluated on a `grid x grid` lattice over its bounds; it
+/// moves to the best lattice point when that point fits better than where it is.
+///
+/// | field | default | meaning |
+/// |---|---|---|
+/// | `ratio` | 2 | a block is searched when its misfit exceeds this multiple of the median block's |
+/// | `grid` | 11 | lattice points per axis over the block's bounds |
+/// | `settled_below` | 0.05 | search only once the image's relative change is below this |
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OutlierSearch {
+    /// Misfit ratio over the median block that triggers the search.
+    pub ratio: f64,
+    /// Lattice points per axis.
+    pub grid: usize,
+    /// The search runs only once the relative change of the image is below this: against an
+    /// image still blurred by the wrong geometry, every block's misfit is poor and a lattice
+    /// point can win for the wrong reason.
+    pub settled_below: f64,
+}
+
+impl Default for OutlierSearch {
+    fn default() -> Self {
+        Self {
+            ratio: 2.0,
+            grid: 11,
+            settled_below: 0.05,
+        }
+    }
+}
+
+/// The best point of a `grid x grid` lattice over `[lower, upper]` (two offsets) for `misfit`,
+/// with its value; ties keep the first point in row-major order.
+pub(crate) fn lattice_minimum(
+    lower: [f64; 2],
+    upper: [f64; 2],
+    grid: usize,
+    mut misfit: impl FnMut([f64; 2]) -> Result<f64>,
+) -> Result<([f64; 2], f64)> {
+    let at = |j: usize, i: usize| lower[j] + (upper[j] - lower[j]) * i as f64 / (grid - 1) as f64;
+    let mut best = ([lower[0], lower[1]], f64::INFINITY);
+    for i in 0..grid {
+        for j in 0..grid {
+            let q = [at(0, i), at(1, j)];
+            let m = misfit(q)?;
+            if m < best.1 {
+                best = (q, m);
+            }
+        }
+    }
+    Ok(best)
 }
 
 /// A grid search over a shift added to every distance offset (see the module docs).
@@ -383,6 +473,28 @@ pub(crate) fn local_minima(f: &[f64]) -> Vec<usize> {
 mod tests {
     use super::*;
     use faer::Mat;
+
+    #[test]
+    fn lattice_minimum_finds_the_best_lattice_point() {
+        // a quadratic with its minimum at the lattice point (0.5, -1) of a 5 x 5 lattice over
+        // [-1, 1] x [-2, 0]; the first of two equal values wins
+        let f = |q: [f64; 2]| Ok((q[0] - 0.5).powi(2) + 3.0 * (q[1] + 1.0).powi(2));
+        let (q, m) = lattice_minimum([-1.0, -2.0], [1.0, 0.0], 5, f).unwrap();
+        assert_eq!((q, m), ([0.5, -1.0], 0.0));
+        let flat = |_: [f64; 2]| Ok(1.0);
+        assert_eq!(
+            lattice_minimum([0.0, 0.0], [1.0, 1.0], 3, flat).unwrap(),
+            ([0.0, 0.0], 1.0)
+        );
+        let failing = |_: [f64; 2]| {
+            Err(crate::Error::InvalidOption {
+                option: "x",
+                value: String::new(),
+                expected: "",
+            })
+        };
+        assert!(lattice_minimum([0.0, 0.0], [1.0, 1.0], 2, failing).is_err());
+    }
 
     #[test]
     fn block_qr_solves_the_least_squares_problem() {

@@ -88,7 +88,7 @@ fn main() -> Result<()> {
         paper.elapsed.as_secs_f64()
     );
     println!(
-        "| BCD, tomocal (variable projection + scan) | {:.4} | {:.4} | {:.4} | {:.1} |",
+        "| BCD, tomocal (its default) | {:.4} | {:.4} | {:.4} | {:.1} |",
         ours.image,
         ours.distance,
         ours.angle,

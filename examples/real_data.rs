@@ -550,7 +550,15 @@ fn sweep_row(e: &Experiment, stated_misfit: f64, x_stated: &[f64]) -> String {
     )
 }
 
-const SWEEP_HEADER: &str = "| seed | dR error | dR error, opposite-block differences | dR error, opposite-block sums | max dR error (mm) | angle error | angle error, differences | angle error, sums | max angle error (deg) | misfit stated / corrupted / recovered | image diff to stated: corrupted / recovered | BCD wall time (s) | BCD CPU time (s) |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|";
+/// The success-rate protocol's criterion (`tomocal::calibration`) on measured data, where there
+/// is no true image: the stated geometry's misfit plays the floor, and the corruption's distance
+/// magnitude (2% of the source distance) the perturbation width.
+fn sweep_success(e: &Experiment, setup: &Setup, stated_misfit: f64) -> bool {
+    let width_mm = 0.02 * setup.scan.description.source_origin_mm;
+    e.recovery.distance_max_mm < 0.1 * width_mm && e.recovered_misfit <= 1.1 * stated_misfit
+}
+
+const SWEEP_HEADER: &str = "| seed | dR error | dR error, opposite-block differences | dR error, opposite-block sums | max dR error (mm) | angle error | angle error, differences | angle error, sums | max angle error (deg) | misfit stated / corrupted / recovered | image diff to stated: corrupted / recovered | BCD wall time (s) | BCD CPU time (s) | success |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|";
 
 fn write_text(path: PathBuf, text: &str) -> Result<()> {
     std::fs::write(&path, text).map_err(|e| Error::Io {
@@ -604,13 +612,23 @@ fn main() -> Result<()> {
             args.settings()
         );
         println!("{SWEEP_HEADER}");
+        let mut successes = 0;
         for &seed in seeds {
             let e = corruption_experiment(&args, &setup, &hybrid.x, seed)?;
-            let row = sweep_row(&e, hybrid.misfit, &hybrid.x);
+            let ok = sweep_success(&e, &setup, hybrid.misfit);
+            successes += usize::from(ok);
+            let row = format!("{} {} |", sweep_row(&e, hybrid.misfit, &hybrid.x), ok);
             println!("{row}");
             md.push_str(&row);
             md.push('\n');
         }
+        let summary = format!(
+            "\nsuccess (max dR error below 10% of the corruption's 2% of the source distance, \
+             misfit within 10% of the stated geometry's): {successes}/{}\n",
+            seeds.len()
+        );
+        println!("{summary}");
+        md.push_str(&summary);
         write_text(args.out.join("sweep.md"), &md)?;
         println!("wrote {}", args.out.join("sweep.md").display());
         return Ok(());

@@ -35,7 +35,7 @@ use crate::linop::{norm2, LinearOperator};
 use crate::nonlinear::{BoundedLeastSquares, Residuals};
 use crate::observe::{Control, NoObserver, Observer};
 use crate::problem::TestProblem;
-use crate::projector::{MatrixFreeProjector, SparseProjector};
+use crate::projector::{MatrixFreeProjector, SparseProjector, ViewProjector};
 use crate::Par;
 use rayon::prelude::*;
 use record::ErrorTracker;
@@ -481,6 +481,23 @@ where
     }
 }
 
+/// The residual of block `k` against image `x`, as a function of the block's two offsets.
+fn block_residuals<'s>(
+    problem: &'s BcdProblem<'_>,
+    kernel: &'s ViewProjector,
+    x: &'s [f64],
+    k: usize,
+) -> BlockResiduals<'s> {
+    let views = problem.layout.views_of(k);
+    let n_rays = problem.nominal.n_rays();
+    BlockResiduals {
+        kernel,
+        nominal: &problem.nominal.views()[views.clone()],
+        x,
+        b: &problem.b[views.start * n_rays..views.end * n_rays],
+    }
+}
+
 /// A common distance shift the scan kept: (shift, offsets, re-solved image).
 type ShiftFound = (f64, Vec<f64>, Vec<f64>);
 
@@ -589,8 +606,7 @@ where
         let par = self.bcd.options.par;
         let layout = problem.layout;
         let views = layout.apply(problem.nominal.views(), &self.p)?;
-        let kernel =
-            crate::projector::ViewProjector::new(problem.grid, *problem.nominal.detector())?;
+        let kernel = ViewProjector::new(problem.grid, *problem.nominal.detector())?;
         let r_mean = views.iter().map(|v| v.distance).sum::<f64>() / views.len() as f64;
         let steps = varpro::fd_steps(&problem.grid, r_mean, options.fd_pixels);
         let block_views: Vec<_> = (0..layout.n_blocks()).map(|k| layout.views_of(k)).collect();
@@ -626,20 +642,9 @@ where
     fn search_outliers(&mut self, x: &[f64], search: &OutlierSearch) -> Result<()> {
         let problem = self.problem;
         let layout = problem.layout;
-        let kernel =
-            crate::projector::ViewProjector::new(problem.grid, *problem.nominal.detector())?;
-        let n_rays = problem.nominal.n_rays();
-        let residuals = |k: usize| {
-            let views = layout.views_of(k);
-            BlockResiduals {
-                kernel: &kernel,
-                nominal: &problem.nominal.views()[views.clone()],
-                x,
-                b: &problem.b[views.start * n_rays..views.end * n_rays],
-            }
-        };
+        let kernel = ViewProjector::new(problem.grid, *problem.nominal.detector())?;
         let misfit = |k: usize, q: [f64; 2]| -> Result<f64> {
-            let res = residuals(k);
+            let res = block_residuals(problem, &kernel, x, k);
             let mut r = vec![0.0; res.b.len()];
             res.eval(&q, &mut r)?;
             Ok(norm2(&r))
@@ -751,19 +756,11 @@ where
     fn fit_blocks(&mut self, x: &[f64]) -> Result<()> {
         let problem = self.problem;
         let layout = problem.layout;
-        let kernel =
-            crate::projector::ViewProjector::new(problem.grid, *problem.nominal.detector())?;
-        let n_rays = problem.nominal.n_rays();
+        let kernel = ViewProjector::new(problem.grid, *problem.nominal.detector())?;
         let p_old = &self.p;
         let nonlinear = &self.bcd.nonlinear;
         let fit = |k: usize| -> Result<(Vec<f64>, usize)> {
-            let views = layout.views_of(k);
-            let residuals = BlockResiduals {
-                kernel: &kernel,
-                nominal: &problem.nominal.views()[views.clone()],
-                x,
-                b: &problem.b[views.start * n_rays..views.end * n_rays],
-            };
+            let residuals = block_residuals(problem, &kernel, x, k);
             let bounds = problem.bounds.slice(2 * k..2 * k + 2);
             let res = nonlinear.minimize(&residuals, &p_old[2 * k..2 * k + 2], &bounds)?;
             Ok((res.p, res.evaluations))

@@ -79,7 +79,9 @@ impl VarProOptions {
     /// # Errors
     /// [`crate::Error::InvalidOption`] for a `fd_pixels` or `step_pixels` that is not positive and
     /// finite, an `accept_below` outside `(0, 1]`, a negative or non-finite `settled_below`, or a
-    /// scan with `after_record == 0` or `candidates == 0`.
+    /// scan with `after_record == 0` or `candidates == 0`, and an outlier search with a `ratio`
+    /// that is not above 1, a negative or non-finite `settled_below`, or fewer than 2 `grid`
+    /// points.
     ///
     /// # Example
     /// ```
@@ -176,6 +178,17 @@ impl VarProOptions {
 /// | `ratio` | 2 | a block is searched when its misfit exceeds this multiple of the median block's |
 /// | `grid` | 11 | lattice points per axis over the block's bounds |
 /// | `settled_below` | 0.05 | search only once the image's relative change is below this |
+///
+/// # Example
+/// ```
+/// use tomocal::bcd::{OutlierSearch, VarProOptions};
+/// let strict = OutlierSearch { ratio: 3.0, ..Default::default() };
+/// let options = VarProOptions { outliers: Some(strict), ..Default::default() };
+/// assert!(options.validate().is_ok());
+/// let one_point = OutlierSearch { grid: 1, ..Default::default() };
+/// let bad = VarProOptions { outliers: Some(one_point), ..Default::default() };
+/// assert!(bad.validate().is_err());
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct OutlierSearch {
     /// Misfit ratio over the median block that triggers the search.

@@ -49,6 +49,15 @@ fn projector(c: &mut Criterion) {
         g.bench_with_input(BenchmarkId::new("sparse_adjoint", n), &n, |b, _| {
             b.iter(|| s.apply_adjoint(&p.b, &mut x, Par::rayon(0)))
         });
+        g.bench_with_input(BenchmarkId::new("sparse_transpose", n), &n, |b, _| {
+            b.iter(|| s.clone().with_transpose(Par::rayon(0)))
+        });
+        let st = s.clone().with_transpose(Par::rayon(0));
+        g.bench_with_input(
+            BenchmarkId::new("sparse_adjoint_transposed", n),
+            &n,
+            |b, _| b.iter(|| st.apply_adjoint(&p.b, &mut x, Par::rayon(0))),
+        );
     }
     g.finish();
 }

@@ -51,11 +51,13 @@ proptest! {
         let scan = random_scan(&grid, c.n_views, c.n_rays, c.flat, c.seed);
         let mf = MatrixFreeProjector::new(grid, scan.clone()).unwrap();
         let sp = SparseProjector::build(grid, &scan, Par::rayon(0)).unwrap();
+        let st = sp.clone().with_transpose(Par::rayon(0));
         let x = random_vec(grid.len(), c.seed ^ 1);
         let y = random_vec(scan.data_len(), c.seed ^ 2);
         for par in [Par::Seq, Par::rayon(0)] {
             prop_assert!(adjoint_defect(&mf, &x, &y, par) <= 1e-12);
             prop_assert!(adjoint_defect(&sp, &x, &y, par) <= 1e-12);
+            prop_assert!(adjoint_defect(&st, &x, &y, par) <= 1e-12);
         }
         let (mut f1, mut f2, mut f3) = (vec![0.0; y.len()], vec![0.0; y.len()], vec![0.0; y.len()]);
         mf.apply(&x, &mut f1, Par::Seq);
@@ -70,6 +72,10 @@ proptest! {
         sp.apply_adjoint(&y, &mut b3, Par::Seq);
         sp.apply_adjoint(&y, &mut b4, Par::rayon(0));
         prop_assert_eq!(&b1, &b2);
+        prop_assert_eq!(&b3, &b4);
+        prop_assert!(rel_diff(&b1, &b3) <= 1e-12);
+        st.apply_adjoint(&y, &mut b3, Par::Seq);
+        st.apply_adjoint(&y, &mut b4, Par::rayon(0));
         prop_assert_eq!(&b3, &b4);
         prop_assert!(rel_diff(&b1, &b3) <= 1e-12);
     }

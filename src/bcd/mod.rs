@@ -97,7 +97,8 @@ impl Default for GeometryStep {
 pub enum ImageOperator {
     /// Traced on the fly at every product (no memory beyond the image and the data).
     MatrixFree,
-    /// Assembled as a sparse matrix (with its transpose) for every new geometry (the default).
+    /// Assembled as a sparse matrix with its transpose ([`SparseProjector::with_transpose`]) for
+    /// every new geometry (the default).
     #[default]
     Sparse,
 }
@@ -564,11 +565,10 @@ where
             ImageOperator::MatrixFree => {
                 Box::new(MatrixFreeProjector::new(self.problem.grid, scan)?)
             }
-            ImageOperator::Sparse => Box::new(SparseProjector::build(
-                self.problem.grid,
-                &scan,
-                self.bcd.options.par,
-            )?),
+            ImageOperator::Sparse => Box::new(
+                SparseProjector::build(self.problem.grid, &scan, self.bcd.options.par)?
+                    .with_transpose(self.bcd.options.par),
+            ),
         })
     }
 

@@ -1,4 +1,4 @@
-use super::ViewProjector;
+use super::{deterministic_adjoint, ViewProjector};
 use crate::error::{Error, Result};
 use crate::geometry::{FanBeam, ImageGrid};
 use crate::linop::{check_len, LinearOperator};
@@ -6,17 +6,18 @@ use faer::Par;
 use rayon::prelude::*;
 use sprs::CsMatI;
 
-/// The fan-beam system matrix assembled in CSR form (`f64` values, `u32` indices), with its
-/// transpose.
+/// The fan-beam system matrix assembled in CSR form (`f64` values, `u32` indices), optionally
+/// with its transpose.
 ///
 /// Each view's rows are traced in parallel into their own arrays and then concatenated: the
 /// column indices of a row come out of the traversal in ray order and are sorted per row (a ray
 /// never visits a pixel twice), so no global triplet sort is needed.
 ///
-/// The transpose is stored too (a counting sort of the entries by column), so that the adjoint
-/// is a gather, one dot product per pixel, instead of a scatter into per-thread partial images:
-/// about 3x faster, deterministic for any thread count, for twice the memory (12 bytes per
-/// nonzero each).
+/// [`SparseProjector::with_transpose`] also stores `A^T` (a counting sort of the entries by
+/// column), so that the adjoint is a gather, one dot product per pixel, instead of a scatter
+/// into per-thread partial images: 2.2-2.7x faster (N = 64..256), for twice the memory (12 bytes
+/// per nonzero each) and about 3x the assembly time. It pays when the adjoint is applied more
+/// than a few dozen times per matrix (an iterative solve); BCD's image step uses it.
 ///
 /// # Example
 /// ```
@@ -36,7 +37,8 @@ use sprs::CsMatI;
 #[derive(Debug, Clone)]
 pub struct SparseProjector {
     matrix: CsMatI<f64, u32>,
-    transpose: Transpose,
+    transpose: Option<Transpose>,
+    n_views: usize,
     n_rays: usize,
 }
 
@@ -50,28 +52,56 @@ struct Transpose {
 
 impl Transpose {
     /// A counting sort of `matrix`'s entries by column; within a column the rows come out in
-    /// ascending order because the rows are visited in order.
-    fn of(matrix: &CsMatI<f64, u32>) -> Self {
+    /// ascending order because the rows are visited in order. The columns are cut into tiles of
+    /// `TILE` columns that are filled independently (in parallel with `par`): a tile keeps only
+    /// `TILE` write cursors live, where one pass over all columns would scatter every entry to a
+    /// random place in memory (4-5x slower at N = 256).
+    fn of(matrix: &CsMatI<f64, u32>, par: Par) -> Self {
+        const TILE: usize = 2048;
         let ip = matrix.indptr();
         let ip = ip.raw_storage();
         let (indices, data) = (matrix.indices(), matrix.data());
-        let mut indptr = vec![0u32; matrix.cols() + 1];
+        let n_cols = matrix.cols();
+        let mut indptr = vec![0u32; n_cols + 1];
         for &c in indices {
             indptr[c as usize + 1] += 1;
         }
-        for j in 0..matrix.cols() {
+        for j in 0..n_cols {
             indptr[j + 1] += indptr[j];
         }
-        let mut next: Vec<u32> = indptr[..matrix.cols()].to_vec();
         let mut rows = vec![0u32; indices.len()];
         let mut values = vec![0.0; indices.len()];
-        for row in 0..matrix.rows() {
-            for k in ip[row] as usize..ip[row + 1] as usize {
-                let slot = &mut next[indices[k] as usize];
-                rows[*slot as usize] = row as u32; // rows fit in u32: checked at assembly
-                values[*slot as usize] = data[k];
-                *slot += 1;
+        // each tile's entries are one contiguous range of the output
+        let mut jobs = Vec::new();
+        let (mut rows_rest, mut values_rest) = (&mut rows[..], &mut values[..]);
+        for c0 in (0..n_cols).step_by(TILE) {
+            let c1 = (c0 + TILE).min(n_cols);
+            let len = (indptr[c1] - indptr[c0]) as usize;
+            let (r, r_rest) = std::mem::take(&mut rows_rest).split_at_mut(len);
+            let (v, v_rest) = std::mem::take(&mut values_rest).split_at_mut(len);
+            (rows_rest, values_rest) = (r_rest, v_rest);
+            jobs.push((c0, c1, r, v));
+        }
+        let fill = |(c0, c1, out_rows, out_values): (usize, usize, &mut [u32], &mut [f64])| {
+            let base = indptr[c0];
+            let mut next: Vec<u32> = indptr[c0..c1].iter().map(|&p| p - base).collect();
+            for row in 0..matrix.rows() {
+                let (a, b) = (ip[row] as usize, ip[row + 1] as usize);
+                // the row's columns are sorted: find the part inside the tile
+                let cols = &indices[a..b];
+                let lo = a + cols.partition_point(|&c| (c as usize) < c0);
+                let hi = a + cols.partition_point(|&c| (c as usize) < c1);
+                for k in lo..hi {
+                    let slot = &mut next[indices[k] as usize - c0];
+                    out_rows[*slot as usize] = row as u32; // rows fit in u32: checked at assembly
+                    out_values[*slot as usize] = data[k];
+                    *slot += 1;
+                }
             }
+        };
+        match par {
+            Par::Seq => jobs.into_iter().for_each(fill),
+            Par::Rayon(_) => jobs.into_par_iter().for_each(fill),
         }
         Self {
             indptr,
@@ -186,10 +216,37 @@ impl SparseProjector {
                 expected: "a valid CSR matrix (internal error, please report)",
             })?;
         Ok(Self {
-            transpose: Transpose::of(&matrix),
             matrix,
+            transpose: None,
+            n_views: scan.n_views(),
             n_rays,
         })
+    }
+
+    /// The same operator with `A^T` stored as well (see the type's docs); the adjoint then
+    /// gathers instead of scattering. Results agree with the scatter to rounding and do not
+    /// depend on the thread count.
+    ///
+    /// # Example
+    /// ```
+    /// use tomocal::geometry::{Detector, FanBeam, ImageGrid};
+    /// use tomocal::projector::SparseProjector;
+    /// use tomocal::{LinearOperator, Par};
+    /// let grid = ImageGrid::square(8).unwrap();
+    /// let scan = FanBeam::from_degrees(&[10.0, 100.0], 20.0, Detector::arc(11, 0.8).unwrap()).unwrap();
+    /// let plain = SparseProjector::build(grid, &scan, Par::Seq).unwrap();
+    /// let fast = plain.clone().with_transpose(Par::Seq);
+    /// let y: Vec<f64> = (0..22).map(|i| i as f64).collect();
+    /// let (mut a, mut b) = (vec![0.0; 64], vec![0.0; 64]);
+    /// plain.apply_adjoint(&y, &mut a, Par::Seq);
+    /// fast.apply_adjoint(&y, &mut b, Par::Seq);
+    /// assert!(a.iter().zip(&b).all(|(u, v)| (u - v).abs() < 1e-12 * v.abs().max(1.0)));
+    /// ```
+    pub fn with_transpose(mut self, par: Par) -> Self {
+        if self.transpose.is_none() {
+            self.transpose = Some(Transpose::of(&self.matrix, par));
+        }
+        self
     }
 
     /// The CSR matrix (rows view-major, columns row-major pixels).
@@ -237,7 +294,23 @@ impl LinearOperator for SparseProjector {
     fn apply_adjoint(&self, y: &[f64], out: &mut [f64], par: Par) {
         check_len("y", self.nrows(), y.len());
         check_len("out", self.ncols(), out.len());
-        let t = &self.transpose;
+        let Some(t) = &self.transpose else {
+            let ip = self.matrix.indptr();
+            let ip = ip.raw_storage();
+            let (indices, data) = (self.matrix.indices(), self.matrix.data());
+            let p = self.n_rays;
+            deterministic_adjoint(self.n_views, out, par, |i, buf| {
+                for row in i * p..(i + 1) * p {
+                    let w = y[row];
+                    if w != 0.0 {
+                        for k in ip[row] as usize..ip[row + 1] as usize {
+                            buf[indices[k] as usize] += w * data[k];
+                        }
+                    }
+                }
+            });
+            return;
+        };
         match par {
             Par::Seq => out
                 .iter_mut()

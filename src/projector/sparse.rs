@@ -54,8 +54,9 @@ impl Transpose {
     /// A counting sort of `matrix`'s entries by column; within a column the rows come out in
     /// ascending order because the rows are visited in order. The columns are cut into tiles of
     /// `TILE` columns that are filled independently (in parallel with `par`): a tile keeps only
-    /// `TILE` write cursors live, where one pass over all columns would scatter every entry to a
-    /// random place in memory (4-5x slower at N = 256).
+    /// `TILE` write cursors live, where one pass over all columns scatters every entry to a random
+    /// place in memory (measured at N = 256: the tiles are about 15% faster than one pass; both are
+    /// bound by the writes, about 3.5x the assembly).
     fn of(matrix: &CsMatI<f64, u32>, par: Par) -> Self {
         const TILE: usize = 2048;
         let ip = matrix.indptr();

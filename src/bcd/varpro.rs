@@ -107,6 +107,17 @@ impl VarProOptions {
                 })
             }
         };
+        let settled = |option: &'static str, v: f64| -> Result<()> {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(crate::Error::InvalidOption {
+                    option,
+                    value: v.to_string(),
+                    expected: "a finite number >= 0",
+                })
+            }
+        };
         positive("fd_pixels", self.fd_pixels)?;
         if let Some(s) = &self.scan {
             positive("step_pixels", s.step_pixels)?;
@@ -117,13 +128,7 @@ impl VarProOptions {
                     expected: "a number in (0, 1]",
                 });
             }
-            if !(s.settled_below.is_finite() && s.settled_below >= 0.0) {
-                return Err(crate::Error::InvalidOption {
-                    option: "settled_below",
-                    value: s.settled_below.to_string(),
-                    expected: "a finite number >= 0",
-                });
-            }
+            settled("settled_below", s.settled_below)?;
             for (option, v) in [
                 ("after_record", s.after_record),
                 ("candidates", s.candidates),
@@ -145,13 +150,7 @@ impl VarProOptions {
                     expected: "a finite number > 1",
                 });
             }
-            if !(o.settled_below.is_finite() && o.settled_below >= 0.0) {
-                return Err(crate::Error::InvalidOption {
-                    option: "settled_below",
-                    value: o.settled_below.to_string(),
-                    expected: "a finite number >= 0",
-                });
-            }
+            settled("settled_below", o.settled_below)?;
             if o.grid < 2 {
                 return Err(crate::Error::InvalidOption {
                     option: "grid",

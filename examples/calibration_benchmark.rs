@@ -9,8 +9,9 @@
 //! Families: `appendix` (the paper's appendix example, N = 64, 4 blocks), `pv64` / `pv128`
 //! (per-view U(-0.25, 0.25) at N = 64 / 128), `pv64w` / `pv128w` (per-view U(-0.5, 0.5)),
 //! `spine128` (the spine image at N = 128, per-view U(-0.25, 0.25); needs
-//! `../shared/data/spine_256.npy`), `small` (the appendix at N = 32), `sl256` (Shepp-Logan at
-//! N = 256, 4 blocks, U(-0.25, 0.25), the paper's default test problem). Methods: `tomocal` (the
+//! `../shared/data/spine_256.npy`), `small` (the appendix at N = 32), `sl64` / `sl128` / `sl256`
+//! (Shepp-Logan, 4 blocks, U(-0.25, 0.25), the paper's default test problem, at N = 64 / 128 /
+//! 256). Methods: `tomocal` (the
 //! default: variable projection with the common-distance scan and the outlier search, no
 //! acceleration, `--records` records, default 16), `no-scan` (without the scan), `no-outliers`
 //! (without the outlier search), `paper` (per-block implicit filtering with Anderson, the paper's
@@ -33,6 +34,18 @@ use tomocal::nonlinear::ImplicitFiltering;
 use tomocal::problem::PhantomChoice;
 use tomocal::{Error, Result};
 
+/// Shepp-Logan, 4 blocks, the default test problem (offsets U(-0.25, 0.25), bounds +-1 image
+/// width and +-1 degree) at size `n`.
+fn four_blocks(n: usize) -> Family {
+    Family {
+        name: format!("Shepp-Logan 4 blocks U(+-0.25) N={n}"),
+        options: tomocal::problem::TestProblemOptions {
+            n,
+            ..Default::default()
+        },
+    }
+}
+
 fn family(name: &str) -> Result<Family> {
     Ok(match name {
         "appendix" => Family::appendix(),
@@ -40,13 +53,9 @@ fn family(name: &str) -> Result<Family> {
         "pv64" => Family::per_view(64, 0.5),
         "pv128" => Family::per_view(128, 0.5),
         "pv64w" => Family::per_view(64, 1.0),
-        "sl256" => Family {
-            name: "Shepp-Logan 4 blocks U(+-0.25) N=256".into(),
-            options: tomocal::problem::TestProblemOptions {
-                n: 256,
-                ..Default::default()
-            },
-        },
+        "sl64" => four_blocks(64),
+        "sl128" => four_blocks(128),
+        "sl256" => four_blocks(256),
         "pv128w" => Family::per_view(128, 1.0),
         "spine128" => {
             let spine = load_spine(Path::new("../shared/data/spine_256.npy"), 128)?;
@@ -56,7 +65,8 @@ fn family(name: &str) -> Result<Family> {
             return Err(Error::InvalidOption {
                 option: "--families",
                 value: other.into(),
-                expected: "appendix, small, pv64, pv128, pv64w, pv128w, spine128, sl256",
+                expected:
+                    "appendix, small, pv64, pv128, pv64w, pv128w, spine128, sl64, sl128, sl256",
             })
         }
     })
@@ -153,7 +163,7 @@ fn main() -> Result<()> {
     table.push('\n');
     let mut csv = String::from(
         "family,method,seed,floor,initial_image,image,angle_rel,distance_rel,distance_abs_widths,\
-         angle_abs_deg,angle_abs_steps,records,seconds,success\n",
+         angle_abs_deg,angle_abs_steps,gauge_scale,gauge_distance_abs_widths,records,seconds,success\n",
     );
     let mut groups: Vec<(String, Vec<f64>)> = Vec::new();
     for fname in families.split(',') {
@@ -169,7 +179,7 @@ fn main() -> Result<()> {
             for o in &outcomes {
                 let _ = writeln!(
                     csv,
-                    "{},{method},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{:.3},{}",
+                    "{},{method},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{:.3},{}",
                     fam.name,
                     o.seed,
                     o.floor,
@@ -180,6 +190,8 @@ fn main() -> Result<()> {
                     o.distance_abs,
                     o.angle_abs_deg,
                     o.angle_abs_steps,
+                    o.gauge_scale,
+                    o.gauge_distance_abs,
                     o.records,
                     o.seconds,
                     o.success

@@ -3,6 +3,7 @@
 //! ```text
 //! cargo run --release --example calibration_diagnostics -- truth FAMILY FIRST LAST [RECORDS]
 //! cargo run --release --example calibration_diagnostics -- operator SEED[,SEED...]
+//! cargo run --release --example calibration_diagnostics -- gauge N SEED
 //! ```
 //!
 //! `truth`: for seeds FIRST..LAST of FAMILY (`pv64`, `pv128`: per-view U(-0.25, 0.25); `sl256`:
@@ -13,16 +14,26 @@
 //!
 //! `operator`: the appendix problem, one thread, the BCD image operator matrix-free vs sparse:
 //! time and final errors per seed (the outcomes agree; the times are the point).
+//!
+//! `gauge`: Shepp-Logan at size N, 4 blocks, draw SEED. Moves the true geometry along the gauge
+//! (every source distance times `s`; every source angle plus `alpha`), re-solves the image at
+//! each point and prints the misfit over the truth's, for the test problem's data (made with the
+//! same projector and pixel image: the inverse crime) and for exact line integrals of the
+//! continuous phantom with the same noise. Only the first has a minimum at the truth.
 
 use std::time::Instant;
 use tomocal::accel::NoAcceleration;
 use tomocal::bcd::{Bcd, BcdOptions, BcdProblem, ImageOperator};
 use tomocal::calibration::Family;
+use tomocal::geometry::ViewParams;
 use tomocal::linear::{HybridLsqr, LinearProblem, LinearSolver};
+use tomocal::linop::norm2;
 use tomocal::nonlinear::ImplicitFiltering;
 use tomocal::observe::NoObserver;
+use tomocal::phantom::{Frame, Phantom};
 use tomocal::problem::{TestProblem, TestProblemOptions};
-use tomocal::{Error, Par, Result};
+use tomocal::projector::MatrixFreeProjector;
+use tomocal::{Error, LinearOperator, Par, Result};
 
 fn bad(option: &'static str, value: &str, expected: &'static str) -> Error {
     Error::InvalidOption {
@@ -139,15 +150,76 @@ fn operator(args: &[String]) -> Result<()> {
     Ok(())
 }
 
+/// `||A x - b|| / ||b||` with `x` re-solved by the default hybrid LSQR for the scan `views`.
+fn resolved_misfit(p: &TestProblem, views: Vec<ViewParams>, b: &[f64]) -> Result<f64> {
+    let a = MatrixFreeProjector::new(p.grid, p.truth.with_views(views)?)?;
+    let x = HybridLsqr::default()
+        .solve(&LinearProblem::new(&a, b), &mut NoObserver)?
+        .x;
+    let mut r = vec![0.0; a.nrows()];
+    a.apply(&x, &mut r, Par::rayon(0));
+    r.iter_mut().zip(b).for_each(|(ri, bi)| *ri -= bi);
+    Ok(norm2(&r) / norm2(b))
+}
+
+fn gauge(args: &[String]) -> Result<()> {
+    let number = |i: usize, option: &'static str| -> Result<u64> {
+        let v = args.get(i).ok_or(bad(option, "(missing)", "a number"))?;
+        v.parse().map_err(|_| bad(option, v, "a number"))
+    };
+    let (n, seed) = (number(0, "N")? as usize, number(1, "SEED")?);
+    let p = TestProblemOptions {
+        n,
+        seed,
+        ..Default::default()
+    }
+    .build()?;
+    // the same noise vector, on exact line integrals of the continuous phantom
+    let phantom = Phantom::modified_shepp_logan();
+    let exact: Vec<f64> = (0..p.truth.n_views())
+        .flat_map(|v| p.truth.rays(v))
+        .map(|ray| phantom.line_integral(&ray, &p.grid, Frame::PixelCentres))
+        .collect();
+    let scale = norm2(&exact) / norm2(&p.b_exact);
+    let analytic: Vec<f64> = exact
+        .iter()
+        .zip(p.b.iter().zip(&p.b_exact))
+        .map(|(e, (b, be))| e + scale * (b - be))
+        .collect();
+    let moved = |s: f64, alpha: f64| -> Vec<ViewParams> {
+        p.truth
+            .views()
+            .iter()
+            .map(|v| ViewParams::new(v.angle + alpha, s * v.distance))
+            .collect()
+    };
+    let truth_ic = resolved_misfit(&p, moved(1.0, 0.0), &p.b)?;
+    let truth_an = resolved_misfit(&p, moved(1.0, 0.0), &analytic)?;
+    println!("N = {n}, seed {seed}: relative misfit at the truth {truth_ic:.5} (inverse crime), {truth_an:.5} (line integrals)");
+    println!("\n| s | edge shift (pixels) | alpha (deg) | misfit / truth's, inverse crime | line integrals |\n|---|---|---|---|---|");
+    let rc = p.grid.circumradius() / p.grid.pixel_size();
+    let mut points: Vec<(f64, f64)> = (-8..=8).map(|i| (1.0 + 0.0025 * i as f64, 0.0)).collect();
+    points.extend((-6..=6).filter(|&i| i != 0).map(|i| (1.0, 0.05 * i as f64)));
+    for (s, alpha_deg) in points {
+        let views = moved(s, alpha_deg.to_radians());
+        let ic = resolved_misfit(&p, views.clone(), &p.b)? / truth_ic;
+        let an = resolved_misfit(&p, views, &analytic)? / truth_an;
+        let shift = rc * ((s - 1.0).abs() + alpha_deg.to_radians().abs());
+        println!("| {s:.4} | {shift:.2} | {alpha_deg:+.2} | {ic:.3} | {an:.3} |");
+    }
+    Ok(())
+}
+
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     match args.first().map(String::as_str) {
         Some("truth") => truth(&args[1..]),
         Some("operator") => operator(&args[1..]),
+        Some("gauge") => gauge(&args[1..]),
         other => Err(bad(
             "command",
             other.unwrap_or("(missing)"),
-            "truth FAMILY FIRST LAST [RECORDS] or operator SEEDS",
+            "truth FAMILY FIRST LAST [RECORDS], operator SEEDS or gauge N SEED",
         )),
     }
 }

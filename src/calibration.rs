@@ -13,6 +13,11 @@
 //! edge by a few hundredths of a pixel, and a common angle offset is nearly a rotation of the
 //! image (a gauge).
 //!
+//! The common part of the distance offsets (a magnification) and of the angle offsets (a
+//! rotation) is an exact gauge of continuous data; on test problems only the pixel grid of the
+//! inverse crime identifies it. [`SeedOutcome::gauge_scale`] and
+//! [`SeedOutcome::gauge_distance_abs`] ([`gauge_fit`]) separate it from what the data determine.
+//!
 //! Seeds run in parallel (rayon), each BCD run single-threaded, so the outcome of a seed does not
 //! depend on the thread count.
 //!
@@ -33,7 +38,8 @@
 
 use crate::accel::FixedPointAccelerator;
 use crate::bcd::{Bcd, BcdProblem};
-use crate::error::Result;
+use crate::error::{ensure_finite, Error, Result};
+use crate::geometry::ViewParams;
 use crate::linear::{LinearProblem, LinearSolver};
 use crate::nonlinear::BoundedLeastSquares;
 use crate::observe::NoObserver;
@@ -119,6 +125,13 @@ pub struct SeedOutcome {
     pub angle_abs_deg: f64,
     /// The same as a fraction of the angular step.
     pub angle_abs_steps: f64,
+    /// The common magnification of the estimated distances over the true ones
+    /// ([`gauge_fit`]); 1 when the common distance offset is right.
+    pub gauge_scale: f64,
+    /// Worst view's distance error once the common magnification is removed
+    /// ([`GaugeFit::distance_residual`]), image widths: the part of the geometry the data
+    /// identify without the inverse crime (docs/calibration.md, "The gauge").
+    pub gauge_distance_abs: f64,
     /// History records of the run.
     pub records: usize,
     /// Wall time of the BCD run (single-threaded), seconds.
@@ -202,6 +215,12 @@ where
     } else {
         f64::NAN
     };
+    let gauge = gauge_fit(p.truth.views(), &res.views)?;
+    let gauge_distance_abs = gauge
+        .distance_residual
+        .iter()
+        .fold(0.0f64, |m, d| m.max(d.abs()))
+        / width;
     let success =
         last.image <= 1.1 * floor && distance_abs < 0.1 * family.options.distance_perturbation;
     Ok(SeedOutcome {
@@ -214,9 +233,94 @@ where
         distance_abs,
         angle_abs_deg,
         angle_abs_steps: angle_abs_deg / step,
+        gauge_scale: gauge.scale,
+        gauge_distance_abs,
         records: res.history.len(),
         seconds,
         success,
+    })
+}
+
+/// The common magnification and rotation of an estimated scan against a reference, and the
+/// per-view differences left once they are removed.
+///
+/// The fan is rigid with its source, so scaling every source distance by `s` and turning every
+/// source angle by `alpha` (with the image scaled and turned to match) leaves continuous data
+/// unchanged: only the pixel grid of test data made with the same projector tells them apart
+/// (docs/calibration.md, "The gauge"). The residuals are what the data determine on their own.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GaugeFit {
+    /// Least-squares common scale of the distances, `sum R_e R_r / sum R_r^2`.
+    pub scale: f64,
+    /// Mean angle difference, radians (each difference wrapped to `[-pi, pi)` first).
+    pub rotation: f64,
+    /// Per view, `R_e - scale R_r` (length).
+    pub distance_residual: Vec<f64>,
+    /// Per view, `theta_e - theta_r - rotation`, wrapped to `[-pi, pi)`, radians.
+    pub angle_residual: Vec<f64>,
+}
+
+/// Fits the gauge (a common scale of the distances and a common rotation) that takes
+/// `reference` closest to `estimate`, view by view.
+///
+/// # Errors
+/// [`Error::DimensionMismatch`] when the scans differ in length or are empty,
+/// [`Error::NonFinite`] for a non-finite angle or distance.
+///
+/// # Example
+/// ```
+/// use tomocal::calibration::gauge_fit;
+/// use tomocal::geometry::ViewParams;
+/// let truth: Vec<ViewParams> = (0..8).map(|k| ViewParams::new(0.8 * k as f64, 100.0 + k as f64)).collect();
+/// // the same scan magnified by 3% and turned by 0.01 rad, with one view 0.5 further out
+/// let mut moved: Vec<ViewParams> =
+///     truth.iter().map(|v| ViewParams::new(v.angle + 0.01, 1.03 * v.distance)).collect();
+/// moved[2].distance += 0.5;
+/// let fit = gauge_fit(&truth, &moved).unwrap();
+/// assert!((fit.scale - 1.03).abs() < 1e-3 && (fit.rotation - 0.01).abs() < 1e-12);
+/// assert!(fit.distance_residual[2] > 0.4 && fit.distance_residual[0].abs() < 0.1);
+/// assert!(fit.angle_residual.iter().all(|a| a.abs() < 1e-12));
+/// ```
+pub fn gauge_fit(reference: &[ViewParams], estimate: &[ViewParams]) -> Result<GaugeFit> {
+    if reference.is_empty() || reference.len() != estimate.len() {
+        return Err(Error::DimensionMismatch {
+            what: "estimated views (as many as the reference's, at least one)",
+            expected: reference.len().max(1),
+            found: estimate.len(),
+        });
+    }
+    for (what, scan) in [
+        ("reference views", reference),
+        ("estimated views", estimate),
+    ] {
+        let flat: Vec<f64> = scan.iter().flat_map(|v| [v.angle, v.distance]).collect();
+        ensure_finite(what, &flat)?;
+    }
+    let wrap = |a: f64| {
+        (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
+    };
+    let (cross, square) = reference
+        .iter()
+        .zip(estimate)
+        .fold((0.0, 0.0), |(c, q), (r, e)| {
+            (c + e.distance * r.distance, q + r.distance * r.distance)
+        });
+    let scale = cross / square;
+    let turns: Vec<f64> = reference
+        .iter()
+        .zip(estimate)
+        .map(|(r, e)| wrap(e.angle - r.angle))
+        .collect();
+    let rotation = turns.iter().sum::<f64>() / turns.len() as f64;
+    Ok(GaugeFit {
+        scale,
+        rotation,
+        distance_residual: reference
+            .iter()
+            .zip(estimate)
+            .map(|(r, e)| e.distance - scale * r.distance)
+            .collect(),
+        angle_residual: turns.iter().map(|t| wrap(t - rotation)).collect(),
     })
 }
 
@@ -319,6 +423,8 @@ mod tests {
             distance_abs: 0.001 * seed as f64,
             angle_abs_deg: 0.01,
             angle_abs_steps: 0.005,
+            gauge_scale: 1.0,
+            gauge_distance_abs: 0.001,
             records: 5,
             seconds: seed as f64,
             success,

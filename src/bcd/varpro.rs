@@ -22,8 +22,9 @@
 //! projections for `J`.
 //!
 //! Gauss-Newton still converges to a wrong *common* distance offset on some draws (all blocks
-//! off by the same amount, the image rescaled to match, angles on their bounds). The misfit along
-//! that direction has a narrow dip at the truth, a few tenths of a pixel of magnification wide, so
+//! off by the same amount, the image rescaled to match, angles on their bounds). In the continuum
+//! a common magnification is an exact gauge (docs/calibration.md, "The gauge"); the pixel grid of
+//! the data's image breaks it with a narrow dip at the truth, a few tenths of a pixel wide, so
 //! the [`CommonShiftScan`] looks for it: it samples shifts of all distance offsets on a grid fine
 //! enough not to step over the dip, scores each by the misfit of the current image rescaled to
 //! the shifted magnification (one projection each), and re-solves the image only for the best few

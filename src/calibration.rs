@@ -265,7 +265,9 @@ pub struct GaugeFit {
 ///
 /// # Errors
 /// [`Error::DimensionMismatch`] when the scans differ in length or are empty,
-/// [`Error::NonFinite`] for a non-finite angle or distance.
+/// [`Error::NonFinite`] for a non-finite angle or distance (its index in
+/// `[angle_0, distance_0, angle_1, ...]`), [`Error::InvalidGeometry`] when every reference
+/// distance is zero.
 ///
 /// # Example
 /// ```
@@ -290,8 +292,8 @@ pub fn gauge_fit(reference: &[ViewParams], estimate: &[ViewParams]) -> Result<Ga
         });
     }
     for (what, scan) in [
-        ("reference views", reference),
-        ("estimated views", estimate),
+        ("reference views [angle_0, distance_0, ...]", reference),
+        ("estimated views [angle_0, distance_0, ...]", estimate),
     ] {
         let flat: Vec<f64> = scan.iter().flat_map(|v| [v.angle, v.distance]).collect();
         ensure_finite(what, &flat)?;
@@ -305,6 +307,12 @@ pub fn gauge_fit(reference: &[ViewParams], estimate: &[ViewParams]) -> Result<Ga
         .fold((0.0, 0.0), |(c, q), (r, e)| {
             (c + e.distance * r.distance, q + r.distance * r.distance)
         });
+    if square == 0.0 {
+        return Err(Error::InvalidGeometry {
+            view: None,
+            reason: "every reference distance is zero: no scale to fit".into(),
+        });
+    }
     let scale = cross / square;
     let turns: Vec<f64> = reference
         .iter()

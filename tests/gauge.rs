@@ -121,3 +121,13 @@ fn gauge_fit_recovers_a_known_gauge_and_rejects_bad_input() {
         Err(Error::NonFinite { index: 8, .. })
     ));
 }
+
+#[test]
+fn gauge_fit_refuses_a_reference_without_distances() {
+    let zero = vec![ViewParams::new(0.0, 0.0); 3];
+    let some = vec![ViewParams::new(0.0, 1.0); 3];
+    assert!(matches!(
+        tomocal::calibration::gauge_fit(&zero, &some),
+        Err(tomocal::Error::InvalidGeometry { .. })
+    ));
+}

@@ -177,7 +177,7 @@ fn gauge(args: &[String]) -> Result<()> {
     // the same noise vector, on exact line integrals of the continuous phantom
     let phantom = Phantom::modified_shepp_logan();
     let exact: Vec<f64> = (0..p.truth.n_views())
-        .flat_map(|v| p.truth.rays(v))
+        .flat_map(|v| p.truth.rays(v).unwrap())
         .map(|ray| phantom.line_integral(&ray, &p.grid, Frame::PixelCentres))
         .collect();
     let scale = norm2(&exact) / norm2(&p.b_exact);

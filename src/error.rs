@@ -76,6 +76,58 @@ pub enum Error {
         /// What is wrong.
         reason: String,
     },
+    /// A size computed from input exceeds a documented limit (see [`crate::limits`]) or does not
+    /// fit a `usize`.
+    #[error("{what} of {size} exceeds the limit {limit}")]
+    SizeLimit {
+        /// The quantity (grid side, rays per view, header shape, ...).
+        what: String,
+        /// The size asked for.
+        size: String,
+        /// The largest size allowed.
+        limit: String,
+    },
+    /// The allocator refused a buffer whose size comes from input.
+    #[error("could not allocate {bytes} bytes for {what}")]
+    Allocation {
+        /// The buffer.
+        what: String,
+        /// Its size in bytes.
+        bytes: u128,
+    },
+    /// A user-supplied operator failed the dot test `<A x, y> = <x, A^T y>`.
+    #[error(
+        "operator `{what}` fails the dot test: relative adjoint defect {defect:e} exceeds \
+         the tolerance {tol:e} (is apply_adjoint the exact adjoint of apply?)"
+    )]
+    AdjointMismatch {
+        /// Which operator.
+        what: String,
+        /// The scale-free defect `|<Ax, y> - <x, A^T y>| / (||Ax|| ||y|| + ||x|| ||A^T y||)`.
+        defect: f64,
+        /// The tolerance it had to meet.
+        tol: f64,
+    },
+    /// A component failed in the middle of a run (an error it returned, or a panic). The run's
+    /// last accepted state is kept, so that it can be inspected or resumed
+    /// ([`crate::bcd::Bcd::resume`]).
+    #[error("{stage} failed at record {record}: {cause}")]
+    Interrupted {
+        /// The stage: `"image step"`, `"geometry step"`, `"accelerator"`, `"observer"`, ...
+        stage: String,
+        /// The record being computed when it failed (1 = the first image).
+        record: usize,
+        /// What went wrong.
+        cause: Box<Error>,
+        /// The state after the last accepted record (`None` when the first record failed).
+        last_state: Option<Box<crate::bcd::BcdState>>,
+    },
+    /// A user-supplied component panicked; its message, as far as it is a string.
+    #[error("a component panicked: {message}")]
+    Panicked {
+        /// The panic message.
+        message: String,
+    },
 }
 
 struct ViewSuffix(Option<usize>);

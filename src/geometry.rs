@@ -7,7 +7,7 @@
 //! counter-clockwise), and the central ray passes through the origin.
 
 use crate::error::{Error, Result};
-use std::f64::consts::PI;
+use std::f64::consts::{FRAC_PI_2, PI};
 
 /// An `nx x ny` grid of square pixels of side `pixel_size`, centred at the origin.
 ///
@@ -34,21 +34,33 @@ impl ImageGrid {
     /// A grid of `nx` columns and `ny` rows of pixels of side `pixel_size`.
     ///
     /// # Errors
-    /// [`Error::InvalidGeometry`] for a zero size or a pixel size that is not positive and finite.
+    /// [`Error::InvalidGeometry`] for a zero size, a side above [`crate::limits::MAX_GRID_SIDE`],
+    /// a pixel size that is not a positive normal number, or a grid whose width, height or
+    /// circumradius overflows.
     pub fn new(nx: usize, ny: usize, pixel_size: f64) -> Result<Self> {
+        let bad = |reason: String| Err(Error::InvalidGeometry { view: None, reason });
         if nx == 0 || ny == 0 {
-            return Err(Error::InvalidGeometry {
-                view: None,
-                reason: format!("image grid {nx} x {ny} has no pixels"),
-            });
+            return bad(format!("image grid {nx} x {ny} has no pixels"));
         }
-        if !(pixel_size.is_finite() && pixel_size > 0.0) {
-            return Err(Error::InvalidGeometry {
-                view: None,
-                reason: format!("pixel size {pixel_size} is not positive and finite"),
-            });
+        let max = crate::limits::MAX_GRID_SIDE;
+        if nx > max || ny > max {
+            return bad(format!(
+                "image grid {nx} x {ny} has a side above the limit of {max} pixels"
+            ));
         }
-        Ok(Self { nx, ny, pixel_size })
+        if !(pixel_size.is_normal() && pixel_size > 0.0) {
+            return bad(format!(
+                "pixel size {pixel_size} is not a positive normal number"
+            ));
+        }
+        let grid = Self { nx, ny, pixel_size };
+        if !grid.circumradius().is_finite() {
+            return bad(format!(
+                "image grid {nx} x {ny} of pixel size {pixel_size} is too large to measure \
+                 (its circumradius overflows)"
+            ));
+        }
+        Ok(grid)
     }
 
     /// An `n x n` grid of unit pixels.
@@ -74,7 +86,7 @@ impl ImageGrid {
         self.pixel_size
     }
 
-    /// Number of pixels.
+    /// Number of pixels (at most `MAX_GRID_SIDE^2 = 2^48`, so it cannot overflow).
     pub fn len(&self) -> usize {
         self.nx * self.ny
     }
@@ -130,22 +142,38 @@ impl ViewParams {
         Self::new(angle_deg.to_radians(), distance)
     }
 
-    /// The source position `R (-sin theta, cos theta)`.
+    /// `(sin theta, cos theta)`, with components below `1e-15` in magnitude set to zero, so
+    /// that a view at a multiple of 90 degrees (`sin(fl(pi)) = 1.2e-16`) sits exactly on an
+    /// axis: its source, its central ray and its axis-parallel rays then follow the half-open
+    /// pixel rule exactly, at 180 degrees as at 0.
+    ///
+    /// # Example
+    /// ```
+    /// use tomocal::geometry::ViewParams;
+    /// assert_eq!(ViewParams::from_degrees(180.0, 1.0).sin_cos(), (0.0, -1.0));
+    /// assert_eq!(ViewParams::from_degrees(270.0, 1.0).sin_cos(), (-1.0, 0.0));
+    /// ```
+    pub fn sin_cos(&self) -> (f64, f64) {
+        let (s, c) = self.angle.sin_cos();
+        (snap(s), snap(c))
+    }
+
+    /// The source position `R (-sin theta, cos theta)` (with [`ViewParams::sin_cos`]).
     ///
     /// # Example
     /// ```
     /// use tomocal::geometry::ViewParams;
     /// let s = ViewParams::from_degrees(90.0, 2.0).source();
-    /// assert!((s[0] + 2.0).abs() < 1e-15 && s[1].abs() < 1e-15);
+    /// assert_eq!(s, [-2.0, 0.0]);
     /// ```
     pub fn source(&self) -> [f64; 2] {
-        let (s, c) = self.angle.sin_cos();
+        let (s, c) = self.sin_cos();
         [-self.distance * s, self.distance * c]
     }
 
     /// Unit direction of the central ray, from the source towards the origin: `(sin theta, -cos theta)`.
     pub fn central_direction(&self) -> [f64; 2] {
-        let (s, c) = self.angle.sin_cos();
+        let (s, c) = self.sin_cos();
         [s, -c]
     }
 }
@@ -231,11 +259,20 @@ impl Detector {
     /// Checks the detector on its own.
     ///
     /// # Errors
-    /// [`Error::InvalidGeometry`] for zero rays, a fan angle outside (0, pi), a non-positive or
-    /// non-finite pixel width, a source-detector distance that is not positive (the detector would
-    /// be on the wrong side of the source), or a flat detector whose fan is pi or wider.
+    /// [`Error::InvalidGeometry`] for zero rays or more than [`crate::limits::MAX_RAYS`], a fan
+    /// angle outside (0, pi), a non-positive or non-finite pixel width, a source-detector distance
+    /// that is not positive (the detector would be on the wrong side of the source), a
+    /// non-finite offset, or a flat detector whose fan is pi or wider (its outer pixels so far
+    /// along the detector that their rays are parallel to it in floating point).
     pub fn validate(&self) -> Result<()> {
         let bad = |reason: String| Err(Error::InvalidGeometry { view: None, reason });
+        let max = crate::limits::MAX_RAYS;
+        if self.n_rays() > max {
+            return bad(format!(
+                "detector has {} rays, above the limit of {max}",
+                self.n_rays()
+            ));
+        }
         match *self {
             Detector::Arc { n_rays, fan_angle } => {
                 if n_rays == 0 {
@@ -267,6 +304,24 @@ impl Detector {
                 }
                 if !offset.is_finite() {
                     return bad(format!("detector offset {offset} is not finite"));
+                }
+                // the outer pixel centres, along the detector, relative to the central ray
+                let half = (n_pixels as f64 - 1.0) / 2.0 * pixel_width;
+                let (lo, hi) = (offset - half, offset + half);
+                let fan =
+                    (hi / source_detector_distance).atan() - (lo / source_detector_distance).atan();
+                let edge = FRAC_PI_2 - 1e-9;
+                let outer = (lo / source_detector_distance)
+                    .atan()
+                    .abs()
+                    .max((hi / source_detector_distance).atan().abs());
+                if !(fan.is_finite() && fan < PI && outer < edge) {
+                    return bad(format!(
+                        "flat detector of {n_pixels} pixels of width {pixel_width} (offset \
+                         {offset}) at {source_detector_distance} from the source has rays at \
+                         up to {} rad from the central ray: need less than pi/2",
+                        outer
+                    ));
                 }
             }
         }
@@ -318,12 +373,22 @@ pub struct Ray {
     pub direction: [f64; 2],
 }
 
+/// `a`, or zero when `|a| < 1e-15` (rounding noise of a value that is zero in exact arithmetic).
+#[inline]
+fn snap(a: f64) -> f64 {
+    if a.abs() < 1e-15 {
+        0.0
+    } else {
+        a
+    }
+}
+
 /// Rotates `v` counter-clockwise by the angle with the given sine and cosine, and snaps
 /// components below `1e-15` to zero so axis-parallel rays are exactly axis-parallel (their tie
-/// rule is then the documented one, not rounding noise).
+/// rule is then the documented one, not rounding noise). The source is snapped the same way
+/// ([`ViewParams::sin_cos`]), so an axis-parallel ray through the origin is exactly on the axis.
 #[inline]
 pub(crate) fn rotate_snap(v: [f64; 2], sin: f64, cos: f64) -> [f64; 2] {
-    let snap = |a: f64| if a.abs() < 1e-15 { 0.0 } else { a };
     [snap(cos * v[0] - sin * v[1]), snap(sin * v[0] + cos * v[1])]
 }
 
@@ -335,7 +400,7 @@ pub(crate) fn rotate_snap(v: [f64; 2], sin: f64, cos: f64) -> [f64; 2] {
 /// let grid = ImageGrid::square(64).unwrap();
 /// let scan = FanBeam::from_degrees(&[0.0, 90.0], 128.0, Detector::arc(91, 0.6435).unwrap()).unwrap();
 /// scan.validate_for(&grid).unwrap();
-/// let rays = scan.rays(1);
+/// let rays = scan.rays(1).unwrap();
 /// // view 1 (90 degrees) has its source on -x; its middle ray points along +x
 /// assert!((rays[45].origin[0] + 128.0).abs() < 1e-12);
 /// assert!((rays[45].direction[0] - 1.0).abs() < 1e-15);
@@ -350,14 +415,18 @@ impl FanBeam {
     /// A scan from per-view parameters (angles in radians).
     ///
     /// # Errors
-    /// [`Error::InvalidGeometry`] for no views, a non-finite angle or distance, a non-positive
-    /// distance, or an invalid detector.
+    /// [`Error::InvalidGeometry`] for no views or more than [`crate::limits::MAX_VIEWS`], a
+    /// non-finite angle or distance, a non-positive distance, or an invalid detector.
     pub fn new(views: Vec<ViewParams>, detector: Detector) -> Result<Self> {
         detector.validate()?;
-        if views.is_empty() {
+        if views.is_empty() || views.len() > crate::limits::MAX_VIEWS {
             return Err(Error::InvalidGeometry {
                 view: None,
-                reason: "scan has no views".into(),
+                reason: format!(
+                    "scan has {} views (need 1 to {})",
+                    views.len(),
+                    crate::limits::MAX_VIEWS
+                ),
             });
         }
         for (i, v) in views.iter().enumerate() {
@@ -410,6 +479,7 @@ impl FanBeam {
     }
 
     /// Sinogram length `n_views * n_rays` (view-major: view `i`, ray `j` at `i * n_rays + j`).
+    /// At most `MAX_VIEWS * MAX_RAYS = 2^48`, so it cannot overflow.
     pub fn data_len(&self) -> usize {
         self.n_views() * self.n_rays()
     }
@@ -428,7 +498,8 @@ impl FanBeam {
     }
 
     /// Checks that every source lies strictly outside the circle through the image's corners
-    /// (so every ray's source is outside the image and rays are well defined).
+    /// (so every ray's source is outside the image and rays are well defined), and at most
+    /// [`crate::limits::MAX_DISTANCE_RATIO`] of its radii away.
     ///
     /// # Errors
     /// [`Error::InvalidGeometry`] naming the first offending view.
@@ -442,11 +513,15 @@ impl FanBeam {
 
     /// The rays of view `view`, in detector order.
     ///
-    /// # Panics
-    /// If `view >= n_views()`.
-    pub fn rays(&self, view: usize) -> Vec<Ray> {
-        let refs = self.detector.reference_directions();
-        view_rays(&self.views[view], &refs)
+    /// # Errors
+    /// [`Error::InvalidOption`] when `view >= n_views()`.
+    pub fn rays(&self, view: usize) -> Result<Vec<Ray>> {
+        let v = self.views.get(view).ok_or_else(|| Error::InvalidOption {
+            option: "view",
+            value: format!("{view} (of {} views)", self.views.len()),
+            expected: "a view index below the number of views",
+        })?;
+        Ok(view_rays(v, &self.detector.reference_directions()))
     }
 
     /// The view in ASTRA's `fanflat_vec` form (flat detector only).
@@ -456,11 +531,11 @@ impl FanBeam {
     /// with [`FanBeam::rays`] instead).
     pub fn to_vec_views(&self) -> Result<Vec<FanFlatVec>> {
         match self.detector {
-            Detector::Flat { .. } => Ok(self
+            Detector::Flat { .. } => self
                 .views
                 .iter()
                 .map(|v| FanFlatVec::from_params(v, &self.detector))
-                .collect()),
+                .collect(),
             Detector::Arc { .. } => Err(Error::InvalidGeometry {
                 view: None,
                 reason: "an arc detector has no fanflat_vec form; use rays()".into(),
@@ -531,8 +606,10 @@ fn detectors_match(a: &Detector, b: &Detector, scale: f64) -> bool {
     }
 }
 
+/// The source must lie strictly outside the image's circumscribed circle and at most
+/// [`crate::limits::MAX_DISTANCE_RATIO`] radii away (written so that NaN fails).
 pub(crate) fn check_source_outside(view: usize, distance: f64, circumradius: f64) -> Result<()> {
-    if distance <= circumradius {
+    if !(distance > circumradius) {
         return Err(Error::InvalidGeometry {
             view: Some(view),
             reason: format!(
@@ -541,12 +618,23 @@ pub(crate) fn check_source_outside(view: usize, distance: f64, circumradius: f64
             ),
         });
     }
+    let far = crate::limits::MAX_DISTANCE_RATIO * circumradius;
+    if !(distance <= far) {
+        return Err(Error::InvalidGeometry {
+            view: Some(view),
+            reason: format!(
+                "source distance {distance} is more than {} circumradii ({far}) from the \
+                 centre",
+                crate::limits::MAX_DISTANCE_RATIO
+            ),
+        });
+    }
     Ok(())
 }
 
 /// Rays of one view from the reference (theta = 0) directions.
 pub(crate) fn view_rays(view: &ViewParams, reference: &[[f64; 2]]) -> Vec<Ray> {
-    let (s, c) = view.angle.sin_cos();
+    let (s, c) = view.sin_cos();
     let origin = view.source();
     reference
         .iter()
@@ -567,7 +655,7 @@ pub(crate) fn view_rays(view: &ViewParams, reference: &[[f64; 2]]) -> Vec<Ray> {
 /// ```
 /// use tomocal::geometry::{Detector, FanFlatVec, ViewParams};
 /// let det = Detector::flat(4, 1.5, 300.0).unwrap();
-/// let v = FanFlatVec::from_params(&ViewParams::from_degrees(0.0, 100.0), &det);
+/// let v = FanFlatVec::from_params(&ViewParams::from_degrees(0.0, 100.0), &det).unwrap();
 /// assert!((v.source[1] - 100.0).abs() < 1e-12);           // source on +y
 /// assert!((v.detector_centre[1] + 200.0).abs() < 1e-12);  // detector 300 below it
 /// assert!((v.detector_step[0] + 1.5).abs() < 1e-12);      // u = (-1, 0) * 1.5
@@ -609,9 +697,10 @@ impl FanFlatVec {
 
     /// The vector form of a view with a flat detector.
     ///
-    /// # Panics
-    /// If `detector` is not [`Detector::Flat`].
-    pub fn from_params(view: &ViewParams, detector: &Detector) -> Self {
+    /// # Errors
+    /// [`Error::InvalidGeometry`] for an arc detector (it has no flat vector form) or a view
+    /// whose angle or distance is not finite.
+    pub fn from_params(view: &ViewParams, detector: &Detector) -> Result<Self> {
         let Detector::Flat {
             n_pixels: _,
             pixel_width,
@@ -619,20 +708,32 @@ impl FanFlatVec {
             offset,
         } = *detector
         else {
-            panic!("FanFlatVec::from_params needs a flat detector");
+            return Err(Error::InvalidGeometry {
+                view: None,
+                reason: "an arc detector has no fanflat_vec form; use rays()".into(),
+            });
         };
-        let (s, c) = view.angle.sin_cos();
+        if !(view.angle.is_finite() && view.distance.is_finite()) {
+            return Err(Error::InvalidGeometry {
+                view: None,
+                reason: format!(
+                    "view angle {} or distance {} is not finite",
+                    view.angle, view.distance
+                ),
+            });
+        }
+        let (s, c) = view.sin_cos();
         let source = view.source();
         let central = [s, -c];
         let axis = [-c, -s];
-        Self {
+        Ok(Self {
             source,
             detector_centre: [
                 source[0] + source_detector_distance * central[0] + offset * axis[0],
                 source[1] + source_detector_distance * central[1] + offset * axis[1],
             ],
             detector_step: [pixel_width * axis[0], pixel_width * axis[1]],
-        }
+        })
     }
 
     /// The view parameters and flat detector this row describes.
@@ -840,7 +941,7 @@ mod tests {
             offset: 0.5,
         };
         let view = ViewParams::from_degrees(30.0, 6.0);
-        let v = FanFlatVec::from_params(&view, &det);
+        let v = FanFlatVec::from_params(&view, &det).unwrap();
         let rays = view_rays(&view, &det.reference_directions());
         for (j, ray) in rays.iter().enumerate() {
             let q = [

@@ -10,6 +10,7 @@ pub mod data;
 pub mod error;
 pub mod geometry;
 pub mod io;
+pub mod limits;
 pub mod linear;
 pub mod linop;
 pub mod nonlinear;

@@ -46,7 +46,7 @@ fn similar(phantom: &Phantom, s: f64, alpha: f64) -> Phantom {
 
 fn sinogram(phantom: &Phantom, scan: &FanBeam, grid: &ImageGrid) -> Vec<f64> {
     (0..scan.n_views())
-        .flat_map(|v| scan.rays(v))
+        .flat_map(|v| scan.rays(v).unwrap())
         .map(|ray| phantom.line_integral(&ray, grid, Frame::ImageSquare))
         .collect()
 }

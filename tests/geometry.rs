@@ -16,23 +16,23 @@ fn source_and_detector_positions_at_0_and_90_degrees() {
         offset: 0.0,
     };
     // theta = 0: source on +y at (0, 10); detector 30 further along -y, axis u = (-1, 0)
-    let v = FanFlatVec::from_params(&ViewParams::from_degrees(0.0, 10.0), &det);
+    let v = FanFlatVec::from_params(&ViewParams::from_degrees(0.0, 10.0), &det).unwrap();
     assert!(close(v.source, [0.0, 10.0]));
     assert!(close(v.detector_centre, [0.0, -20.0]));
     assert!(close(v.detector_step, [-2.0, 0.0]));
     // theta = 90: source on -x at (-10, 0); detector at (20, 0), axis u = (0, -1)
-    let v = FanFlatVec::from_params(&ViewParams::from_degrees(90.0, 10.0), &det);
+    let v = FanFlatVec::from_params(&ViewParams::from_degrees(90.0, 10.0), &det).unwrap();
     assert!(close(v.source, [-10.0, 0.0]));
     assert!(close(v.detector_centre, [20.0, 0.0]));
     assert!(close(v.detector_step, [0.0, -2.0]));
     // the rays of that view: pixel 0 is at (20, 4), so ray 0 points from (-10, 0) to (20, 4)
     let scan = FanBeam::new(vec![ViewParams::from_degrees(90.0, 10.0)], det).unwrap();
-    let r = scan.rays(0)[0];
+    let r = scan.rays(0).unwrap()[0];
     let n = (30f64).hypot(4.0);
     assert!(close(r.direction, [30.0 / n, 4.0 / n]));
     // arc detector: at theta = 0 the last ray is the central ray (0, -1) turned counter-clockwise
     let scan = FanBeam::from_degrees(&[0.0], 10.0, Detector::arc(3, 0.4).unwrap()).unwrap();
-    let rays = scan.rays(0);
+    let rays = scan.rays(0).unwrap();
     assert!(close(rays[1].direction, [0.0, -1.0]));
     assert!(close(rays[2].direction, [0.2f64.sin(), -0.2f64.cos()]));
     assert!(close(rays[0].direction, [-(0.2f64.sin()), -0.2f64.cos()]));
@@ -54,7 +54,8 @@ fn astra_fanflat_maps_to_theta_plus_pi() {
             w * phi.sin(),
         ];
         let det = Detector::flat(10, w, rs + rd).unwrap();
-        let ours = FanFlatVec::from_params(&ViewParams::new(phi + std::f64::consts::PI, rs), &det);
+        let ours = FanFlatVec::from_params(&ViewParams::new(phi + std::f64::consts::PI, rs), &det)
+            .unwrap();
         for (a, b) in astra.iter().zip(ours.to_array()) {
             assert!(
                 (a - b).abs() < 1e-9,
@@ -104,7 +105,7 @@ fn vector_form_round_trips() {
 #[test]
 fn vector_form_rejects_what_the_model_cannot_express() {
     let det = Detector::flat(4, 1.0, 50.0).unwrap();
-    let good = FanFlatVec::from_params(&ViewParams::new(0.3, 20.0), &det);
+    let good = FanFlatVec::from_params(&ViewParams::new(0.3, 20.0), &det).unwrap();
     let mut tilted = good;
     tilted.detector_step = [good.detector_step[0] + 0.01, good.detector_step[1]];
     assert!(matches!(
@@ -122,7 +123,8 @@ fn vector_form_rejects_what_the_model_cannot_express() {
     let other = FanFlatVec::from_params(
         &ViewParams::new(0.5, 20.0),
         &Detector::flat(4, 2.0, 50.0).unwrap(),
-    );
+    )
+    .unwrap();
     let e = FanBeam::from_vec_views(&[good, other], 4).unwrap_err();
     assert!(
         matches!(e, Error::InvalidGeometry { view: Some(1), .. }),
@@ -211,4 +213,89 @@ fn param_layout_maps_blocks() {
         Err(Error::NonFinite { index: 2, .. })
     ));
     assert_eq!(ParamLayout::per_view(180).unwrap().n_params(), 360);
+}
+
+#[test]
+fn sizes_that_would_wrap_and_nan_distances_are_refused() {
+    // the grids of the hostile-input report: nx * ny wraps to 0 or 2 in 64 bits
+    for (nx, ny, h) in [
+        (1usize << 32, 1usize << 32, 1e-9),
+        ((1usize << 63) + 1, 2, 1.0),
+        (usize::MAX, 1, 1.0),
+        ((1 << 24) + 1, 1, 1.0),
+    ] {
+        let e = ImageGrid::new(nx, ny, h).unwrap_err();
+        assert!(e.to_string().contains(&nx.to_string()), "{e}");
+    }
+    assert!(ImageGrid::new(1 << 24, 1 << 24, 1.0).is_ok()); // the limit itself
+                                                            // a pixel size whose grid overflows, a subnormal one whose inverse overflows
+    assert!(ImageGrid::new(4, 4, f64::MAX).is_err());
+    assert!(ImageGrid::new(4, 4, 1e-310).is_err());
+    // detectors above the ray limit, and a flat detector so wide its outer rays are parallel
+    assert!(Detector::arc(1 << 40, 0.5).is_err());
+    assert!(Detector::flat(1 << 40, 1.0, 10.0).is_err());
+    let e = Detector::flat(4, f64::MAX, 10.0).unwrap_err();
+    assert!(e.to_string().contains("pi/2"), "{e}");
+    assert!(Detector::flat(3, 1e12, 1.0).is_err());
+    assert!(Detector::flat(3, 1.0, 1.0).is_ok());
+    // a NaN distance is not outside the circle: forward_view used to return zeros for it
+    let grid = ImageGrid::square(8).unwrap();
+    let vp = tomocal::projector::ViewProjector::new(grid, Detector::arc(3, 0.5).unwrap()).unwrap();
+    let mut out = [0.0; 3];
+    for d in [f64::NAN, f64::INFINITY, 1e300] {
+        let e = vp
+            .forward_view(&ViewParams::new(0.0, d), &[1.0; 64], &mut out)
+            .unwrap_err();
+        assert!(matches!(e, Error::InvalidGeometry { .. }), "{e}");
+    }
+    // an out-of-range view index and an arc detector's vector form are errors, not panics
+    let scan = FanBeam::from_degrees(&[0.0], 50.0, Detector::arc(3, 0.5).unwrap()).unwrap();
+    assert!(matches!(scan.rays(1), Err(Error::InvalidOption { .. })));
+    assert!(scan.to_vec_views().is_err());
+    assert!(
+        FanFlatVec::from_params(&ViewParams::new(0.0, 50.0), &Detector::arc(3, 0.5).unwrap())
+            .is_err()
+    );
+}
+
+/// The half-open rule at views on the axes: a ray along `x = 0` belongs to column `nx / 2`
+/// (right of the line) and a ray along `y = 0` to row `ny / 2 - 1` (above it), whichever side
+/// the source is on. Oracle: the exact integral of the pixel image along the line, a column or
+/// row sum of unit lengths.
+#[test]
+fn rays_on_the_axes_follow_the_half_open_rule_at_every_quadrant() {
+    use tomocal::projector::ViewProjector;
+    let n = 64;
+    let grid = ImageGrid::square(n).unwrap();
+    let x: Vec<f64> = (0..n * n)
+        .map(|k| ((k * 7919) % 101) as f64 / 10.0)
+        .collect();
+    let column = |c: usize| (0..n).map(|r| x[r * n + c]).sum::<f64>();
+    let row = |r: usize| (0..n).map(|c| x[r * n + c]).sum::<f64>();
+    for n_rays in [91usize, 181] {
+        // the default arc at N = 64 (round(sqrt 2 N) = 91 rays) and a flat detector
+        for det in [
+            Detector::arc(n_rays, 0.6435).unwrap(),
+            Detector::flat(n_rays, 0.8, 256.0).unwrap(),
+        ] {
+            let vp = ViewProjector::new(grid, det).unwrap();
+            let mut out = vec![0.0; n_rays];
+            for (deg, want) in [
+                (0.0, column(n / 2)),
+                (90.0, row(n / 2 - 1)),
+                (180.0, column(n / 2)),
+                (270.0, row(n / 2 - 1)),
+                (-90.0, row(n / 2 - 1)),
+                (360.0, column(n / 2)),
+            ] {
+                vp.forward_view(&ViewParams::from_degrees(deg, 128.0), &x, &mut out)
+                    .unwrap();
+                let got = out[n_rays / 2];
+                assert!(
+                    (got - want).abs() < 1e-12 * want,
+                    "{det:?} at {deg} deg: central ray {got}, the half-open rule gives {want}"
+                );
+            }
+        }
+    }
 }

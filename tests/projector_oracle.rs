@@ -54,7 +54,7 @@ fn uniform_image_gives_chord_lengths() {
             let mut y = vec![0.0; a.nrows()];
             a.apply(&vec![1.0; grid.len()], &mut y, Par::Seq);
             for v in 0..scan.n_views() {
-                for (j, ray) in scan.rays(v).iter().enumerate() {
+                for (j, ray) in scan.rays(v).unwrap().iter().enumerate() {
                     let c = chord(grid.width(), grid.height(), ray);
                     let got = y[v * scan.n_rays() + j];
                     assert!(
@@ -118,7 +118,7 @@ fn operator_rows_are_the_listed_rays() {
     let mut y = vec![0.0; a.nrows()];
     a.apply(&x, &mut y, Par::Seq);
     for v in 0..3 {
-        for (j, ray) in scan.rays(v).iter().enumerate() {
+        for (j, ray) in scan.rays(v).unwrap().iter().enumerate() {
             let s: f64 = ray_weights(&grid, ray).iter().map(|&(p, l)| x[p] * l).sum();
             assert!((s - y[v * 7 + j]).abs() < 1e-12);
         }
@@ -140,7 +140,7 @@ fn shepp_logan_projection_error(n: usize) -> f64 {
     let mut y = vec![0.0; a.nrows()];
     a.apply(&x, &mut y, Par::rayon(0));
     let exact: Vec<f64> = (0..scan.n_views())
-        .flat_map(|v| scan.rays(v))
+        .flat_map(|v| scan.rays(v).unwrap())
         .map(|r| phantom.line_integral(&r, &grid, Frame::ImageSquare))
         .collect();
     let num: f64 = y.iter().zip(&exact).map(|(a, b)| (a - b).powi(2)).sum();

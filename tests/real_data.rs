@@ -413,7 +413,7 @@ fn check_rays_against_file(scan: &MeasuredScan) {
     let d = &scan.description;
     for view in 0..scan.n_views() {
         let (src, pixels) = file_formulas(d, view);
-        let rays = scan.geometry.rays(view);
+        let rays = scan.geometry.rays(view).unwrap();
         assert_eq!(rays.len(), pixels.len());
         for (j, (ray, p)) in rays.iter().zip(&pixels).enumerate() {
             let scale = d.source_origin_mm;
@@ -444,7 +444,7 @@ fn rays_follow_the_file_convention_with_an_axis_offset() {
     // and a detector turned around would not pass: reversing the pixel order moves pixel 0
     let d = &scan.description;
     let (src, pixels) = file_formulas(d, 1);
-    let rays = scan.geometry.rays(1);
+    let rays = scan.geometry.rays(1).unwrap();
     let last = pixels.last().unwrap();
     let to = [last[0] - src[0], last[1] - src[1]];
     let cross = to[0] * rays[0].direction[1] - to[1] * rays[0].direction[0];

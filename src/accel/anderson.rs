@@ -2,8 +2,8 @@
 
 use super::qr::{axpy, UpdatableQr, BLOCK};
 use super::{
-    check_input, check_output, checked_norm, AccelStep, FixedPointAccelerator, FixedPointMap,
-    Safeguard,
+    check_input, check_output, checked_norm, AccelMemory, AccelStep, FixedPointAccelerator,
+    FixedPointMap, Safeguard,
 };
 use crate::error::{Error, Result};
 use std::collections::VecDeque;
@@ -347,6 +347,60 @@ impl FixedPointAccelerator for Anderson {
         self.prev_extrapolated = false;
         self.r_prev = 0.0;
         self.steps = 0;
+    }
+
+    fn memory(&self) -> Option<AccelMemory> {
+        let mut m = AccelMemory::new(self.name());
+        m.push("steps", vec![self.steps as f64]);
+        m.push("have_prev", vec![f64::from(u8::from(self.have_prev))]);
+        m.push(
+            "prev_extrapolated",
+            vec![f64::from(u8::from(self.prev_extrapolated))],
+        );
+        m.push("r_prev", vec![self.r_prev]);
+        if self.have_prev {
+            m.push("g_prev", self.g_prev.clone());
+            m.push("f_prev", self.f_prev.clone());
+        }
+        for (j, col) in self.dg.iter().enumerate() {
+            m.push(&format!("dg{j}"), col.clone());
+        }
+        self.qr.save(&mut m);
+        Some(m)
+    }
+
+    fn restore(&mut self, memory: &AccelMemory) -> Result<()> {
+        memory.expect_name(self.name())?;
+        let steps = memory.count("steps")?;
+        let have_prev = memory.flag("have_prev")?;
+        let prev_extrapolated = memory.flag("prev_extrapolated")?;
+        let r_prev = memory.scalar("r_prev")?;
+        let mut qr = self.qr.clone();
+        qr.load(memory)?;
+        let n = qr.nrows();
+        let mut dg = VecDeque::with_capacity(self.options.depth);
+        for j in 0..qr.len() {
+            let col = memory.get(&format!("dg{j}"))?;
+            super::ensure_same_len(&format!("anderson dg{j}"), n, col.len())?;
+            dg.push_back(col.to_vec());
+        }
+        let (g_prev, f_prev) = if have_prev {
+            let (g, f) = (memory.get("g_prev")?, memory.get("f_prev")?);
+            super::ensure_same_len("anderson g_prev", n, g.len())?;
+            super::ensure_same_len("anderson f_prev", n, f.len())?;
+            (g.to_vec(), f.to_vec())
+        } else {
+            (Vec::new(), Vec::new())
+        };
+        self.qr = qr;
+        self.dg = dg;
+        self.g_prev = g_prev;
+        self.f_prev = f_prev;
+        self.have_prev = have_prev;
+        self.prev_extrapolated = prev_extrapolated;
+        self.r_prev = r_prev;
+        self.steps = steps;
+        Ok(())
     }
 
     fn step(&mut self, g: &mut FixedPointMap<'_>, x: &[f64]) -> Result<AccelStep> {

@@ -1,7 +1,7 @@
 //! The crossed secant method (the paper's section 3; Ramière and Helfer 2015).
 
 use super::{
-    check_input, checked_norm, evaluate, validate_denominator_tol, AccelStep,
+    check_input, checked_norm, evaluate, validate_denominator_tol, AccelMemory, AccelStep,
     FixedPointAccelerator, FixedPointMap, Safeguard,
 };
 use crate::error::Result;
@@ -129,6 +129,32 @@ impl FixedPointAccelerator for CrossedSecant {
     fn reset(&mut self) {
         self.have_prev = false;
         self.steps = 0;
+    }
+
+    fn memory(&self) -> Option<AccelMemory> {
+        let mut m = AccelMemory::new(self.name());
+        m.push("steps", vec![self.steps as f64]);
+        m.push("have_prev", vec![f64::from(u8::from(self.have_prev))]);
+        if self.have_prev {
+            m.push("g_prev", self.g_prev.clone());
+            m.push("f_prev", self.f_prev.clone());
+        }
+        Some(m)
+    }
+
+    fn restore(&mut self, memory: &AccelMemory) -> Result<()> {
+        memory.expect_name(self.name())?;
+        let steps = memory.count("steps")?;
+        let have_prev = memory.flag("have_prev")?;
+        if have_prev {
+            let (g, f) = (memory.get("g_prev")?, memory.get("f_prev")?);
+            super::ensure_same_len("crossed secant f_prev", g.len(), f.len())?;
+            self.g_prev = g.to_vec();
+            self.f_prev = f.to_vec();
+        }
+        self.have_prev = have_prev;
+        self.steps = steps;
+        Ok(())
     }
 
     fn step(&mut self, g: &mut FixedPointMap<'_>, x: &[f64]) -> Result<AccelStep> {

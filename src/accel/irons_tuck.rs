@@ -1,7 +1,7 @@
 //! The Irons-Tuck method, a vector form of Aitken's Δ² process (Irons and Tuck 1969).
 
 use super::{
-    check_input, checked_norm, evaluate, validate_denominator_tol, AccelStep,
+    check_input, checked_norm, evaluate, validate_denominator_tol, AccelMemory, AccelStep,
     FixedPointAccelerator, FixedPointMap, Safeguard,
 };
 use crate::error::Result;
@@ -122,6 +122,19 @@ impl FixedPointAccelerator for IronsTuck {
 
     fn reset(&mut self) {
         self.steps = 0;
+    }
+
+    fn memory(&self) -> Option<AccelMemory> {
+        // g(x) is scratch, rewritten by every step: the counter is the whole memory
+        let mut m = AccelMemory::new(self.name());
+        m.push("steps", vec![self.steps as f64]);
+        Some(m)
+    }
+
+    fn restore(&mut self, memory: &AccelMemory) -> Result<()> {
+        memory.expect_name(self.name())?;
+        self.steps = memory.count("steps")?;
+        Ok(())
     }
 
     fn step(&mut self, g: &mut FixedPointMap<'_>, x: &[f64]) -> Result<AccelStep> {

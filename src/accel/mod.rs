@@ -100,6 +100,146 @@ pub trait FixedPointAccelerator: Send + Sync {
     ///   accelerator's memory (call `reset` first to change it).
     /// * Any error returned by `g`, unchanged.
     fn step(&mut self, g: &mut FixedPointMap<'_>, x: &[f64]) -> Result<AccelStep>;
+
+    /// A copy of the memory (stored differences, previous iterate, step counter), for a
+    /// checkpoint; `None` (the default) when the accelerator cannot save it, in which case a
+    /// resumed run restarts it empty and is not bit-identical to an uninterrupted one. Every
+    /// built-in accelerator saves its memory.
+    fn memory(&self) -> Option<AccelMemory> {
+        None
+    }
+
+    /// Restores memory saved by [`memory`](Self::memory) of an accelerator of the same kind
+    /// and options.
+    ///
+    /// # Errors
+    /// [`Error::InvalidOption`] when the memory is of another accelerator, misses an array or
+    /// has arrays of inconsistent lengths; the default implementation always refuses.
+    fn restore(&mut self, memory: &AccelMemory) -> Result<()> {
+        Err(Error::InvalidOption {
+            option: "accelerator memory",
+            value: format!("of `{}`, restored into `{}`", memory.name, self.name()),
+            expected: "an accelerator that implements restore()",
+        })
+    }
+}
+
+/// The memory of an accelerator as named `f64` arrays (counters and flags included, exactly
+/// representable), so that a checkpoint can store it bit for bit and
+/// [`FixedPointAccelerator::restore`] can rebuild the accelerator.
+///
+/// # Example
+/// ```
+/// use tomocal::accel::{Anderson, FixedPointAccelerator};
+/// let mut a = Anderson::default();
+/// let mut g = |x: &[f64], out: &mut [f64]| { out[0] = 0.5 * x[0] + 1.0; Ok(()) };
+/// let x1 = a.step(&mut g, &[0.0])?.x;
+/// let saved = a.memory().unwrap();
+/// let mut b = Anderson::default();
+/// b.restore(&saved)?;
+/// // both continue identically
+/// assert_eq!(a.step(&mut g, &x1)?.x, b.step(&mut g, &x1)?.x);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct AccelMemory {
+    /// The accelerator's [`name`](FixedPointAccelerator::name).
+    pub name: String,
+    /// Named arrays, in the order the accelerator wrote them.
+    pub arrays: Vec<(String, Vec<f64>)>,
+}
+
+impl AccelMemory {
+    /// Empty memory of the accelerator `name`.
+    pub fn new(name: &str) -> Self {
+        Self {
+            name: name.to_string(),
+            arrays: Vec::new(),
+        }
+    }
+
+    /// Adds an array.
+    pub fn push(&mut self, key: &str, values: Vec<f64>) {
+        self.arrays.push((key.to_string(), values));
+    }
+
+    /// The array `key`.
+    ///
+    /// # Errors
+    /// [`Error::InvalidOption`] when there is none.
+    pub fn get(&self, key: &str) -> Result<&[f64]> {
+        self.arrays
+            .iter()
+            .find(|(k, _)| k == key)
+            .map(|(_, v)| v.as_slice())
+            .ok_or_else(|| Error::InvalidOption {
+                option: "accelerator memory",
+                value: format!("`{}` without array `{key}`", self.name),
+                expected: "the arrays the accelerator saved",
+            })
+    }
+
+    /// The one-element array `key` as a count (a non-negative integer below 2^53).
+    ///
+    /// # Errors
+    /// As [`AccelMemory::get`], and for a value that is not a count.
+    pub fn count(&self, key: &str) -> Result<usize> {
+        let v = self.get(key)?;
+        match v {
+            [c] if *c >= 0.0 && *c < 9.007_199_254_740_992e15 && c.fract() == 0.0 => {
+                Ok(*c as usize)
+            }
+            _ => Err(Error::InvalidOption {
+                option: "accelerator memory",
+                value: format!("`{}` array `{key}` = {v:?}", self.name),
+                expected: "one non-negative integer",
+            }),
+        }
+    }
+
+    /// The one-element array `key` as a flag (0 or 1).
+    ///
+    /// # Errors
+    /// As [`AccelMemory::get`], and for a value other than 0 or 1.
+    pub fn flag(&self, key: &str) -> Result<bool> {
+        match self.count(key)? {
+            0 => Ok(false),
+            1 => Ok(true),
+            c => Err(Error::InvalidOption {
+                option: "accelerator memory",
+                value: format!("`{}` flag `{key}` = {c}", self.name),
+                expected: "0 or 1",
+            }),
+        }
+    }
+
+    /// The one-element array `key` as a number.
+    ///
+    /// # Errors
+    /// As [`AccelMemory::get`], and for an array that is not one element long.
+    pub fn scalar(&self, key: &str) -> Result<f64> {
+        match self.get(key)? {
+            [v] => Ok(*v),
+            v => Err(Error::InvalidOption {
+                option: "accelerator memory",
+                value: format!("`{}` array `{key}` of length {}", self.name, v.len()),
+                expected: "one number",
+            }),
+        }
+    }
+
+    /// Checks that the memory belongs to the accelerator `name`.
+    pub(crate) fn expect_name(&self, name: &str) -> Result<()> {
+        if self.name == name {
+            Ok(())
+        } else {
+            Err(Error::InvalidOption {
+                option: "accelerator memory",
+                value: format!("of `{}`", self.name),
+                expected: "memory saved by an accelerator of the same kind",
+            })
+        }
+    }
 }
 
 /// What one accelerator step produced.
@@ -203,6 +343,18 @@ impl FixedPointAccelerator for NoAcceleration {
         self.steps = 0;
     }
 
+    fn memory(&self) -> Option<AccelMemory> {
+        let mut m = AccelMemory::new(self.name());
+        m.push("steps", vec![self.steps as f64]);
+        Some(m)
+    }
+
+    fn restore(&mut self, memory: &AccelMemory) -> Result<()> {
+        memory.expect_name(self.name())?;
+        self.steps = memory.count("steps")?;
+        Ok(())
+    }
+
     fn step(&mut self, g: &mut FixedPointMap<'_>, x: &[f64]) -> Result<AccelStep> {
         let step = self.steps + 1;
         check_input(self.name(), step, x, None)?;
@@ -263,6 +415,19 @@ impl AccelMethod {
             AccelMethod::Anderson(o) => Box::new(Anderson::new(o.clone())?),
             AccelMethod::CrossedSecant(o) => Box::new(CrossedSecant::new(o.clone())?),
             AccelMethod::IronsTuck(o) => Box::new(IronsTuck::new(o.clone())?),
+        })
+    }
+}
+
+/// [`Error::InvalidOption`] unless two arrays of restored memory have the same length.
+pub(crate) fn ensure_same_len(what: &str, expected: usize, found: usize) -> Result<()> {
+    if expected == found {
+        Ok(())
+    } else {
+        Err(Error::InvalidOption {
+            option: "accelerator memory",
+            value: format!("{what} of length {found}, expected {expected}"),
+            expected: "arrays of one length",
         })
     }
 }

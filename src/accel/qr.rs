@@ -81,6 +81,50 @@ impl UpdatableQr {
         }
     }
 
+    /// Writes the factors into `m` (`qr_n`, `qr_len`, `qr_r`, `qr_q0`, `qr_q1`, ...).
+    pub(crate) fn save(&self, m: &mut super::AccelMemory) {
+        m.push("qr_n", vec![self.n as f64]);
+        m.push("qr_len", vec![self.q.len() as f64]);
+        m.push("qr_r", self.r.clone());
+        for (j, col) in self.q.iter().enumerate() {
+            m.push(&format!("qr_q{j}"), col.clone());
+        }
+    }
+
+    /// Reads the factors [`UpdatableQr::save`] wrote, checking every length.
+    pub(crate) fn load(&mut self, m: &super::AccelMemory) -> crate::Result<()> {
+        let n = m.count("qr_n")?;
+        let len = m.count("qr_len")?;
+        let r = m.get("qr_r")?;
+        let bad = |what: String| crate::Error::InvalidOption {
+            option: "accelerator memory",
+            value: what,
+            expected: "QR factors of the accelerator's depth",
+        };
+        if len > self.cap || r.len() != self.cap * self.cap {
+            return Err(bad(format!(
+                "{len} columns and R of length {} for depth {}",
+                r.len(),
+                self.cap
+            )));
+        }
+        let mut q = Vec::with_capacity(self.cap);
+        for j in 0..len {
+            let col = m.get(&format!("qr_q{j}"))?;
+            if col.len() != n {
+                return Err(bad(format!(
+                    "column {j} of length {} (rows {n})",
+                    col.len()
+                )));
+            }
+            q.push(col.to_vec());
+        }
+        self.clear(n);
+        self.q = q;
+        self.r.copy_from_slice(r);
+        Ok(())
+    }
+
     /// Entry `(i, j)` of `R`.
     #[inline]
     pub(crate) fn r(&self, i: usize, j: usize) -> f64 {

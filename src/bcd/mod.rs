@@ -21,9 +21,11 @@
 
 mod record;
 mod residuals;
+mod state;
 mod varpro;
 
 pub use record::{BcdRecord, BcdResult, BcdStop, Progress, TruthErrors};
+pub use state::{BcdState, Checkpointing};
 pub use varpro::{CommonShiftScan, OutlierSearch, VarProOptions};
 
 use crate::accel::FixedPointAccelerator;
@@ -287,6 +289,33 @@ impl<'a> BcdProblem<'a> {
         Ok(())
     }
 
+    /// A fingerprint of everything that determines a run's records (checked on resume).
+    fn fingerprint(&self) -> u64 {
+        let flat = |v: Option<&[f64]>, h: state::Fnv| match v {
+            Some(v) => h.word(1).word(v.len() as u64).floats(v),
+            None => h.word(0),
+        };
+        let views: Vec<f64> = self
+            .nominal
+            .views()
+            .iter()
+            .flat_map(|v| [v.angle, v.distance])
+            .collect();
+        let h = state::Fnv::new()
+            .word(self.grid.nx() as u64)
+            .word(self.grid.ny() as u64)
+            .floats(&[self.grid.pixel_size()])
+            .floats(&views)
+            .bytes(format!("{:?}", self.nominal.detector()).as_bytes())
+            .word(self.layout.n_blocks() as u64)
+            .floats(self.b)
+            .floats(self.bounds.lower())
+            .floats(self.bounds.upper());
+        let h = flat(self.p0, h);
+        let h = flat(self.x_true, h);
+        flat(self.p_true, h).finish()
+    }
+
     fn p_start(&self) -> Vec<f64> {
         self.p0
             .map(<[f64]>::to_vec)
@@ -322,6 +351,8 @@ pub struct Bcd<L, N, A> {
     pub accel: A,
     /// Options.
     pub options: BcdOptions,
+    /// Where to save checkpoints, if anywhere ([`Bcd::with_checkpoints`]).
+    pub checkpoints: Option<Checkpointing>,
 }
 
 impl<L, N, A> Bcd<L, N, A>
@@ -337,6 +368,7 @@ where
             nonlinear,
             accel,
             options: BcdOptions::default(),
+            checkpoints: None,
         }
     }
 
@@ -365,59 +397,227 @@ where
     }
 
     /// Runs BCD, reporting each record to `observer` (which may cancel: the run then ends with
-    /// [`BcdStop::Cancelled`] and the state so far).
+    /// [`BcdStop::Cancelled`] and the state so far, resumable with [`Bcd::resume`]).
     ///
     /// # Errors
     /// Invalid options or problem (see [`BcdOptions::validate`], [`BcdProblem::validate`]), and
-    /// the errors of the components (non-finite values name their stage).
+    /// [`Error::Interrupted`] when a stage fails mid-run (an error or a non-finite value from a
+    /// component, or a panic in one): it names the stage and the record, and carries the state
+    /// after the last accepted record.
     pub fn run(
         &self,
         problem: &BcdProblem,
         observer: &mut dyn Observer<BcdRecord>,
     ) -> Result<BcdResult> {
+        self.drive(problem, None, observer)
+    }
+
+    /// Continues a run from `state` (from [`BcdResult::state`], [`Error::Interrupted`] or
+    /// [`BcdState::load`]): the records it makes are bit for bit those the uninterrupted run
+    /// would have made (times aside), when the accelerator saved its memory (all built-in ones
+    /// do). `max_iter` and `stop_tol` may differ from the first run's (to run longer); every
+    /// other option, the components and the problem must be the same.
+    ///
+    /// # Errors
+    /// As [`Bcd::run`], and [`Error::InvalidOption`] when `state` belongs to another problem or
+    /// method (its fingerprints differ), has lengths that do not fit the problem, or holds memory
+    /// of another accelerator.
+    ///
+    /// # Example
+    /// ```
+    /// use tomocal::bcd::{Bcd, BcdOptions, BcdProblem};
+    /// use tomocal::observe::{from_fn, Control, NoObserver};
+    /// use tomocal::{Anderson, ImplicitFiltering};
+    /// use tomocal::linear::HybridLsqr;
+    /// use tomocal::problem::TestProblemOptions;
+    /// let p = TestProblemOptions { n: 16, ..TestProblemOptions::appendix(1) }.build()?;
+    /// let bcd = Bcd::new(HybridLsqr::default(), ImplicitFiltering::default(), Anderson::default())
+    ///     .with_options(BcdOptions { max_iter: 4, stop_tol: 0.0, ..Default::default() });
+    /// let problem = BcdProblem::from_test(&p);
+    /// let whole = bcd.run(&problem, &mut NoObserver)?;
+    /// // stop after record 2, then resume
+    /// let mut stop_at_2 = from_fn(|r: &tomocal::bcd::BcdRecord| {
+    ///     if r.iter == 2 { Control::Stop } else { Control::Continue }
+    /// });
+    /// let part = bcd.run(&problem, &mut stop_at_2)?;
+    /// let rest = bcd.resume(&problem, part.state(), &mut NoObserver)?;
+    /// assert_eq!(rest.x, whole.x);
+    /// assert_eq!(rest.offsets, whole.offsets);
+    /// # Ok::<(), tomocal::Error>(())
+    /// ```
+    pub fn resume(
+        &self,
+        problem: &BcdProblem,
+        state: BcdState,
+        observer: &mut dyn Observer<BcdRecord>,
+    ) -> Result<BcdResult> {
+        self.drive(problem, Some(state), observer)
+    }
+
+    /// The same driver, saving its state to `dir` after every `every`-th record and after the
+    /// last ([`BcdState::save`]; resume with [`BcdState::load`] and [`Bcd::resume`]).
+    pub fn with_checkpoints(mut self, dir: impl Into<std::path::PathBuf>, every: usize) -> Self {
+        self.checkpoints = Some(Checkpointing {
+            dir: dir.into(),
+            every,
+        });
+        self
+    }
+
+    /// Fingerprint of everything a resumed run must share with the first: the components'
+    /// names and the options, except `max_iter`, `stop_tol` and `par`.
+    fn method_fingerprint(&self) -> u64 {
+        let o = BcdOptions {
+            max_iter: 1,
+            stop_tol: 0.0,
+            par: Par::Seq,
+            ..self.options
+        };
+        state::Fnv::new()
+            .bytes(self.linear.name().as_bytes())
+            .word(0)
+            .bytes(self.nonlinear.name().as_bytes())
+            .word(0)
+            .bytes(self.accel.name().as_bytes())
+            .word(0)
+            .bytes(format!("{o:?}").as_bytes())
+            .finish()
+    }
+
+    fn drive(
+        &self,
+        problem: &BcdProblem,
+        resume: Option<BcdState>,
+        observer: &mut dyn Observer<BcdRecord>,
+    ) -> Result<BcdResult> {
         self.options.validate()?;
         problem.validate()?;
+        if let Some(c) = &self.checkpoints {
+            if c.every == 0 {
+                return Err(Error::InvalidOption {
+                    option: "checkpoint every",
+                    value: "0".into(),
+                    expected: "at least 1 record",
+                });
+            }
+        }
+        let fingerprint = [problem.fingerprint(), self.method_fingerprint()];
         let mut state = Sweep::new(self, problem);
         let tracker = ErrorTracker::new(problem);
-        let start = Instant::now();
-        observer.on_start("bcd");
-
-        // Record 1: the reconstruction with the starting geometry.
-        let mut p = problem.p_start();
-        let mut x = state.solve_image(&p, None)?;
-        let mut history = Vec::with_capacity(self.options.max_iter);
-        let first = state.record(1, &x, None, &p, &tracker, 0, start, (false, false))?;
-        let x_initial = x.clone();
-        history.push(first);
-        let mut stop = BcdStop::MaxIter;
-        if observer.on_iter(&history[0]) == Control::Stop {
-            stop = BcdStop::Cancelled;
-        }
-
         let mut accel = self.accel.clone();
         accel.reset();
-        let mut scanned = false;
+        let start = Instant::now();
+
+        let (mut x, mut p, x_initial, mut history, mut scanned, mut stop);
+        match resume {
+            None => {
+                observer.on_start("bcd");
+                // Record 1: the reconstruction with the starting geometry.
+                p = problem.p_start();
+                x = guarded("image step", 1, || state.solve_image(&p, None))?;
+                let first = guarded("record", 1, || {
+                    state.record(1, &x, None, &p, &tracker, 0, start, (false, false))
+                })?;
+                x_initial = x.clone();
+                history = vec![first];
+                scanned = false;
+                let control = guarded("observer", 1, || Ok(observer.on_iter(&history[0])))?;
+                stop = (control == Control::Stop).then_some(BcdStop::Cancelled);
+            }
+            Some(saved) => {
+                saved.check_against(problem, fingerprint)?;
+                match &saved.accel {
+                    Some(memory) => accel.restore(memory)?,
+                    None => accel.reset(),
+                }
+                observer.on_start("bcd (resumed)");
+                state.elapsed_base = saved.history.last().map_or(Duration::ZERO, |r| r.elapsed);
+                state.settled_change = saved.history.last().and_then(|r| r.rel_change);
+                x = saved.x;
+                p = saved.offsets;
+                x_initial = saved.x_initial;
+                history = saved.history;
+                scanned = saved.scanned;
+                stop = None;
+            }
+        }
+        // The state after the last accepted record: what a checkpoint saves, what an error
+        // carries, and where a resumed run starts.
+        let snapshot = |x: &[f64], p: &[f64], history: &[BcdRecord], scanned, accel: &A| BcdState {
+            x: x.to_vec(),
+            offsets: p.to_vec(),
+            x_initial: x_initial.clone(),
+            history: history.to_vec(),
+            accel: accel.memory(),
+            scanned,
+            fingerprint,
+        };
+        let mut last = snapshot(&x, &p, &history, scanned, &accel);
+        self.save_checkpoint(&last, false)?;
+
         let n = problem.grid.len();
-        while stop == BcdStop::MaxIter && history.len() < self.options.max_iter {
+        while stop.is_none() {
+            // After a record: the common-distance scan when it is due, then the stopping rule.
+            if history.len() >= 2 {
+                let k = history.len();
+                let mut converged = history[k - 1]
+                    .rel_change
+                    .is_some_and(|c| c < self.options.stop_tol);
+                if let Some(scan) = (!scanned)
+                    .then(|| self.scan_due(&history, converged))
+                    .flatten()
+                {
+                    scanned = true;
+                    state.p = p.clone();
+                    let t = Instant::now();
+                    let found = within("common-distance scan", k, &last, || {
+                        state.common_shift_scan(&x, &scan)
+                    })?;
+                    state.geometry_time += t.elapsed();
+                    if let Some((shift, q, xq)) = found {
+                        x = xq;
+                        p = q;
+                        accel.reset();
+                        converged = false;
+                        state.pending_shift = Some(shift);
+                    }
+                }
+                if converged {
+                    stop = Some(BcdStop::RelChange);
+                    break;
+                }
+            }
+            if history.len() >= self.options.max_iter {
+                stop = Some(BcdStop::MaxIter);
+                break;
+            }
+
+            let k = history.len() + 1;
             state.reset_counters();
             state.p = p.clone();
-            let (x_next, g_evals, fired) = match self.options.fixed_point {
-                FixedPointOn::Image => {
-                    let step = accel.step(&mut |xi, out| state.g_image(xi, out), &x)?;
-                    (step.x, step.g_evals, step.safeguard.is_some())
-                }
-                FixedPointOn::ImageAndGeometry | FixedPointOn::ImageAndGeometryUnprojected => {
-                    let mut z = x.clone();
-                    z.extend_from_slice(&p);
-                    let step = accel.step(&mut |zi, out| state.g_stacked(zi, out), &z)?;
-                    let mut pz = step.x[n..].to_vec();
-                    if self.options.fixed_point == FixedPointOn::ImageAndGeometry {
-                        problem.bounds.project(&mut pz);
+            state.record_no = k;
+            let (x_next, g_evals, fired) = within("accelerator", k, &last, || {
+                let out = match self.options.fixed_point {
+                    FixedPointOn::Image => {
+                        let step = accel.step(&mut |xi, out| state.g_image(xi, out), &x)?;
+                        (step.x, step.g_evals, step.safeguard.is_some())
                     }
-                    state.p = pz;
-                    (step.x[..n].to_vec(), step.g_evals, step.safeguard.is_some())
-                }
-            };
+                    FixedPointOn::ImageAndGeometry | FixedPointOn::ImageAndGeometryUnprojected => {
+                        let mut z = x.clone();
+                        z.extend_from_slice(&p);
+                        let step = accel.step(&mut |zi, out| state.g_stacked(zi, out), &z)?;
+                        let mut pz = step.x[n..].to_vec();
+                        ensure_finite("accelerated offsets", &pz)?;
+                        if self.options.fixed_point == FixedPointOn::ImageAndGeometry {
+                            problem.bounds.project(&mut pz);
+                        }
+                        state.p = pz;
+                        (step.x[..n].to_vec(), step.g_evals, step.safeguard.is_some())
+                    }
+                };
+                ensure_finite("accelerated image", &out.0)?;
+                Ok(out)
+            })?;
             // Safeguard: an accelerated image whose data misfit is larger than the last accepted
             // iterate's is replaced by the plain sweep's image, and the accelerator restarts.
             // (Comparing with the plain image at the same geometry would reject almost every
@@ -428,7 +628,11 @@ where
             if self.options.safeguard {
                 if let Some(plain) = state.last_plain.take() {
                     let b_norm = norm2(problem.b).max(f64::MIN_POSITIVE);
-                    if plain != x_next && state.misfit(&state.p, &x_next)? / b_norm > previous {
+                    let worse = plain != x_next
+                        && within("safeguard", k, &last, || state.misfit(&state.p, &x_next))?
+                            / b_norm
+                            > previous;
+                    if worse {
                         x_next = plain;
                         accel.reset();
                         rejected = true;
@@ -436,46 +640,33 @@ where
                 }
             }
             p = state.p.clone();
-            let k = history.len() + 1;
-            let rec = state.record(
-                k,
-                &x_next,
-                Some(&x),
-                &p,
-                &tracker,
-                g_evals,
-                start,
-                (fired, rejected),
-            )?;
+            let rec = within("record", k, &last, || {
+                state.record(
+                    k,
+                    &x_next,
+                    Some(&x),
+                    &p,
+                    &tracker,
+                    g_evals,
+                    start,
+                    (fired, rejected),
+                )
+            })?;
             x = x_next;
-            let mut converged = rec.rel_change.is_some_and(|c| c < self.options.stop_tol);
             state.settled_change = rec.rel_change;
             history.push(rec);
-            let cancelled = observer.on_iter(history.last().expect("just pushed")) == Control::Stop;
-            // the common-distance scan, once, when it is due
-            if let Some(scan) = (!scanned && !cancelled)
-                .then(|| self.scan_due(&history, converged))
-                .flatten()
-            {
-                scanned = true;
-                state.p = p.clone();
-                let t = Instant::now();
-                let found = state.common_shift_scan(&x, &scan)?;
-                state.geometry_time += t.elapsed();
-                if let Some((shift, q, xq)) = found {
-                    x = xq;
-                    p = q;
-                    accel.reset();
-                    converged = false;
-                    state.pending_shift = Some(shift);
-                }
-            }
-            if cancelled {
-                stop = BcdStop::Cancelled;
-            } else if converged {
-                stop = BcdStop::RelChange;
+            let control = within("observer", k, &last, || {
+                Ok(observer.on_iter(history.last().expect("just pushed")))
+            })?;
+            last = snapshot(&x, &p, &history, scanned, &accel);
+            if control == Control::Stop {
+                stop = Some(BcdStop::Cancelled);
+            } else {
+                self.save_checkpoint(&last, false)?;
             }
         }
+        let stop = stop.expect("the loop ends with a stop reason");
+        self.save_checkpoint(&last, true)?;
         observer.on_finish(&stop);
         let views = problem.layout.apply(problem.nominal.views(), &p)?;
         Ok(BcdResult {
@@ -485,9 +676,74 @@ where
             x_initial,
             history,
             stop,
-            elapsed: start.elapsed(),
+            elapsed: state.elapsed_base + start.elapsed(),
+            last,
         })
     }
+
+    /// Saves `state` when a checkpoint is due (every `every` records, and at the end).
+    fn save_checkpoint(&self, state: &BcdState, at_end: bool) -> Result<()> {
+        match &self.checkpoints {
+            Some(c) if at_end || state.records() % c.every == 0 => state.save(&c.dir),
+            _ => Ok(()),
+        }
+    }
+}
+
+/// Runs one stage of record `record`, turning its error or panic into [`Error::Interrupted`]
+/// (with no state: the caller fills it in, see [`within`]).
+fn guarded<T>(stage: &str, record: usize, f: impl FnOnce() -> Result<T>) -> Result<T> {
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)) {
+        Ok(Ok(v)) => Ok(v),
+        Ok(Err(e)) => Err(interrupted(stage, record, e)),
+        Err(panic) => Err(interrupted(stage, record, panicked(panic))),
+    }
+}
+
+/// [`guarded`], with the last accepted state attached to the error.
+fn within<T>(
+    stage: &str,
+    record: usize,
+    last: &BcdState,
+    f: impl FnOnce() -> Result<T>,
+) -> Result<T> {
+    guarded(stage, record, f).map_err(|e| match e {
+        Error::Interrupted {
+            stage,
+            record,
+            cause,
+            last_state: None,
+        } => Error::Interrupted {
+            stage,
+            record,
+            cause,
+            last_state: Some(Box::new(last.clone())),
+        },
+        other => other,
+    })
+}
+
+/// `e` as [`Error::Interrupted`] at `stage`, unless an inner stage already named itself.
+fn interrupted(stage: &str, record: usize, e: Error) -> Error {
+    match e {
+        e @ Error::Interrupted { .. } => e,
+        cause => Error::Interrupted {
+            stage: stage.to_string(),
+            record,
+            cause: Box::new(cause),
+            last_state: None,
+        },
+    }
+}
+
+/// The message of a caught panic.
+fn panicked(panic: Box<dyn std::any::Any + Send>) -> Error {
+    let message = panic
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| panic.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "(a panic without a text message)".into());
+    Error::Panicked { message }
 }
 
 /// The residual of block `k` against image `x`, as a function of the block's two offsets.
@@ -526,6 +782,10 @@ struct Sweep<'a, 'p, L, N, A> {
     reg_param: Option<f64>,
     geometry_time: Duration,
     image_time: Duration,
+    /// Time spent before a resumed run started (added to the records' `elapsed`).
+    elapsed_base: Duration,
+    /// The record being computed (for error messages).
+    record_no: usize,
 }
 
 impl<'a, 'p, L, N, A> Sweep<'a, 'p, L, N, A>
@@ -547,6 +807,8 @@ where
             reg_param: None,
             geometry_time: Duration::ZERO,
             image_time: Duration::ZERO,
+            elapsed_base: Duration::ZERO,
+            record_no: 1,
         }
     }
 
@@ -791,10 +1053,11 @@ where
 
     /// g on the image: fit the geometry to `x`, then solve for the image.
     fn g_image(&mut self, x: &[f64], out: &mut [f64]) -> Result<()> {
-        self.fit_geometry(x)?;
+        let k = self.record_no;
+        guarded("geometry step", k, || self.fit_geometry(x))?;
         let warm = self.bcd.options.warm_start.then_some(x);
         let p = self.p.clone();
-        let x_new = self.solve_image(&p, warm)?;
+        let x_new = guarded("image step", k, || self.solve_image(&p, warm))?;
         out.copy_from_slice(&x_new);
         self.last_plain = Some(x_new);
         Ok(())
@@ -803,13 +1066,14 @@ where
     /// g on the stacked vector (image, offsets).
     fn g_stacked(&mut self, z: &[f64], out: &mut [f64]) -> Result<()> {
         let n = self.problem.grid.len();
+        let k = self.record_no;
         let mut pz = z[n..].to_vec();
         self.problem.bounds.project(&mut pz);
         self.p = pz;
-        self.fit_geometry(&z[..n])?;
+        guarded("geometry step", k, || self.fit_geometry(&z[..n]))?;
         let warm = self.bcd.options.warm_start.then_some(&z[..n]);
         let p = self.p.clone();
-        let x_new = self.solve_image(&p, warm)?;
+        let x_new = guarded("image step", k, || self.solve_image(&p, warm))?;
         out[..n].copy_from_slice(&x_new);
         out[n..].copy_from_slice(&self.p);
         self.last_plain = Some(x_new);
@@ -867,7 +1131,7 @@ where
             reseeded: self.reseeded,
             geometry_time: self.geometry_time,
             image_time: self.image_time,
-            elapsed: start.elapsed(),
+            elapsed: self.elapsed_base + start.elapsed(),
         })
     }
 }

@@ -104,6 +104,17 @@ pub struct BcdResult {
     pub stop: BcdStop,
     /// Total time.
     pub elapsed: Duration,
+    /// The state after the last record (see [`BcdResult::state`]).
+    pub(crate) last: super::BcdState,
+}
+
+impl BcdResult {
+    /// The state after the last record, to resume the run with [`super::Bcd::resume`] (for
+    /// example with a larger `max_iter`, or after the observer cancelled it) or to save with
+    /// [`super::BcdState::save`].
+    pub fn state(&self) -> super::BcdState {
+        self.last.clone()
+    }
 }
 
 impl fmt::Display for BcdResult {

@@ -113,7 +113,7 @@ impl ViewProjector {
 
     #[inline]
     pub(crate) fn forward_view_unchecked(&self, view: &ViewParams, x: &[f64], out: &mut [f64]) {
-        let (s, c) = view.angle.sin_cos();
+        let (s, c) = view.sin_cos();
         let origin = view.source();
         for (o, &d) in out.iter_mut().zip(&self.reference) {
             let ray = Ray {
@@ -127,7 +127,7 @@ impl ViewProjector {
     /// `out += A(view)^T y` for one view (sequential, accumulating).
     #[inline]
     pub(crate) fn adjoint_view_acc(&self, view: &ViewParams, y: &[f64], out: &mut [f64]) {
-        let (s, c) = view.angle.sin_cos();
+        let (s, c) = view.sin_cos();
         let origin = view.source();
         for (&w, &d) in y.iter().zip(&self.reference) {
             if w != 0.0 {

@@ -1,0 +1,122 @@
+//! Size limits and fallible allocation.
+//!
+//! Every size that comes from input (grid sides, detector pixels, views, header shapes, iteration
+//! caps) is checked against a limit or multiplied with checked arithmetic, and every buffer whose
+//! length comes from input is allocated through [`zeros`], which returns
+//! [`Error::Allocation`] instead of aborting the process when the memory is not there. The limits
+//! are far above any scanner's (a side of 16.7 million pixels), so they only ever refuse input
+//! that is a mistake; they exist so that index arithmetic can never wrap.
+
+use crate::error::{Error, Result};
+
+/// Largest number of pixels along one side of an [`crate::geometry::ImageGrid`] (2^24).
+pub const MAX_GRID_SIDE: usize = 1 << 24;
+
+/// Largest number of rays (detector pixels) per view (2^24).
+pub const MAX_RAYS: usize = 1 << 24;
+
+/// Largest number of views of a scan (2^24).
+pub const MAX_VIEWS: usize = 1 << 24;
+
+/// Largest source distance, in radii of the circle through the image's corners. Beyond it the
+/// source's own rounding (`eps * R`) moves rays by more than `1e-10` of the image.
+pub const MAX_DISTANCE_RATIO: f64 = 1e6;
+
+/// A zeroed `Vec<f64>` of length `len`, or [`Error::Allocation`] naming `what` and the bytes
+/// asked for when the allocator refuses.
+///
+/// # Example
+/// ```
+/// let v = tomocal::limits::zeros(4, "image").unwrap();
+/// assert_eq!(v, [0.0; 4]);
+/// let e = tomocal::limits::zeros(usize::MAX / 4, "image").unwrap_err();
+/// assert!(e.to_string().contains("image"));
+/// ```
+pub fn zeros(len: usize, what: &str) -> Result<Vec<f64>> {
+    filled(len, 0.0, what)
+}
+
+/// A `Vec<T>` of `len` copies of `value`, allocated fallibly (see [`zeros`]).
+pub(crate) fn filled<T: Clone>(len: usize, value: T, what: &str) -> Result<Vec<T>> {
+    let mut v = Vec::new();
+    v.try_reserve_exact(len).map_err(|_| Error::Allocation {
+        what: what.to_string(),
+        bytes: (len as u128) * std::mem::size_of::<T>() as u128,
+    })?;
+    v.resize(len, value);
+    Ok(v)
+}
+
+/// An empty `Vec<T>` with room for `len` elements, allocated fallibly (see [`zeros`]).
+pub(crate) fn with_capacity<T>(len: usize, what: &str) -> Result<Vec<T>> {
+    let mut v = Vec::new();
+    v.try_reserve_exact(len).map_err(|_| Error::Allocation {
+        what: what.to_string(),
+        bytes: (len as u128) * std::mem::size_of::<T>() as u128,
+    })?;
+    Ok(v)
+}
+
+/// `a * b`, or [`Error::SizeLimit`] naming `what` when the product does not fit a `usize`.
+///
+/// # Example
+/// ```
+/// assert_eq!(tomocal::limits::checked_product("pixels", &[3, 4]).unwrap(), 12);
+/// assert!(tomocal::limits::checked_product("pixels", &[1 << 40, 1 << 40]).is_err());
+/// ```
+pub fn checked_product(what: &str, factors: &[usize]) -> Result<usize> {
+    factors
+        .iter()
+        .try_fold(1usize, |acc, &f| acc.checked_mul(f))
+        .ok_or_else(|| Error::SizeLimit {
+            what: what.to_string(),
+            size: format!(
+                "{} (product of {factors:?})",
+                factors
+                    .iter()
+                    .map(|&f| f as u128)
+                    .fold(1u128, u128::saturating_mul)
+            ),
+            limit: format!("{} (usize::MAX)", usize::MAX),
+        })
+}
+
+/// [`Error::SizeLimit`] unless `size <= limit`.
+pub(crate) fn ensure_at_most(what: &str, size: usize, limit: usize) -> Result<()> {
+    if size <= limit {
+        Ok(())
+    } else {
+        Err(Error::SizeLimit {
+            what: what.to_string(),
+            size: size.to_string(),
+            limit: limit.to_string(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn refused_allocations_are_errors_not_aborts() {
+        assert!(matches!(
+            zeros(usize::MAX / 8, "x"),
+            Err(Error::Allocation { .. })
+        ));
+        assert!(matches!(
+            with_capacity::<u32>(usize::MAX / 2, "y"),
+            Err(Error::Allocation { .. })
+        ));
+        assert_eq!(filled(3, 7u8, "z").unwrap(), [7, 7, 7]);
+    }
+
+    #[test]
+    fn products_and_limits() {
+        assert_eq!(checked_product("p", &[]).unwrap(), 1);
+        let e = checked_product("p", &[usize::MAX, 2]).unwrap_err();
+        assert!(e.to_string().contains("p"), "{e}");
+        assert!(ensure_at_most("n", 5, 4).is_err());
+        assert!(ensure_at_most("n", 4, 4).is_ok());
+    }
+}

@@ -452,8 +452,8 @@ impl Corruption {
     /// whose source distance is `distance`.
     ///
     /// # Errors
-    /// [`Error::InvalidOption`] for a negative or non-finite fraction or angle, or more distance
-    /// blocks than the layout has.
+    /// [`Error::InvalidOption`] for a fraction outside `[0, 1)`, an angle outside `[0, pi]`, a
+    /// distance that is not positive and finite, or more distance blocks than the layout has.
     pub fn offsets(&self, layout: &ParamLayout, distance: f64) -> Result<Vec<f64>> {
         let bad = |option: &'static str, value: String, expected: &'static str| {
             Err(Error::InvalidOption {
@@ -462,18 +462,25 @@ impl Corruption {
                 expected,
             })
         };
-        if !(self.distance_fraction.is_finite() && self.distance_fraction >= 0.0) {
+        if !(self.distance_fraction >= 0.0 && self.distance_fraction < 1.0) {
             return bad(
                 "distance_fraction",
                 self.distance_fraction.to_string(),
-                "a finite fraction >= 0",
+                "a fraction in [0, 1)",
             );
         }
-        if !(self.angle_max.is_finite() && self.angle_max >= 0.0) {
+        if !(self.angle_max >= 0.0 && self.angle_max <= PI) {
             return bad(
                 "angle_max",
                 self.angle_max.to_string(),
-                "a finite angle >= 0 (radians)",
+                "an angle in [0, pi] (radians)",
+            );
+        }
+        if !(distance.is_finite() && distance > 0.0) {
+            return bad(
+                "distance",
+                distance.to_string(),
+                "a positive finite source distance",
             );
         }
         let nb = layout.n_blocks();

@@ -91,28 +91,31 @@ impl LinearOperator for Mat<f64> {
 
 /// Dense copy of an operator, column by column (for tests and small problems only).
 ///
+/// # Errors
+/// [`Error::SizeLimit`] when `nrows * ncols` does not fit a `usize`, [`Error::Allocation`] when
+/// the matrix does not fit in memory.
+///
 /// # Example
 /// ```
 /// use tomocal::linop::{to_dense, LinearOperator};
 /// use tomocal::Par;
 /// let a = faer::mat![[1.0, 2.0], [3.0, 4.0]];
-/// let d = to_dense(&a, Par::Seq);
+/// let d = to_dense(&a, Par::Seq).unwrap();
 /// assert_eq!(d[(1, 0)], 3.0);
 /// ```
-pub fn to_dense(op: &dyn LinearOperator, par: Par) -> Mat<f64> {
+pub fn to_dense(op: &dyn LinearOperator, par: Par) -> Result<Mat<f64>> {
     let (m, n) = (op.nrows(), op.ncols());
-    let mut dense = Mat::zeros(m, n);
-    let mut e = vec![0.0; n];
-    let mut col = vec![0.0; m];
+    let mut cols = crate::limits::zeros(
+        crate::limits::checked_product("dense matrix entries", &[m, n])?,
+        "dense matrix",
+    )?;
+    let mut e = crate::limits::zeros(n, "unit vector")?;
     for j in 0..n {
         e[j] = 1.0;
-        op.apply(&e, &mut col, par);
+        op.apply(&e, &mut cols[j * m..(j + 1) * m], par);
         e[j] = 0.0;
-        for i in 0..m {
-            dense[(i, j)] = col[i];
-        }
     }
-    dense
+    Ok(Mat::from_fn(m, n, |i, j| cols[i + j * m]))
 }
 
 /// Euclidean inner product.
@@ -127,7 +130,12 @@ pub fn norm2(a: &[f64]) -> f64 {
 
 /// Scale-free adjointness defect `|<Ax, y> - <x, A^T y>| / (||Ax|| ||y|| + ||x|| ||A^T y||)`.
 ///
-/// Returns 0 when both sides vanish. An exact adjoint in `f64` gives about `1e-16`.
+/// Returns 0 when both sides vanish, NaN when the operator produced a NaN. An exact adjoint in
+/// `f64` gives about `1e-16`.
+///
+/// # Panics
+/// If `x.len() != op.ncols()` or `y.len() != op.nrows()` (the caller's vectors; checked before
+/// anything is allocated).
 ///
 /// # Example
 /// ```
@@ -136,9 +144,12 @@ pub fn norm2(a: &[f64]) -> f64 {
 /// let a = faer::mat![[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]];
 /// assert!(adjoint_defect(&a, &[0.3, -1.0], &[1.0, 2.0, 3.0], Par::Seq) < 1e-15);
 /// ```
+#[track_caller]
 pub fn adjoint_defect(op: &dyn LinearOperator, x: &[f64], y: &[f64], par: Par) -> f64 {
-    let mut ax = vec![0.0; op.nrows()];
-    let mut aty = vec![0.0; op.ncols()];
+    check_len("x", op.ncols(), x.len());
+    check_len("y", op.nrows(), y.len());
+    let mut ax = vec![0.0; y.len()];
+    let mut aty = vec![0.0; x.len()];
     op.apply(x, &mut ax, par);
     op.apply_adjoint(y, &mut aty, par);
     let lhs = dot(&ax, y);
@@ -148,6 +159,83 @@ pub fn adjoint_defect(op: &dyn LinearOperator, x: &[f64], y: &[f64], par: Par) -
         0.0
     } else {
         (lhs - rhs).abs() / scale
+    }
+}
+
+/// A dot test of a user-supplied operator, run before a solve (ODL's and PyLops' `dottest`):
+/// `trials` pairs of random vectors (uniform in `[-1, 1]`, ChaCha8 from `seed`), each giving
+/// [`adjoint_defect`]; the largest must be at most `tol`.
+///
+/// # Example
+/// ```
+/// use tomocal::linop::AdjointCheck;
+/// use tomocal::Par;
+/// let a = faer::mat![[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]];
+/// let check = AdjointCheck::default();
+/// assert!(check.run("A", &a, Par::Seq).unwrap() < 1e-15);
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AdjointCheck {
+    /// Largest defect accepted (default `1e-9`; tomocal's projectors give about `1e-16`).
+    pub tol: f64,
+    /// Number of random pairs (default 2).
+    pub trials: usize,
+    /// Seed of the random vectors (default 0).
+    pub seed: u64,
+}
+
+impl Default for AdjointCheck {
+    fn default() -> Self {
+        Self {
+            tol: 1e-9,
+            trials: 2,
+            seed: 0,
+        }
+    }
+}
+
+impl AdjointCheck {
+    /// Runs the test on `op` (called `what` in the error); returns the largest defect.
+    ///
+    /// # Errors
+    /// [`Error::InvalidOption`] for a tolerance that is not positive and finite or zero trials,
+    /// [`Error::Allocation`] when the test vectors do not fit in memory, and
+    /// [`Error::AdjointMismatch`] naming the defect when it exceeds the tolerance (a NaN
+    /// from the operator counts as exceeding it).
+    pub fn run(&self, what: &str, op: &dyn LinearOperator, par: Par) -> Result<f64> {
+        use rand::{Rng, SeedableRng};
+        if !(self.tol.is_finite() && self.tol > 0.0) {
+            return Err(Error::InvalidOption {
+                option: "adjoint check tol",
+                value: self.tol.to_string(),
+                expected: "a positive finite tolerance",
+            });
+        }
+        if self.trials == 0 {
+            return Err(Error::InvalidOption {
+                option: "adjoint check trials",
+                value: "0".into(),
+                expected: "at least 1",
+            });
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(self.seed);
+        let mut x = crate::limits::zeros(op.ncols(), "dot-test vector x")?;
+        let mut y = crate::limits::zeros(op.nrows(), "dot-test vector y")?;
+        let mut worst = 0.0f64;
+        for _ in 0..self.trials {
+            x.iter_mut().for_each(|v| *v = rng.random_range(-1.0..=1.0));
+            y.iter_mut().for_each(|v| *v = rng.random_range(-1.0..=1.0));
+            let d = adjoint_defect(op, &x, &y, par);
+            if !(d <= self.tol) {
+                return Err(Error::AdjointMismatch {
+                    what: what.to_string(),
+                    defect: d,
+                    tol: self.tol,
+                });
+            }
+            worst = worst.max(d);
+        }
+        Ok(worst)
     }
 }
 
@@ -207,8 +295,9 @@ pub fn norm_estimate(
             expected: "a non-empty operator",
         });
     }
-    let mut v = vec![1.0 / (op.ncols() as f64).sqrt(); op.ncols()];
-    let mut av = vec![0.0; op.nrows()];
+    let mut v = crate::limits::zeros(op.ncols(), "power-iteration vector")?;
+    v.fill(1.0 / (op.ncols() as f64).sqrt());
+    let mut av = crate::limits::zeros(op.nrows(), "power-iteration vector")?;
     let mut estimate = 0.0;
     let mut rel_change = f64::INFINITY;
     for it in 1..=max_iter {

@@ -1017,7 +1017,7 @@ fn projector_problems_match_dense_oracles() {
         .build()
         .unwrap();
         let op = tp.true_operator().unwrap();
-        let dense = to_dense(&op, Par::Seq);
+        let dense = to_dense(&op, Par::Seq).unwrap();
         let s = dense.singular_values().unwrap();
         let cond = s[0] / s[s.len() - 1];
         assert!(cond < 1e6, "N={n}: condition number {cond}");

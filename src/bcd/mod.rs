@@ -33,7 +33,7 @@ use crate::bounds::Bounds;
 use crate::error::{ensure_finite, ensure_len, Error, Result};
 use crate::geometry::{FanBeam, ImageGrid, ParamLayout};
 use crate::linear::{LinearProblem, LinearSolver};
-use crate::linop::{norm2, LinearOperator};
+use crate::linop::{norm2, AdjointCheck, LinearOperator};
 use crate::nonlinear::{BoundedLeastSquares, Residuals};
 use crate::observe::{Control, NoObserver, Observer};
 use crate::problem::TestProblem;
@@ -116,6 +116,7 @@ pub enum ImageOperator {
 /// | `warm_start` | false | start each image solve from the previous image instead of zero (the paper's code: zero) |
 /// | `safeguard` | true | reject an accelerated image whose data misfit exceeds the last iterate's |
 /// | `operator` | sparse | how the image step applies `A(p)` (assembled once per geometry) |
+/// | `adjoint_check` | none | a dot test of every operator an image or geometry step solves with |
 /// | `par` | all threads | parallelism of the geometry fits and the projections |
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BcdOptions {
@@ -137,6 +138,11 @@ pub struct BcdOptions {
     pub safeguard: bool,
     /// How the image step applies `A(p)`.
     pub operator: ImageOperator,
+    /// A dot test ([`AdjointCheck`]) of every operator the image step and the
+    /// variable-projection step hand to the linear solver, before it solves (two forward and two
+    /// adjoint products per trial and solve). A defect beyond its tolerance ends the run with
+    /// [`Error::Interrupted`] naming the stage.
+    pub adjoint_check: Option<AdjointCheck>,
     /// Parallelism.
     pub par: Par,
 }
@@ -151,6 +157,7 @@ impl Default for BcdOptions {
             warm_start: false,
             safeguard: true,
             operator: ImageOperator::Sparse,
+            adjoint_check: None,
             par: Par::rayon(0),
         }
     }
@@ -839,6 +846,7 @@ where
         let t = Instant::now();
         let a = self.operator(p)?;
         let mut lp = LinearProblem::new(a.as_ref(), self.problem.b).with_par(self.bcd.options.par);
+        lp.adjoint_check = self.bcd.options.adjoint_check;
         if let Some(x0) = x0 {
             lp = lp.with_x0(x0);
         }
@@ -890,6 +898,7 @@ where
         let mut pb = problem.b.to_vec();
         op.project_out(&mut pb);
         let mut lp = LinearProblem::new(&op, &pb).with_par(par);
+        lp.adjoint_check = self.bcd.options.adjoint_check;
         if self.bcd.options.warm_start {
             lp = lp.with_x0(x);
         }
@@ -985,6 +994,17 @@ where
         let (first, last) = ((lo / dc).ceil() as i64, (hi / dc).floor() as i64);
         if last <= first {
             return Ok(None);
+        }
+        if last.saturating_sub(first) >= varpro::MAX_SCAN_SHIFTS {
+            return Err(Error::InvalidOption {
+                option: "step_pixels",
+                value: format!(
+                    "{} ({} shifts across the distance bounds)",
+                    scan.step_pixels,
+                    last.saturating_sub(first).saturating_add(1)
+                ),
+                expected: "a step that gives at most 1,000,000 shifts across the bounds",
+            });
         }
         let start = problem.p_start();
         let shifted = |c: f64| -> Vec<f64> {

@@ -122,6 +122,13 @@ impl VarProOptions {
         positive("fd_pixels", self.fd_pixels)?;
         if let Some(s) = &self.scan {
             positive("step_pixels", s.step_pixels)?;
+            if s.step_pixels < MIN_SCAN_STEP {
+                return Err(crate::Error::InvalidOption {
+                    option: "step_pixels",
+                    value: s.step_pixels.to_string(),
+                    expected: "at least 1e-4 pixels (the scan evaluates one shift per step)",
+                });
+            }
             if !(s.accept_below > 0.0 && s.accept_below <= 1.0) {
                 return Err(crate::Error::InvalidOption {
                     option: "accept_below",
@@ -152,17 +159,26 @@ impl VarProOptions {
                 });
             }
             settled("settled_below", o.settled_below)?;
-            if o.grid < 2 {
+            if !(2..=MAX_LATTICE).contains(&o.grid) {
                 return Err(crate::Error::InvalidOption {
                     option: "grid",
                     value: o.grid.to_string(),
-                    expected: "at least 2 points per axis",
+                    expected: "2 to 1001 points per axis",
                 });
             }
         }
         Ok(())
     }
 }
+
+/// Largest lattice of the outlier search, per axis (its square is evaluated per block).
+const MAX_LATTICE: usize = 1001;
+
+/// Smallest grid spacing of the common-distance scan, in pixels.
+const MIN_SCAN_STEP: f64 = 1e-4;
+
+/// Most shifts the common-distance scan evaluates (one projection each).
+pub(crate) const MAX_SCAN_SHIFTS: i64 = 1_000_000;
 
 /// A grid search over the bounds of the blocks whose misfit stands out.
 ///
@@ -176,7 +192,7 @@ impl VarProOptions {
 /// | field | default | meaning |
 /// |---|---|---|
 /// | `ratio` | 2 | a block is searched when its misfit exceeds this multiple of the median block's |
-/// | `grid` | 11 | lattice points per axis over the block's bounds |
+/// | `grid` | 11 | lattice points per axis over the block's bounds (2 to 1001) |
 /// | `settled_below` | 0.05 | search only once the image's relative change is below this |
 ///
 /// # Example
@@ -239,7 +255,7 @@ pub(crate) fn lattice_minimum(
 /// |---|---|---|
 /// | `settled_below` | 0.02 | scan once the image's relative change falls below this ... |
 /// | `after_record` | 8 | ... or after this history record, whichever comes first |
-/// | `step_pixels` | 0.25 | grid spacing, as the magnification change at the circumradius, in pixels |
+/// | `step_pixels` | 0.25 | grid spacing, as the magnification change at the circumradius, in pixels (at least 1e-4) |
 /// | `candidates` | 3 | local minima of the cheap score that get a full image solve |
 /// | `accept_below` | 0.75 | keep a shift only if its misfit is below this fraction of the current one |
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -14,6 +14,7 @@
 
 use super::{ensure_finite_scalar, OpCounts};
 use crate::error::Result;
+use crate::limits::zeros;
 use crate::linop::LinearOperator;
 use faer::Par;
 
@@ -56,10 +57,18 @@ impl<'a> GolubKahan<'a> {
         reorth: bool,
         keep_v: bool,
         capacity: usize,
-    ) -> Self {
+    ) -> Result<Self> {
         let (m, n) = (op.nrows(), op.ncols());
-        let cap = capacity.saturating_add(1);
-        Self {
+        // The iterations made, not the cap, bound what is stored: reserve for at most 128
+        // steps (and never more than n + 2: breakdown comes by then in exact arithmetic) and
+        // let the bases grow if the run goes on, so that any cap works without a huge
+        // allocation up front.
+        let cap = capacity.saturating_add(1).min(n.saturating_add(2)).min(128);
+        let basis = |rows: usize, what: &str| -> Result<Vec<f64>> {
+            let len = crate::limits::checked_product(what, &[rows, cap])?;
+            crate::limits::with_capacity(len, what)
+        };
+        Ok(Self {
             op,
             par,
             scale,
@@ -67,30 +76,30 @@ impl<'a> GolubKahan<'a> {
             keep_v,
             m,
             n,
-            u: vec![0.0; m],
-            v: vec![0.0; n],
-            tmp_m: vec![0.0; m],
-            tmp_n: vec![0.0; n],
+            u: zeros(m, "Golub-Kahan vector u")?,
+            v: zeros(n, "Golub-Kahan vector v")?,
+            tmp_m: zeros(m, "Golub-Kahan workspace")?,
+            tmp_n: zeros(n, "Golub-Kahan workspace")?,
             dv: if scale.is_some() {
-                vec![0.0; n]
+                zeros(n, "Golub-Kahan scaled vector")?
             } else {
                 Vec::new()
             },
             us: if reorth {
-                Vec::with_capacity(m * cap.min(n + 2))
+                basis(m, "reorthogonalization basis U")?
             } else {
                 Vec::new()
             },
             vs: if reorth || keep_v {
-                Vec::with_capacity(n * cap.min(n + 1))
+                basis(n, "Krylov basis V")?
             } else {
                 Vec::new()
             },
-            alphas: Vec::with_capacity(cap),
-            betas: Vec::with_capacity(cap + 1),
+            alphas: Vec::with_capacity(cap.min(1 << 16)),
+            betas: Vec::with_capacity(cap.min(1 << 16) + 1),
             norm_scale: 0.0,
-            coef: Vec::with_capacity(cap + 1),
-        }
+            coef: Vec::with_capacity(cap.min(1 << 16) + 1),
+        })
     }
 
     /// Starts from `r0`; returns `β₁ = ||r0||` (0 means `r0 = 0`: nothing to do).

@@ -4,6 +4,7 @@ use super::{
     check_max_iter, check_noise, check_tol, ensure_finite_scalar, initial_residual, LinearProblem,
     LinearRecord, LinearResult, LinearSolver, LinearStop, OpCounts, Tracker,
 };
+use crate::limits::zeros;
 use crate::error::Result;
 use crate::linop::{dot, norm2};
 use crate::observe::{Control, Observer};
@@ -125,11 +126,14 @@ impl LinearSolver for Cgls {
         let par = problem.par;
         let mut counts = OpCounts::default();
         let mut tracker = Tracker::new(self.name(), problem, observer, o.max_iter);
-        let mut x = problem.x0.map_or_else(|| vec![0.0; n], |x0| x0.to_vec());
-        let mut r = initial_residual(problem, problem.x0, &mut counts);
+        let mut x = match problem.x0 {
+            Some(x0) => x0.to_vec(),
+            None => zeros(n, "CGLS iterate")?,
+        };
+        let mut r = initial_residual(problem, problem.x0, &mut counts)?;
         let b_norm = norm2(problem.b);
         let b_ref = if b_norm > 0.0 { b_norm } else { 1.0 };
-        let mut s = vec![0.0; n];
+        let mut s = zeros(n, "CGLS workspace")?;
         problem.op.apply_adjoint(&r, &mut s, par);
         counts.adjoint += 1;
         let mut gamma = dot(&s, &s);
@@ -147,11 +151,16 @@ impl LinearSolver for Cgls {
         let mut basis: Vec<f64> = Vec::new();
         let mut coef: Vec<f64> = Vec::new();
         if o.reorth {
-            basis.reserve(n * (o.max_iter + 1).min(n + 1));
+            // room for up to 128 vectors up front; the basis grows with the iterations made
+            let steps = o.max_iter.saturating_add(1).min(n.saturating_add(1)).min(128);
+            basis = crate::limits::with_capacity(
+                crate::limits::checked_product("CGLS reorthogonalization basis", &[n, steps])?,
+                "CGLS reorthogonalization basis",
+            )?;
             basis.extend(s.iter().map(|v| v / ne0));
         }
         let mut p = s.clone();
-        let mut q = vec![0.0; m];
+        let mut q = zeros(m, "CGLS workspace")?;
         let discrepancy = o.noise_level.map(|nl| o.eta * nl);
         let mut stop = LinearStop::MaxIter;
         for k in 1..=o.max_iter {

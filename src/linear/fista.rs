@@ -4,6 +4,7 @@ use super::{
     check_max_iter, check_tol, ensure_finite_scalar, LinearProblem, LinearRecord, LinearResult,
     LinearSolver, LinearStop, OpCounts, Tracker,
 };
+use crate::limits::zeros;
 use crate::error::{Error, Result};
 use crate::linop::{dot, norm2, norm_estimate};
 use crate::observe::{Control, Observer};
@@ -240,8 +241,8 @@ impl LinearSolver for Fista {
         };
         let mut tracker = Tracker::new(self.name(), problem, observer, o.max_iter);
         // Starting guess and A x0.
-        let mut x = vec![0.0; n];
-        let mut ax = vec![0.0; m];
+        let mut x = zeros(n, "FISTA iterate")?;
+        let mut ax = zeros(m, "FISTA workspace")?;
         match problem.x0 {
             Some(x0) => {
                 x.iter_mut()
@@ -274,8 +275,8 @@ impl LinearSolver for Fista {
         let mut ay = ax.clone();
         let mut x_old = x.clone();
         let mut ax_old = ax.clone();
-        let mut res = vec![0.0; m];
-        let mut grad = vec![0.0; n];
+        let mut res = zeros(m, "FISTA workspace")?;
+        let mut grad = zeros(n, "FISTA workspace")?;
         let mut t_k = 1.0f64;
         let mut stop = LinearStop::MaxIter;
         for k in 1..=o.max_iter {

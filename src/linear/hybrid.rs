@@ -7,6 +7,7 @@ use super::{
     check_max_iter, check_tol, initial_residual, GcvWeight, LinearProblem, LinearRecord,
     LinearResult, LinearSolver, LinearStop, OpCounts, RegParam, Tracker,
 };
+use crate::limits::zeros;
 use crate::error::{Error, Result};
 use crate::linop::LinearOperator;
 use crate::observe::{Control, Observer};
@@ -269,8 +270,11 @@ impl LinearSolver for HybridLsqr {
         let n = problem.n();
         let mut counts = OpCounts::default();
         let mut tracker = Tracker::new(self.name(), problem, observer, self.options.max_iter);
-        let x_base = problem.x0.map_or_else(|| vec![0.0; n], |x0| x0.to_vec());
-        let r0 = initial_residual(problem, problem.x0, &mut counts);
+        let x_base = match problem.x0 {
+            Some(x0) => x0.to_vec(),
+            None => zeros(n, "hybrid LSQR iterate")?,
+        };
+        let r0 = initial_residual(problem, problem.x0, &mut counts)?;
         let input = CoreInput {
             op: problem.op,
             par: problem.par,
@@ -344,7 +348,7 @@ pub(crate) fn run_core(
     } else {
         1.0
     };
-    let mut gk = GolubKahan::new(input.op, input.par, input.scale, o.reorth, true, o.max_iter);
+    let mut gk = GolubKahan::new(input.op, input.par, input.scale, o.reorth, true, o.max_iter)?;
     let mut x = input.x_base.to_vec();
     let beta1 = gk.start(input.r0)?;
     if beta1 == 0.0 {
@@ -355,13 +359,13 @@ pub(crate) fn run_core(
             at_stop_iter: offset,
         });
     }
-    let mut tmp = vec![0.0; n];
-    let mut y: Vec<f64> = Vec::with_capacity(o.max_iter);
-    let mut y_prev: Vec<f64> = Vec::with_capacity(o.max_iter);
-    let mut y_save: Vec<f64> = Vec::with_capacity(o.max_iter);
-    let mut gcv_vals: Vec<f64> = Vec::with_capacity(o.max_iter);
-    let mut res_vals: Vec<f64> = Vec::with_capacity(o.max_iter);
-    let mut omegas: Vec<f64> = Vec::with_capacity(o.max_iter);
+    let mut tmp = zeros(n, "hybrid LSQR workspace")?;
+    let mut y: Vec<f64> = Vec::with_capacity(o.max_iter.min(128));
+    let mut y_prev: Vec<f64> = Vec::with_capacity(o.max_iter.min(128));
+    let mut y_save: Vec<f64> = Vec::with_capacity(o.max_iter.min(128));
+    let mut gcv_vals: Vec<f64> = Vec::with_capacity(o.max_iter.min(128));
+    let mut res_vals: Vec<f64> = Vec::with_capacity(o.max_iter.min(128));
+    let mut omegas: Vec<f64> = Vec::with_capacity(o.max_iter.min(128));
     let mut disc_lambda = o.reg_param0;
     let is_gcv = o.reg_param.is_gcv();
 
@@ -579,7 +583,7 @@ mod tests {
     ) -> (f64, f64, f64, Vec<(f64, f64)>) {
         let par = Par::rayon(0);
         let mut counts = OpCounts::default();
-        let mut gk = GolubKahan::new(op, par, None, true, true, k);
+        let mut gk = GolubKahan::new(op, par, None, true, true, k).unwrap();
         gk.start(b).unwrap();
         for _ in 0..k {
             gk.adjoint_half(&mut counts).unwrap().unwrap();
@@ -720,7 +724,7 @@ mod tests {
             assert_eq!(a.reg_param, g.reg_param, "iteration {}", a.iter);
         }
         let mut counts = OpCounts::default();
-        let mut gk = GolubKahan::new(&op, Par::rayon(0), None, false, true, 30);
+        let mut gk = GolubKahan::new(&op, Par::rayon(0), None, false, true, 30).unwrap();
         gk.start(&tp.b).unwrap();
         for k in 1..=30 {
             gk.adjoint_half(&mut counts).unwrap().unwrap();

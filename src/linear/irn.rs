@@ -165,8 +165,11 @@ impl LinearSolver for Irn {
         let mut counts = OpCounts::default();
         let mut tracker = Tracker::new(self.name(), problem, observer, o.max_total_iter);
         let b_norm = norm2(problem.b);
-        let zeros = vec![0.0; n];
-        let mut x_bar = problem.x0.map_or_else(|| vec![0.0; n], |x0| x0.to_vec());
+        let zeros = crate::limits::zeros(n, "IRN workspace")?;
+        let mut x_bar = match problem.x0 {
+            Some(x0) => x0.to_vec(),
+            None => zeros.clone(),
+        };
         // Weights: none in the first cycle unless the classical form starts from a given x0.
         let mut scale: Option<Vec<f64>> = None;
         if !o.warm_restart && problem.x0.is_some() {
@@ -187,7 +190,7 @@ impl LinearSolver for Irn {
             let (base, r0) = if o.warm_restart {
                 (
                     &x_bar[..],
-                    initial_residual(problem, Some(&x_bar), &mut counts),
+                    initial_residual(problem, Some(&x_bar), &mut counts)?,
                 )
             } else {
                 (&zeros[..], problem.b.to_vec())

@@ -5,6 +5,7 @@ use super::{
     check_max_iter, check_noise, check_tol, initial_residual, LinearProblem, LinearRecord,
     LinearResult, LinearSolver, LinearStop, OpCounts, Tracker,
 };
+use crate::limits::zeros;
 use crate::error::Result;
 use crate::observe::{Control, Observer};
 
@@ -127,12 +128,15 @@ impl LinearSolver for Lsqr {
         let n = problem.n();
         let mut counts = OpCounts::default();
         let mut tracker = Tracker::new(self.name(), problem, observer, o.max_iter);
-        let mut x = problem.x0.map_or_else(|| vec![0.0; n], |x0| x0.to_vec());
-        let r0 = initial_residual(problem, problem.x0, &mut counts);
+        let mut x = match problem.x0 {
+            Some(x0) => x0.to_vec(),
+            None => zeros(n, "LSQR iterate")?,
+        };
+        let r0 = initial_residual(problem, problem.x0, &mut counts)?;
         let b_norm = crate::linop::norm2(problem.b);
         let b_ref = if b_norm > 0.0 { b_norm } else { 1.0 };
 
-        let mut gk = GolubKahan::new(problem.op, problem.par, None, o.reorth, false, o.max_iter);
+        let mut gk = GolubKahan::new(problem.op, problem.par, None, o.reorth, false, o.max_iter)?;
         let beta1 = gk.start(&r0)?;
         drop(r0);
         let finish = |tracker: Tracker, stop, x: Vec<f64>, counts| {

@@ -55,7 +55,7 @@
 use std::fmt;
 
 use crate::error::{ensure_finite, ensure_len, Error, Result};
-use crate::linop::LinearOperator;
+use crate::linop::{AdjointCheck, LinearOperator};
 use crate::observe::{Control, Observer};
 use faer::Par;
 
@@ -101,6 +101,8 @@ pub struct LinearProblem<'a> {
     pub x_true: Option<&'a [f64]>,
     /// Parallelism passed to every operator application.
     pub par: Par,
+    /// A dot test of `op` run by [`LinearProblem::validate`] (so before every solve), when set.
+    pub adjoint_check: Option<AdjointCheck>,
 }
 
 impl fmt::Debug for LinearProblem<'_> {
@@ -124,7 +126,37 @@ impl<'a> LinearProblem<'a> {
             x0: None,
             x_true: None,
             par: Par::rayon(0),
+            adjoint_check: None,
         }
+    }
+
+    /// Runs `check` (a dot test of the operator) before solving: a user-supplied operator whose
+    /// `apply_adjoint` is not the adjoint of `apply` then fails with
+    /// [`Error::AdjointMismatch`] instead of converging to a wrong answer.
+    ///
+    /// # Example
+    /// ```
+    /// use tomocal::linear::{LinearProblem, LinearSolver, Lsqr};
+    /// use tomocal::linop::{AdjointCheck, LinearOperator};
+    /// use tomocal::Par;
+    /// /// A x = 2 x, with a wrong adjoint (A^T y = y).
+    /// struct Wrong;
+    /// impl LinearOperator for Wrong {
+    ///     fn nrows(&self) -> usize { 3 }
+    ///     fn ncols(&self) -> usize { 3 }
+    ///     fn apply(&self, x: &[f64], out: &mut [f64], _: Par) {
+    ///         out.iter_mut().zip(x).for_each(|(o, v)| *o = 2.0 * v);
+    ///     }
+    ///     fn apply_adjoint(&self, y: &[f64], out: &mut [f64], _: Par) { out.copy_from_slice(y) }
+    /// }
+    /// let b = [1.0, 2.0, 3.0];
+    /// let p = LinearProblem::new(&Wrong, &b).with_adjoint_check(AdjointCheck::default());
+    /// let e = Lsqr::default().solve(&p, &mut tomocal::observe::NoObserver).unwrap_err();
+    /// assert!(matches!(e, tomocal::Error::AdjointMismatch { .. }));
+    /// ```
+    pub fn with_adjoint_check(mut self, check: AdjointCheck) -> Self {
+        self.adjoint_check = Some(check);
+        self
     }
 
     /// Sets the starting guess (warm start).
@@ -150,12 +182,13 @@ impl<'a> LinearProblem<'a> {
         self.op.ncols()
     }
 
-    /// Checks the dimensions and that `b`, `x0` and `x_true` are finite.
+    /// Checks the dimensions and that `b`, `x0` and `x_true` are finite, and runs the dot test
+    /// when one is set ([`LinearProblem::with_adjoint_check`]).
     ///
     /// # Errors
     /// [`Error::InvalidOption`] for an operator with no rows or columns,
-    /// [`Error::DimensionMismatch`] naming `b`, `x0` or `x_true`, and [`Error::NonFinite`] naming the
-    /// first NaN or infinity.
+    /// [`Error::DimensionMismatch`] naming `b`, `x0` or `x_true`, [`Error::NonFinite`] naming the
+    /// first NaN or infinity, and the errors of [`AdjointCheck::run`].
     pub fn validate(&self) -> Result<()> {
         let (m, n) = (self.op.nrows(), self.op.ncols());
         if m == 0 || n == 0 {
@@ -174,6 +207,9 @@ impl<'a> LinearProblem<'a> {
         if let Some(xt) = self.x_true {
             ensure_len("x_true", n, xt.len())?;
             ensure_finite("x_true", xt)?;
+        }
+        if let Some(check) = &self.adjoint_check {
+            check.run("A", self.op, self.par)?;
         }
         Ok(())
     }
@@ -739,8 +775,8 @@ pub(crate) fn initial_residual(
     problem: &LinearProblem,
     x0: Option<&[f64]>,
     counts: &mut OpCounts,
-) -> Vec<f64> {
-    let mut r = vec![0.0; problem.b.len()];
+) -> Result<Vec<f64>> {
+    let mut r = crate::limits::zeros(problem.b.len(), "residual")?;
     match x0 {
         Some(x0) if x0.iter().any(|&v| v != 0.0) => {
             problem.op.apply(x0, &mut r, problem.par);
@@ -751,7 +787,7 @@ pub(crate) fn initial_residual(
         }
         _ => r.copy_from_slice(problem.b),
     }
-    r
+    Ok(r)
 }
 
 #[cfg(test)]

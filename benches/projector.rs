@@ -50,9 +50,9 @@ fn projector(c: &mut Criterion) {
             b.iter(|| s.apply_adjoint(&p.b, &mut x, Par::rayon(0)))
         });
         g.bench_with_input(BenchmarkId::new("sparse_transpose", n), &n, |b, _| {
-            b.iter(|| s.clone().with_transpose(Par::rayon(0)))
+            b.iter(|| s.clone().with_transpose(Par::rayon(0)).unwrap())
         });
-        let st = s.clone().with_transpose(Par::rayon(0));
+        let st = s.clone().with_transpose(Par::rayon(0)).unwrap();
         g.bench_with_input(
             BenchmarkId::new("sparse_adjoint_transposed", n),
             &n,

@@ -2,7 +2,8 @@
 
 use crate::error::{Error, Result};
 
-/// A finite, non-empty box `lower[i] <= p[i] <= upper[i]`.
+/// A finite, non-empty box `lower[i] <= p[i] <= upper[i]` whose widths `upper[i] - lower[i]`
+/// are finite too (the solvers work in coordinates scaled by the width).
 ///
 /// # Example
 /// ```
@@ -21,11 +22,13 @@ pub struct Bounds {
 }
 
 impl Bounds {
-    /// Checks that both vectors have the same length, are finite and `lower <= upper`.
+    /// Checks that both vectors have the same length, are finite, `lower <= upper`, and that
+    /// every width `upper - lower` is finite (so `[-f64::MAX, f64::MAX]` is refused: use the
+    /// widest box the problem can use, which is never that wide).
     ///
     /// # Errors
     /// [`Error::DimensionMismatch`] for different lengths, [`Error::InvalidBounds`] naming the
-    /// first index with a non-finite or inverted pair.
+    /// first index with a non-finite, inverted or overflowing pair.
     pub fn new(lower: Vec<f64>, upper: Vec<f64>) -> Result<Self> {
         if lower.len() != upper.len() {
             return Err(Error::DimensionMismatch {
@@ -35,7 +38,7 @@ impl Bounds {
             });
         }
         for (index, (&l, &u)) in lower.iter().zip(&upper).enumerate() {
-            if !(l.is_finite() && u.is_finite() && l <= u) {
+            if !(l.is_finite() && u.is_finite() && l <= u && (u - l).is_finite()) {
                 return Err(Error::InvalidBounds {
                     index,
                     lower: l,
@@ -136,6 +139,11 @@ mod tests {
             Err(Error::DimensionMismatch { .. })
         ));
         assert!(Bounds::around(&[0.0], &[-1.0]).is_err());
+        // the "unbounded" box of the largest floats: its width overflows
+        assert!(matches!(
+            Bounds::new(vec![-f64::MAX], vec![f64::MAX]),
+            Err(Error::InvalidBounds { index: 0, .. })
+        ));
     }
 
     #[test]

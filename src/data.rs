@@ -775,6 +775,18 @@ fn parse_description(json: &str, file_name: &str, path: &str) -> Result<ScanDesc
     let start = angles.opt_number("start")?;
     let step = angles.opt_number("step")?;
     let count = angles.opt_count("count")?;
+    // refuse counts no scan has before building an angle list from them
+    for (what, c) in [("views", Some(views)), ("angles_deg.count", count)] {
+        if let Some(c) = c.filter(|&c| c > crate::limits::MAX_VIEWS) {
+            return Err(Error::InvalidGeometry {
+                view: None,
+                reason: format!(
+                    "`files.{file_name}.{what}` = {c} in `{path}` is above the limit of {} views",
+                    crate::limits::MAX_VIEWS
+                ),
+            });
+        }
+    }
     let angles_deg: Vec<f64> = match angles.get("values") {
         Some(v) => angles
             .array("values", v)?

@@ -41,7 +41,10 @@ pub enum Error {
         reason: String,
     },
     /// A box constraint is empty, inverted or not finite.
-    #[error("invalid bounds at index {index}: lower {lower}, upper {upper} (need finite lower <= upper)")]
+    #[error(
+        "invalid bounds at index {index}: lower {lower}, upper {upper} (need finite \
+         lower <= upper with a finite width)"
+    )]
     InvalidBounds {
         /// Index of the offending component.
         index: usize,

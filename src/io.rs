@@ -121,30 +121,52 @@ fn parse_pgm(bytes: &[u8]) -> std::result::Result<GrayImage, String> {
     if cols == 0 || rows == 0 || maxval == 0 || maxval > 65535 {
         return Err(format!("bad size {cols} x {rows} or maxval {maxval}"));
     }
-    let n = rows * cols;
+    let n = rows
+        .checked_mul(cols)
+        .ok_or_else(|| format!("size {cols} x {rows} overflows"))?;
     let data: Vec<f64> = match magic.as_str() {
         "P5" => {
             let start = pos + 1; // exactly one whitespace after maxval
             let width = if maxval < 256 { 1 } else { 2 };
-            let body = bytes
-                .get(start..start + n * width)
-                .ok_or_else(|| format!("expected {} data bytes", n * width))?;
-            if width == 1 {
+            let body = n
+                .checked_mul(width)
+                .and_then(|len| bytes.get(start..start.checked_add(len)?))
+                .ok_or_else(|| {
+                    format!(
+                        "{cols} x {rows} pixels need {} data bytes, the file has {}",
+                        (n as u128) * width as u128,
+                        bytes.len().saturating_sub(start)
+                    )
+                })?;
+            let values: Vec<f64> = if width == 1 {
                 body.iter().map(|&b| b as f64).collect()
             } else {
                 body.chunks(2)
                     .map(|c| u16::from_be_bytes([c[0], c[1]]) as f64)
                     .collect()
+            };
+            if let Some(i) = values.iter().position(|&v| v > maxval as f64) {
+                return Err(format!(
+                    "pixel {i} = {} is above maxval {maxval}",
+                    values[i]
+                ));
             }
+            values
         }
         "P2" => {
             let text = String::from_utf8_lossy(&bytes[pos..]);
-            let vals: std::result::Result<Vec<f64>, String> = text
-                .split_ascii_whitespace()
-                .take(n)
-                .map(|t| t.parse::<f64>().map_err(|_| format!("bad value `{t}`")))
-                .collect();
-            let vals = vals?;
+            let mut vals = Vec::new();
+            for (i, t) in text.split_ascii_whitespace().take(n).enumerate() {
+                // plain decimal integers in 0..=maxval (no signs, no `nan`, no `inf`)
+                let v = t
+                    .parse::<u32>()
+                    .ok()
+                    .filter(|&v| v as usize <= maxval && t.bytes().all(|b| b.is_ascii_digit()))
+                    .ok_or_else(|| {
+                        format!("pixel {i} = `{t}` is not an integer in 0..={maxval}")
+                    })?;
+                vals.push(f64::from(v));
+            }
             if vals.len() != n {
                 return Err(format!("expected {n} values, found {}", vals.len()));
             }
@@ -163,12 +185,33 @@ fn parse_pgm(bytes: &[u8]) -> std::result::Result<GrayImage, String> {
 pub fn read_png(path: impl AsRef<Path>) -> Result<GrayImage> {
     let path = path.as_ref();
     let file = File::open(path).map_err(|e| io_err(path, e))?;
+    let file_len = file.metadata().map_err(|e| io_err(path, e))?.len();
     let mut decoder = png::Decoder::new(BufReader::new(file));
     decoder.set_transformations(png::Transformations::EXPAND);
     let mut reader = decoder
         .read_info()
         .map_err(|e| format_err(path, e.to_string()))?;
-    let mut buf = vec![0; reader.output_buffer_size()];
+    // Deflate expands at most 1032:1, so pixels the file cannot hold are refused before
+    // anything is allocated for them (a 70-byte header claiming 100000 x 100000 pixels).
+    let size = reader.output_buffer_size();
+    let holdable = 1032u128 * file_len as u128 + 4096;
+    if size as u128 > holdable {
+        let info = reader.info();
+        return Err(format_err(
+            path,
+            format!(
+                "header claims {} x {} pixels ({size} bytes), more than a {file_len}-byte \
+                 file can hold",
+                info.width, info.height
+            ),
+        ));
+    }
+    let mut buf = Vec::new();
+    buf.try_reserve_exact(size).map_err(|_| Error::Allocation {
+        what: format!("the pixels of `{}`", path.display()),
+        bytes: size as u128,
+    })?;
+    buf.resize(size, 0u8);
     let info = reader
         .next_frame(&mut buf)
         .map_err(|e| format_err(path, e.to_string()))?;
@@ -201,8 +244,9 @@ pub fn read_png(path: impl AsRef<Path>) -> Result<GrayImage> {
 /// minimum and maximum are used.
 ///
 /// # Errors
-/// [`Error::DimensionMismatch`] if `data.len() != rows * cols`, [`Error::NonFinite`] for NaN/Inf,
-/// [`Error::Io`] if the file cannot be written.
+/// [`Error::InvalidOption`] for a size PNG cannot hold (zero, or more than `2^31 - 1` rows or
+/// columns), [`Error::DimensionMismatch`] if `data.len() != rows * cols`, [`Error::NonFinite`]
+/// for NaN/Inf, [`Error::Io`] if the file cannot be written.
 ///
 /// # Example
 /// ```
@@ -221,7 +265,19 @@ pub fn write_png(
     window: Option<(f64, f64)>,
 ) -> Result<()> {
     let path = path.as_ref();
-    crate::error::ensure_len("image data", rows * cols, data.len())?;
+    let max = i32::MAX as usize; // PNG sizes are 31-bit
+    if rows == 0 || cols == 0 || rows > max || cols > max {
+        return Err(Error::InvalidOption {
+            option: "PNG size",
+            value: format!("{rows} x {cols}"),
+            expected: "1 to 2^31 - 1 rows and columns",
+        });
+    }
+    crate::error::ensure_len(
+        "image data",
+        crate::limits::checked_product("PNG pixels", &[rows, cols])?,
+        data.len(),
+    )?;
     crate::error::ensure_finite("image data", data)?;
     let (lo, hi) = window.unwrap_or_else(|| {
         data.iter()
@@ -256,8 +312,9 @@ pub struct NpyArray {
 /// (Fortran order is transposed to C order).
 ///
 /// # Errors
-/// [`Error::Io`], [`Error::Format`] for a malformed header or unsupported dtype,
-/// [`Error::NonFinite`] for NaN/Inf values.
+/// [`Error::Io`], [`Error::Format`] for a malformed header, an unsupported dtype, or data that
+/// is not exactly as long as the header's shape needs (checked before anything is allocated
+/// for it), [`Error::NonFinite`] for NaN/Inf values.
 ///
 /// # Example
 /// ```
@@ -274,7 +331,13 @@ pub fn read_npy(path: impl AsRef<Path>) -> Result<NpyArray> {
         .and_then(|mut f| f.read_to_end(&mut bytes))
         .map_err(|e| io_err(path, e))?;
     let npy = npyz::NpyFile::new(&bytes[..]).map_err(|e| format_err(path, e.to_string()))?;
-    let shape: Vec<usize> = npy.shape().iter().map(|&s| s as usize).collect();
+    let shape = npy
+        .shape()
+        .iter()
+        .map(|&s| usize::try_from(s))
+        .collect::<std::result::Result<Vec<usize>, _>>()
+        .map_err(|_| format_err(path, format!("shape {:?} does not fit usize", npy.shape())))?;
+    check_npy_body(path, &bytes, &shape, &npy.dtype())?;
     let fortran = npy.order() == npyz::Order::Fortran;
     let descr = match npy.dtype() {
         npyz::DType::Plain(ts) => ts.to_string(),
@@ -303,12 +366,46 @@ pub fn read_npy(path: impl AsRef<Path>) -> Result<NpyArray> {
     finish(path, shape, fortran, data)
 }
 
+/// Checks that the data after the header is exactly what the header's shape and dtype need, so
+/// that neither a truncated file nor a header claiming a huge (or overflowing) shape gets
+/// further than this.
+fn check_npy_body(path: &Path, bytes: &[u8], shape: &[usize], dtype: &npyz::DType) -> Result<()> {
+    // magic (6), version (2), header length (2 bytes in version 1, 4 in versions 2 and 3)
+    let bad = |reason: String| format_err(path, reason);
+    let major = *bytes.get(6).ok_or_else(|| bad("truncated header".into()))?;
+    let (len_bytes, start) = if major == 1 { (2, 10) } else { (4, 12) };
+    let header_len = bytes
+        .get(8..8 + len_bytes)
+        .map(|b| {
+            b.iter()
+                .rev()
+                .fold(0usize, |acc, &x| (acc << 8) | x as usize)
+        })
+        .ok_or_else(|| bad("truncated header".into()))?;
+    let body = bytes.len().saturating_sub(start + header_len);
+    let item = match dtype {
+        npyz::DType::Plain(ts) => ts.num_bytes().unwrap_or(0),
+        _ => 0,
+    };
+    let need = shape
+        .iter()
+        .try_fold(item, |acc, &s| acc.checked_mul(s))
+        .ok_or_else(|| bad(format!("shape {shape:?} overflows")))?;
+    if need != body {
+        return Err(bad(format!(
+            "shape {shape:?} of {item}-byte values needs {need} data bytes, the file has {body} \
+             (truncated or damaged?)"
+        )));
+    }
+    Ok(())
+}
+
 fn convert<T>(v: Vec<T>, f: impl Fn(T) -> f64) -> Vec<f64> {
     v.into_iter().map(f).collect()
 }
 
 fn finish(path: &Path, shape: Vec<usize>, fortran: bool, data: Vec<f64>) -> Result<NpyArray> {
-    let expected: usize = shape.iter().product();
+    let expected = crate::limits::checked_product("npy shape", &shape)?;
     if data.len() != expected {
         return Err(format_err(
             path,
@@ -336,11 +433,16 @@ fn finish(path: &Path, shape: Vec<usize>, fortran: bool, data: Vec<f64>) -> Resu
 /// Writes `data` with `shape` (C order) as a little-endian `f64` `.npy` file.
 ///
 /// # Errors
-/// [`Error::DimensionMismatch`] if the shape does not match the data length, [`Error::Io`].
+/// [`Error::SizeLimit`] for a shape whose product overflows, [`Error::DimensionMismatch`] if the
+/// shape does not match the data length, [`Error::Io`].
 pub fn write_npy(path: impl AsRef<Path>, shape: &[usize], data: &[f64]) -> Result<()> {
     use npyz::WriterBuilder;
     let path = path.as_ref();
-    crate::error::ensure_len("npy data", shape.iter().product(), data.len())?;
+    crate::error::ensure_len(
+        "npy data",
+        crate::limits::checked_product("npy shape", shape)?,
+        data.len(),
+    )?;
     let file = File::create(path).map_err(|e| io_err(path, e))?;
     let shape64: Vec<u64> = shape.iter().map(|&s| s as u64).collect();
     let mut w = npyz::WriteOptions::new()

@@ -57,6 +57,13 @@ pub(crate) fn with_capacity<T>(len: usize, what: &str) -> Result<Vec<T>> {
     Ok(v)
 }
 
+/// Checks that `len` values of `f64` can be allocated now (a fallible allocation, released
+/// at once), so that a computation whose buffers all come from one size fails with
+/// [`Error::Allocation`] up front instead of aborting in the middle.
+pub(crate) fn ensure_allocatable(len: usize, what: &str) -> Result<()> {
+    with_capacity::<f64>(len, what).map(drop)
+}
+
 /// `a * b`, or [`Error::SizeLimit`] naming `what` when the product does not fit a `usize`.
 ///
 /// # Example
@@ -81,19 +88,6 @@ pub fn checked_product(what: &str, factors: &[usize]) -> Result<usize> {
         })
 }
 
-/// [`Error::SizeLimit`] unless `size <= limit`.
-pub(crate) fn ensure_at_most(what: &str, size: usize, limit: usize) -> Result<()> {
-    if size <= limit {
-        Ok(())
-    } else {
-        Err(Error::SizeLimit {
-            what: what.to_string(),
-            size: size.to_string(),
-            limit: limit.to_string(),
-        })
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -116,7 +110,5 @@ mod tests {
         assert_eq!(checked_product("p", &[]).unwrap(), 1);
         let e = checked_product("p", &[usize::MAX, 2]).unwrap_err();
         assert!(e.to_string().contains("p"), "{e}");
-        assert!(ensure_at_most("n", 5, 4).is_err());
-        assert!(ensure_at_most("n", 4, 4).is_ok());
     }
 }

@@ -10,6 +10,12 @@ use crate::geometry::{ImageGrid, Ray};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+/// Largest number of samples per pixel side in [`Phantom::rasterize`].
+pub const MAX_SUPERSAMPLING: usize = 64;
+
+/// Largest number of shapes of [`Phantom::random_ellipses`].
+pub const MAX_SHAPES: usize = 100_000;
+
 /// How normalized phantom coordinates map onto an image grid (one uniform scale `s`:
 /// `x = s u`, `y = s v`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -137,7 +143,7 @@ impl Shape {
 /// use tomocal::phantom::{Frame, Phantom};
 /// let p = Phantom::modified_shepp_logan();
 /// let grid = ImageGrid::square(64).unwrap();
-/// let img = p.rasterize(&grid, Frame::ImageSquare, 1);
+/// let img = p.rasterize(&grid, Frame::ImageSquare, 1).unwrap();
 /// assert_eq!(img.len(), 64 * 64);
 /// assert!(img.iter().all(|v| (0.0..=1.0).contains(v)));
 /// // the vertical line through the centre crosses the outer skull ellipse (value 1, b = 0.92)
@@ -241,7 +247,17 @@ impl Phantom {
 
     /// `count` random ellipses inside the unit disc with positive values in `[0.1, 0.5]`,
     /// reproducible from `seed` (ChaCha8).
-    pub fn random_ellipses(count: usize, seed: u64) -> Self {
+    ///
+    /// # Errors
+    /// [`Error::InvalidOption`] for more than [`MAX_SHAPES`] ellipses.
+    pub fn random_ellipses(count: usize, seed: u64) -> Result<Self> {
+        if count > MAX_SHAPES {
+            return Err(Error::InvalidOption {
+                option: "count",
+                value: count.to_string(),
+                expected: "at most 100000 ellipses",
+            });
+        }
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let shapes = (0..count)
             .map(|_| {
@@ -259,7 +275,7 @@ impl Phantom {
                 })
             })
             .collect();
-        Self { shapes, clip: None }
+        Ok(Self { shapes, clip: None })
     }
 
     /// The shapes.
@@ -280,11 +296,27 @@ impl Phantom {
     /// (`supersampling = 1` samples the pixel centre, as AIR Tools does). Row-major, row 0 on top.
     ///
     /// A `supersampling` of 0 is treated as 1.
-    pub fn rasterize(&self, grid: &ImageGrid, frame: Frame, supersampling: usize) -> Vec<f64> {
+    ///
+    /// # Errors
+    /// [`Error::InvalidOption`] for a `supersampling` above [`MAX_SUPERSAMPLING`],
+    /// [`Error::Allocation`] when the image does not fit in memory.
+    pub fn rasterize(
+        &self,
+        grid: &ImageGrid,
+        frame: Frame,
+        supersampling: usize,
+    ) -> Result<Vec<f64>> {
+        if supersampling > MAX_SUPERSAMPLING {
+            return Err(Error::InvalidOption {
+                option: "supersampling",
+                value: supersampling.to_string(),
+                expected: "at most 64 samples per pixel side",
+            });
+        }
         let k = supersampling.max(1);
         let s = frame.scale(grid);
         let h = grid.pixel_size();
-        let mut img = Vec::with_capacity(grid.len());
+        let mut img = crate::limits::with_capacity(grid.len(), "rasterized phantom")?;
         for row in 0..grid.ny() {
             for col in 0..grid.nx() {
                 let (xc, yc) = grid.pixel_centre(row, col);
@@ -299,7 +331,7 @@ impl Phantom {
                 img.push(acc / (k * k) as f64);
             }
         }
-        img
+        Ok(img)
     }
 
     /// Exact line integral (world units) of the continuous, unclipped phantom along `ray`, with the
@@ -403,11 +435,13 @@ mod tests {
 
     #[test]
     fn random_ellipses_are_reproducible_and_inside() {
-        let a = Phantom::random_ellipses(12, 7);
-        assert_eq!(a, Phantom::random_ellipses(12, 7));
-        assert_ne!(a, Phantom::random_ellipses(12, 8));
+        let a = Phantom::random_ellipses(12, 7).unwrap();
+        assert_eq!(a, Phantom::random_ellipses(12, 7).unwrap());
+        assert_ne!(a, Phantom::random_ellipses(12, 8).unwrap());
+        assert!(Phantom::random_ellipses(MAX_SHAPES + 1, 0).is_err());
         let grid = ImageGrid::square(32).unwrap();
-        let img = a.rasterize(&grid, Frame::ImageSquare, 1);
+        let img = a.rasterize(&grid, Frame::ImageSquare, 1).unwrap();
+        assert!(a.rasterize(&grid, Frame::ImageSquare, usize::MAX).is_err());
         assert!(img.iter().any(|&v| v > 0.0));
         assert!(Phantom::new(vec![Shape::Gaussian(Gaussian {
             value: 1.0,

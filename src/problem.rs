@@ -154,8 +154,12 @@ impl TestProblemOptions {
                 expected,
             })
         };
-        if self.n == 0 {
-            return bad("n", "0".into(), "a positive image size");
+        if self.n == 0 || self.n > crate::limits::MAX_GRID_SIDE {
+            return bad(
+                "n",
+                self.n.to_string(),
+                "a positive image size up to 2^24 pixels",
+            );
         }
         if self.angles_deg.is_empty() {
             return bad("angles_deg", "[]".into(), "at least one angle");
@@ -277,11 +281,11 @@ impl TestProblem {
 
         let x_true = match &opts.phantom {
             PhantomChoice::SheppLogan => {
-                Phantom::modified_shepp_logan().rasterize(&grid, Frame::PixelCentres, 1)
+                Phantom::modified_shepp_logan().rasterize(&grid, Frame::PixelCentres, 1)?
             }
-            PhantomChoice::Smooth => Phantom::smooth().rasterize(&grid, Frame::PixelCentres, 1),
+            PhantomChoice::Smooth => Phantom::smooth().rasterize(&grid, Frame::PixelCentres, 1)?,
             PhantomChoice::RandomEllipses { count, seed } => {
-                Phantom::random_ellipses(*count, *seed).rasterize(&grid, Frame::PixelCentres, 1)
+                Phantom::random_ellipses(*count, *seed)?.rasterize(&grid, Frame::PixelCentres, 1)?
             }
             PhantomChoice::Image(img) => img.clone(),
         };

@@ -51,7 +51,7 @@ proptest! {
         let scan = random_scan(&grid, c.n_views, c.n_rays, c.flat, c.seed);
         let mf = MatrixFreeProjector::new(grid, scan.clone()).unwrap();
         let sp = SparseProjector::build(grid, &scan, Par::rayon(0)).unwrap();
-        let st = sp.clone().with_transpose(Par::rayon(0));
+        let st = sp.clone().with_transpose(Par::rayon(0)).unwrap();
         let x = random_vec(grid.len(), c.seed ^ 1);
         let y = random_vec(scan.data_len(), c.seed ^ 2);
         for par in [Par::Seq, Par::rayon(0)] {

@@ -56,7 +56,7 @@ fn a_common_magnification_and_rotation_leave_the_data_unchanged() {
     let grid = ImageGrid::square(32).unwrap();
     for (seed, flat) in [(1, false), (2, true), (3, false), (4, true)] {
         let scan = random_scan(&grid, 7, 25, flat, seed);
-        let phantom = Phantom::random_ellipses(6, seed);
+        let phantom = Phantom::random_ellipses(6, seed).unwrap();
         let b = sinogram(&phantom, &scan, &grid);
         assert!(b.iter().any(|&v| v > 0.0), "the rays must hit the phantom");
         for (s, alpha) in [(1.04, 0.0), (0.97, 0.0), (1.0, 0.01), (1.03, -0.004)] {

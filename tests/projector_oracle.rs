@@ -135,7 +135,7 @@ fn shepp_logan_projection_error(n: usize) -> f64 {
     let scan =
         FanBeam::from_degrees(&angles, 2.0 * n as f64, Detector::arc(p, fan).unwrap()).unwrap();
     let phantom = Phantom::modified_shepp_logan();
-    let x = phantom.rasterize(&grid, Frame::ImageSquare, 1);
+    let x = phantom.rasterize(&grid, Frame::ImageSquare, 1).unwrap();
     let a = MatrixFreeProjector::new(grid, scan.clone()).unwrap();
     let mut y = vec![0.0; a.nrows()];
     a.apply(&x, &mut y, Par::rayon(0));

@@ -836,7 +836,7 @@ where
             }
             ImageOperator::Sparse => Box::new(
                 SparseProjector::build(self.problem.grid, &scan, self.bcd.options.par)?
-                    .with_transpose(self.bcd.options.par),
+                    .with_transpose(self.bcd.options.par)?,
             ),
         })
     }

@@ -4,8 +4,8 @@ use super::{
     check_max_iter, check_noise, check_tol, ensure_finite_scalar, initial_residual, LinearProblem,
     LinearRecord, LinearResult, LinearSolver, LinearStop, OpCounts, Tracker,
 };
-use crate::limits::zeros;
 use crate::error::Result;
+use crate::limits::zeros;
 use crate::linop::{dot, norm2};
 use crate::observe::{Control, Observer};
 
@@ -152,7 +152,11 @@ impl LinearSolver for Cgls {
         let mut coef: Vec<f64> = Vec::new();
         if o.reorth {
             // room for up to 128 vectors up front; the basis grows with the iterations made
-            let steps = o.max_iter.saturating_add(1).min(n.saturating_add(1)).min(128);
+            let steps = o
+                .max_iter
+                .saturating_add(1)
+                .min(n.saturating_add(1))
+                .min(128);
             basis = crate::limits::with_capacity(
                 crate::limits::checked_product("CGLS reorthogonalization basis", &[n, steps])?,
                 "CGLS reorthogonalization basis",

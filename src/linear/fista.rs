@@ -4,8 +4,8 @@ use super::{
     check_max_iter, check_tol, ensure_finite_scalar, LinearProblem, LinearRecord, LinearResult,
     LinearSolver, LinearStop, OpCounts, Tracker,
 };
-use crate::limits::zeros;
 use crate::error::{Error, Result};
+use crate::limits::zeros;
 use crate::linop::{dot, norm2, norm_estimate};
 use crate::observe::{Control, Observer};
 

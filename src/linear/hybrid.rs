@@ -7,8 +7,8 @@ use super::{
     check_max_iter, check_tol, initial_residual, GcvWeight, LinearProblem, LinearRecord,
     LinearResult, LinearSolver, LinearStop, OpCounts, RegParam, Tracker,
 };
-use crate::limits::zeros;
 use crate::error::{Error, Result};
+use crate::limits::zeros;
 use crate::linop::LinearOperator;
 use crate::observe::{Control, Observer};
 use faer::Par;

@@ -5,8 +5,8 @@ use super::{
     check_max_iter, check_noise, check_tol, initial_residual, LinearProblem, LinearRecord,
     LinearResult, LinearSolver, LinearStop, OpCounts, Tracker,
 };
-use crate::limits::zeros;
 use crate::error::Result;
+use crate::limits::zeros;
 use crate::observe::{Control, Observer};
 
 /// Options of [`Lsqr`].

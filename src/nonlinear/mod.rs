@@ -262,6 +262,12 @@ impl<'a> Problem<'a> {
             });
         }
         crate::error::ensure_finite("p0", p0)?;
+        // the solvers' workspace is a few vectors of m and an m x n Jacobian: refuse a size that
+        // does not fit in memory here, with an error, rather than abort in an allocation later
+        crate::limits::ensure_allocatable(
+            crate::limits::checked_product("residuals x (parameters + 4)", &[m, n + 4])?,
+            "the solver's workspace (residuals x parameters)",
+        )?;
         let mut full = p0.to_vec();
         bounds.project(&mut full);
         let free: Vec<usize> = (0..n)
@@ -305,13 +311,27 @@ impl<'a> Problem<'a> {
         }
     }
 
-    /// Evaluates `F` at free values `x` into `r`, counting and checking for non-finite values.
+    /// Evaluates `F` at free values `x` into `r`, counting and checking for non-finite values
+    /// and for a cost `½‖F‖²` that overflows. A point outside the bounds is never passed to `F`
+    /// (the solvers keep their iterates inside; this is the last line of that promise).
     pub fn eval(&mut self, x: &[f64], r: &mut [f64]) -> Result<()> {
-        debug_assert!(x
+        let inside = x
             .iter()
             .zip(self.lower.iter().zip(&self.upper))
-            .all(|(v, (l, u))| l <= v && v <= u));
+            .all(|(v, (l, u))| l <= v && v <= u);
         self.scatter(x);
+        if !inside {
+            return Err(Error::NonFinite {
+                what: format!(
+                    "point proposed for evaluation {} outside the bounds or not finite, \
+                     p = {:?} (the cost or its derivatives overflowed?)",
+                    self.evaluations + 1,
+                    self.full
+                ),
+                index: x.iter().position(|v| !v.is_finite()).unwrap_or(0),
+                value: x.iter().copied().find(|v| !v.is_finite()).unwrap_or(0.0),
+            });
+        }
         self.evaluations += 1;
         self.f.eval(&self.full, r)?;
         if let Some(index) = r.iter().position(|v| !v.is_finite()) {
@@ -322,6 +342,17 @@ impl<'a> Problem<'a> {
                 ),
                 index,
                 value: r[index],
+            });
+        }
+        let cost = half_sq(r);
+        if !cost.is_finite() {
+            return Err(Error::NonFinite {
+                what: format!(
+                    "cost ½‖F‖² overflows (evaluation {} at p = {:?}; rescale the residuals)",
+                    self.evaluations, self.full
+                ),
+                index: 0,
+                value: cost,
             });
         }
         Ok(())

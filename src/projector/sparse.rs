@@ -1,6 +1,7 @@
 use super::{deterministic_adjoint, ViewProjector};
 use crate::error::{Error, Result};
 use crate::geometry::{FanBeam, ImageGrid};
+use crate::limits::filled;
 use crate::linop::{check_len, LinearOperator};
 use faer::Par;
 use rayon::prelude::*;
@@ -57,7 +58,7 @@ impl Transpose {
     /// `TILE` write cursors live, where one pass over all columns scatters every entry to a random
     /// place in memory (measured at N = 256: the tiles are about 15% faster than one pass; both are
     /// bound by the writes, about 3.5x the assembly).
-    fn of(matrix: &CsMatI<f64, u32>, par: Par) -> Self {
+    fn of(matrix: &CsMatI<f64, u32>, par: Par) -> Result<Self> {
         const TILE: usize = 2048;
         let ip = matrix.indptr();
         let ip = ip.raw_storage();
@@ -70,8 +71,8 @@ impl Transpose {
         for j in 0..n_cols {
             indptr[j + 1] += indptr[j];
         }
-        let mut rows = vec![0u32; indices.len()];
-        let mut values = vec![0.0; indices.len()];
+        let mut rows = filled(indices.len(), 0u32, "transpose row indices")?;
+        let mut values = filled(indices.len(), 0.0, "transpose values")?;
         // each tile's entries are one contiguous range of the output
         let mut jobs = Vec::new();
         let (mut rows_rest, mut values_rest) = (&mut rows[..], &mut values[..]);
@@ -104,11 +105,11 @@ impl Transpose {
             Par::Seq => jobs.into_iter().for_each(fill),
             Par::Rayon(_) => jobs.into_par_iter().for_each(fill),
         }
-        Self {
+        Ok(Self {
             indptr,
             rows,
             values,
-        }
+        })
     }
 
     #[inline]
@@ -179,8 +180,8 @@ impl SparseProjector {
             acc += c; // no overflow: the total fits in u32 (checked above)
             indptr.push(acc);
         }
-        let mut indices = vec![0u32; nnz];
-        let mut data = vec![0.0f64; nnz];
+        let mut indices = filled(nnz, 0u32, "sparse matrix column indices")?;
+        let mut data = filled(nnz, 0.0f64, "sparse matrix values")?;
         // Pass 2: each view fills its own disjoint slice of the arrays.
         let mut jobs = Vec::with_capacity(scan.n_views());
         let (mut idx_rest, mut val_rest) = (&mut indices[..], &mut data[..]);
@@ -228,6 +229,9 @@ impl SparseProjector {
     /// gathers instead of scattering. Results agree with the scatter to rounding and do not
     /// depend on the thread count.
     ///
+    /// # Errors
+    /// [`Error::Allocation`] when the transpose does not fit in memory.
+    ///
     /// # Example
     /// ```
     /// use tomocal::geometry::{Detector, FanBeam, ImageGrid};
@@ -236,18 +240,18 @@ impl SparseProjector {
     /// let grid = ImageGrid::square(8).unwrap();
     /// let scan = FanBeam::from_degrees(&[10.0, 100.0], 20.0, Detector::arc(11, 0.8).unwrap()).unwrap();
     /// let plain = SparseProjector::build(grid, &scan, Par::Seq).unwrap();
-    /// let fast = plain.clone().with_transpose(Par::Seq);
+    /// let fast = plain.clone().with_transpose(Par::Seq).unwrap();
     /// let y: Vec<f64> = (0..22).map(|i| i as f64).collect();
     /// let (mut a, mut b) = (vec![0.0; 64], vec![0.0; 64]);
     /// plain.apply_adjoint(&y, &mut a, Par::Seq);
     /// fast.apply_adjoint(&y, &mut b, Par::Seq);
     /// assert!(a.iter().zip(&b).all(|(u, v)| (u - v).abs() < 1e-12 * v.abs().max(1.0)));
     /// ```
-    pub fn with_transpose(mut self, par: Par) -> Self {
+    pub fn with_transpose(mut self, par: Par) -> Result<Self> {
         if self.transpose.is_none() {
-            self.transpose = Some(Transpose::of(&self.matrix, par));
+            self.transpose = Some(Transpose::of(&self.matrix, par)?);
         }
-        self
+        Ok(self)
     }
 
     /// The CSR matrix (rows view-major, columns row-major pixels).

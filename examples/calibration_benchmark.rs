@@ -58,7 +58,7 @@ fn family(name: &str) -> Result<Family> {
         "sl256" => four_blocks(256),
         "pv128w" => Family::per_view(128, 1.0),
         "spine128" => {
-            let spine = load_spine(Path::new("../shared/data/spine_256.npy"), 128)?;
+            let spine = load_spine(Path::new(common::SPINE_DEFAULT), 128)?;
             Family::per_view(128, 0.5).with_phantom("spine", PhantomChoice::Image(spine))
         }
         other => {
@@ -125,7 +125,11 @@ fn run(
     }
 }
 
-fn main() -> Result<()> {
+fn main() {
+    common::report(benchmark());
+}
+
+fn benchmark() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let flag = |name: &str| {
         args.iter()

@@ -33,7 +33,11 @@ use tomocal::problem::{PhantomChoice, TestProblem, TestProblemOptions};
 use tomocal::projector::SparseProjector;
 use tomocal::{Error, LinearOperator, Par};
 
-fn main() -> Result<(), Error> {
+fn main() {
+    common::report(run());
+}
+
+fn run() -> Result<(), Error> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     if args.first().map(String::as_str) == Some("rules") {
         let spine = args

@@ -26,7 +26,11 @@ use tomocal::observe::NoObserver;
 use tomocal::problem::TestProblemOptions;
 use tomocal::Result;
 
-fn main() -> Result<()> {
+fn main() {
+    common::report(run());
+}
+
+fn run() -> Result<()> {
     let out = out_dir("out/quickstart")?;
     let start = Instant::now();
     let p = TestProblemOptions::appendix(5).build()?;

@@ -1,6 +1,7 @@
 //! Real measured data: reconstruct and self-calibrate the HTC 2022 fan-beam scan `htc2022_ta`.
 //!
-//! The Helsinki Tomography Challenge 2022 scans (CC BY 4.0, `../shared/data/real/`) are measured,
+//! The Helsinki Tomography Challenge 2022 scans (CC BY 4.0; the small files ship in
+//! `tests/data/htc2022/`, the full-size one is in `../shared/data/real/`) are measured,
 //! not simulated: beam hardening, scatter and detector effects are in the data, and the
 //! projector that made them is not ours. The example
 //! 1. reconstructs with the stated geometry (hybrid LSQR, FISTA with nonnegativity, and CGLS with
@@ -24,7 +25,8 @@
 //! trust-region reflective, or tomocal's default variable-projection step; trf),
 //! `--accel none|aa|aa-stacked` (none, Anderson on the image, or Anderson on (image, geometry);
 //! aa-stacked), `--fista-iters K` (100),
-//! `--data DIR` (../shared/data/real/htc2022_ta), `--out DIR` (out/real_data), `--quiet`.
+//! `--data DIR` (tests/data/htc2022/ta, or ../shared/data/real/htc2022_ta with `--full`),
+//! `--out DIR` (out/real_data), `--quiet`.
 //! See docs/real-data.md for the measured results.
 
 #[path = "common/mod.rs"]
@@ -66,7 +68,7 @@ struct Args {
     solver: String,
     accel: String,
     fista_iters: usize,
-    data: PathBuf,
+    data: Option<PathBuf>,
     out: PathBuf,
     quiet: bool,
 }
@@ -91,7 +93,7 @@ impl Args {
             solver: "trf".into(),
             accel: "aa-stacked".into(),
             fista_iters: 100,
-            data: PathBuf::from("../shared/data/real/htc2022_ta"),
+            data: None,
             out: PathBuf::from("out/real_data"),
             quiet: false,
         };
@@ -126,7 +128,7 @@ impl Args {
                 }
                 "--solver" => a.solver = value("--solver")?,
                 "--accel" => a.accel = value("--accel")?,
-                "--data" => a.data = PathBuf::from(value("--data")?),
+                "--data" => a.data = Some(PathBuf::from(value("--data")?)),
                 "--out" => a.out = PathBuf::from(value("--out")?),
                 "-h" | "--help" => {
                     println!("{USAGE}");
@@ -148,6 +150,18 @@ impl Args {
             return Err(bad("--fista-iters", "0".into(), "at least 1"));
         }
         Ok(a)
+    }
+
+    /// The data folder: `--data`, or the shipped small scan, or (for `--full`) the workspace's
+    /// full-size scan.
+    fn data_dir(&self) -> PathBuf {
+        self.data.clone().unwrap_or_else(|| {
+            PathBuf::from(if self.full {
+                "../shared/data/real/htc2022_ta"
+            } else {
+                "tests/data/htc2022/ta"
+            })
+        })
     }
 
     fn settings(&self) -> String {
@@ -344,7 +358,16 @@ impl Setup {
         } else {
             "sinogram_small.npy"
         };
-        let scan = MeasuredScan::load(&args.data, file)?;
+        let dir = args.data_dir();
+        common::require_file(
+            &dir.join(file),
+            "--data",
+            &format!("the HTC 2022 scan {file}"),
+            "a folder with geometry.json and the sinogram; the full-size scan is \
+             htc2022_ta_full.mat of the HTC 2022 data set, doi:10.5281/zenodo.6984868, CC BY 4.0, \
+             converted as described in tests/data/htc2022/README.md",
+        )?;
+        let scan = MeasuredScan::load(&dir, file)?;
         let nv = scan.n_views();
         let layout = ParamLayout::blocks(nv, args.blocks)?;
         if args.coarse > 0 && (nv % 2 != 0 || (nv / 2) % args.blocks != 0) {
@@ -567,7 +590,11 @@ fn write_text(path: PathBuf, text: &str) -> Result<()> {
     })
 }
 
-fn main() -> Result<()> {
+fn main() {
+    common::report(run());
+}
+
+fn run() -> Result<()> {
     let args = Args::parse()?;
     std::fs::create_dir_all(&args.out).map_err(|e| Error::Io {
         path: args.out.display().to_string(),
@@ -676,7 +703,7 @@ fn main() -> Result<()> {
         &cgls.x,
         Some(WINDOW),
     )?;
-    let reference = args.data.join("reference_cgls_small_256.npy");
+    let reference = args.data_dir().join("reference_cgls_small_256.npy");
     let astra = if !args.full && reference.is_file() {
         let r = read_npy(&reference)?;
         Some((

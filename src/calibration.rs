@@ -266,8 +266,8 @@ pub struct GaugeFit {
 /// # Errors
 /// [`Error::DimensionMismatch`] when the scans differ in length or are empty,
 /// [`Error::NonFinite`] for a non-finite angle or distance (its index in
-/// `[angle_0, distance_0, angle_1, ...]`), [`Error::InvalidGeometry`] when every reference
-/// distance is zero.
+/// `[angle_0, distance_0, angle_1, ...]`) or a scale or residual that overflows,
+/// [`Error::InvalidGeometry`] when every reference distance is zero.
 ///
 /// # Example
 /// ```
@@ -301,26 +301,31 @@ pub fn gauge_fit(reference: &[ViewParams], estimate: &[ViewParams]) -> Result<Ga
     let wrap = |a: f64| {
         (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
     };
-    let (cross, square) = reference
-        .iter()
-        .zip(estimate)
-        .fold((0.0, 0.0), |(c, q), (r, e)| {
-            (c + e.distance * r.distance, q + r.distance * r.distance)
-        });
-    if square == 0.0 {
+    // the sums in units of the largest distances, so that no product overflows
+    let big = |s: &[ViewParams]| s.iter().fold(0.0f64, |m, v| m.max(v.distance.abs()));
+    let (a, b) = (big(reference), big(estimate));
+    if a == 0.0 {
         return Err(Error::InvalidGeometry {
             view: None,
             reason: "every reference distance is zero: no scale to fit".into(),
         });
     }
-    let scale = cross / square;
+    let b = if b > 0.0 { b } else { 1.0 };
+    let (cross, square) = reference
+        .iter()
+        .zip(estimate)
+        .fold((0.0, 0.0), |(c, q), (r, e)| {
+            let (r, e) = (r.distance / a, e.distance / b);
+            (c + e * r, q + r * r)
+        });
+    let scale = cross / square * (b / a);
     let turns: Vec<f64> = reference
         .iter()
         .zip(estimate)
-        .map(|(r, e)| wrap(e.angle - r.angle))
+        .map(|(r, e)| wrap(wrap(e.angle) - wrap(r.angle)))
         .collect();
     let rotation = turns.iter().sum::<f64>() / turns.len() as f64;
-    Ok(GaugeFit {
+    let fit = GaugeFit {
         scale,
         rotation,
         distance_residual: reference
@@ -329,7 +334,10 @@ pub fn gauge_fit(reference: &[ViewParams], estimate: &[ViewParams]) -> Result<Ga
             .map(|(r, e)| e.distance - scale * r.distance)
             .collect(),
         angle_residual: turns.iter().map(|t| wrap(t - rotation)).collect(),
-    })
+    };
+    ensure_finite("gauge fit (scale, then distance residuals)", &[fit.scale])?;
+    ensure_finite("gauge fit distance residuals", &fit.distance_residual)?;
+    Ok(fit)
 }
 
 /// Success rate, medians and worst cases of a set of outcomes.

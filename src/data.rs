@@ -1,5 +1,5 @@
 //! Measured scans: a sinogram `.npy` with its `geometry.json` (the format of the HTC 2022 files in
-//! `shared/data/real/`), turned into a tomocal [`FanBeam`] and [`ImageGrid`].
+//! `tests/data/htc2022/`), turned into a tomocal [`FanBeam`] and [`ImageGrid`].
 //!
 //! # The file format
 //! A folder holds one `geometry.json` and one or more sinogram files. The JSON has the scanner's
@@ -43,9 +43,9 @@
 //! knows this one convention. A file without a `convention` object is read as ASTRA `fanflat`.
 //!
 //! # Example
-//! ```no_run
+//! ```
 //! use tomocal::data::{MeasuredScan, Reduction};
-//! let scan = MeasuredScan::load("../shared/data/real/htc2022_ta", "sinogram_small.npy").unwrap();
+//! let scan = MeasuredScan::load("tests/data/htc2022/ta", "sinogram_small.npy").unwrap();
 //! assert_eq!((scan.geometry.n_views(), scan.geometry.n_rays()), (360, 280));
 //! let small = scan.reduced(&Reduction { view_step: 2, pixel_bin: 2, grid_bin: 2 }).unwrap();
 //! assert_eq!(small.sinogram.len(), 180 * 140);

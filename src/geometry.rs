@@ -276,7 +276,7 @@ impl Detector {
         match *self {
             Detector::Arc { n_rays, fan_angle } => {
                 if n_rays == 0 {
-                    return bad("arc detector has no rays".into());
+                    return bad("arc detector has 0 rays (need at least 1)".into());
                 }
                 if !(fan_angle.is_finite() && fan_angle > 0.0 && fan_angle < PI) {
                     return bad(format!("fan angle {fan_angle} rad is not in (0, pi)"));
@@ -289,7 +289,7 @@ impl Detector {
                 offset,
             } => {
                 if n_pixels == 0 {
-                    return bad("flat detector has no pixels".into());
+                    return bad("flat detector has 0 pixels (need at least 1)".into());
                 }
                 if !(pixel_width.is_finite() && pixel_width > 0.0) {
                     return bad(format!(
@@ -315,6 +315,15 @@ impl Detector {
                     .atan()
                     .abs()
                     .max((hi / source_detector_distance).atan().abs());
+                // the rays are (pixel - source) normalized: that length must be finite too
+                let reach = lo.abs().max(hi.abs()).hypot(source_detector_distance);
+                if !reach.is_finite() {
+                    return bad(format!(
+                        "flat detector of {n_pixels} pixels of width {pixel_width} (offset \
+                         {offset}) at {source_detector_distance} from the source reaches beyond \
+                         the largest float"
+                    ));
+                }
                 if !(fan.is_finite() && fan < PI && outer < edge) {
                     return bad(format!(
                         "flat detector of {n_pixels} pixels of width {pixel_width} (offset \
@@ -354,7 +363,9 @@ impl Detector {
                 .map(|j| {
                     // At theta = 0: central direction (0, -1), detector axis u = (-1, 0).
                     let t = (j as f64 - (n_pixels as f64 - 1.0) / 2.0) * pixel_width + offset;
-                    let v = [-t, -source_detector_distance];
+                    // scaled first, so that subnormal widths and distances normalize exactly
+                    let s = t.abs().max(source_detector_distance);
+                    let v = [-t / s, -source_detector_distance / s];
                     let n = v[0].hypot(v[1]);
                     [v[0] / n, v[1] / n]
                 })

@@ -5,7 +5,7 @@
 
 use crate::error::{Error, Result};
 use std::fs::File;
-use std::io::{BufReader, BufWriter, Read};
+use std::io::{BufWriter, Read};
 use std::path::Path;
 
 /// A grayscale image or 2D array: `rows x cols`, row-major, row 0 at the top.
@@ -26,11 +26,20 @@ fn io_err(path: &Path, e: impl std::fmt::Display) -> Error {
     }
 }
 
-fn format_err(path: &Path, reason: impl Into<String>) -> Error {
+fn format_err(label: &str, reason: impl Into<String>) -> Error {
     Error::Format {
-        path: path.display().to_string(),
+        path: label.to_string(),
         reason: reason.into(),
     }
+}
+
+/// The whole file as bytes, with the path as the label errors name.
+fn read_bytes(path: &Path) -> Result<(Vec<u8>, String)> {
+    let mut bytes = Vec::new();
+    File::open(path)
+        .and_then(|mut f| f.read_to_end(&mut bytes))
+        .map_err(|e| io_err(path, e))?;
+    Ok((bytes, path.display().to_string()))
 }
 
 /// Reads a grayscale image by extension: `.pgm` (P2/P5), `.png` (gray, gray+alpha, RGB(A) turned
@@ -41,12 +50,14 @@ fn format_err(path: &Path, reason: impl Into<String>) -> Error {
 /// malformed file, [`Error::NonFinite`] for NaN/Inf values in an `.npy`.
 ///
 /// # Example
-/// ```no_run
-/// let img = tomocal::io::read_image("../shared/data/spine.pgm").unwrap();
-/// assert_eq!((img.rows, img.cols), (367, 490));
+/// ```
+/// let img = tomocal::io::read_image("tests/data/htc2022/ta/reference_cgls_small_256.npy").unwrap();
+/// assert_eq!((img.rows, img.cols), (256, 256));
 /// ```
 pub fn read_image(path: impl AsRef<Path>) -> Result<GrayImage> {
     let path = path.as_ref();
+    let label = path.display().to_string();
+    let label = label.as_str();
     let ext = path
         .extension()
         .and_then(|e| e.to_str())
@@ -58,7 +69,7 @@ pub fn read_image(path: impl AsRef<Path>) -> Result<GrayImage> {
             let a = read_npy(path)?;
             if a.shape.len() != 2 {
                 return Err(format_err(
-                    path,
+                    label,
                     format!("expected a 2D array, found shape {:?}", a.shape),
                 ));
             }
@@ -69,7 +80,7 @@ pub fn read_image(path: impl AsRef<Path>) -> Result<GrayImage> {
             })
         }
         _ => Err(format_err(
-            path,
+            label,
             "unknown extension (expected pgm, png or npy)",
         )),
     }
@@ -80,12 +91,36 @@ pub fn read_image(path: impl AsRef<Path>) -> Result<GrayImage> {
 /// # Errors
 /// As [`read_image`].
 pub fn read_pgm(path: impl AsRef<Path>) -> Result<GrayImage> {
-    let path = path.as_ref();
-    let mut bytes = Vec::new();
-    File::open(path)
-        .and_then(|mut f| f.read_to_end(&mut bytes))
-        .map_err(|e| io_err(path, e))?;
-    parse_pgm(&bytes).map_err(|r| format_err(path, r))
+    let (bytes, label) = read_bytes(path.as_ref())?;
+    GrayImage::from_pgm(&bytes, &label)
+}
+
+impl GrayImage {
+    /// Parses a binary (P5) or ASCII (P2) PGM image held in memory; `label` names it in errors.
+    ///
+    /// # Errors
+    /// [`Error::Format`] for a malformed header, a size that overflows, a body shorter than the
+    /// header's size needs, or a value that is not an integer in `0..=maxval`.
+    ///
+    /// # Example
+    /// ```
+    /// use tomocal::io::GrayImage;
+    /// let img = GrayImage::from_pgm(b"P2\n2 1\n9\n3 9\n", "inline").unwrap();
+    /// assert_eq!((img.rows, img.cols, img.data), (1, 2, vec![3.0, 9.0]));
+    /// assert!(GrayImage::from_pgm(b"P2\n2 1\n9\n3 nan\n", "inline").is_err());
+    /// ```
+    pub fn from_pgm(bytes: &[u8], label: &str) -> Result<Self> {
+        parse_pgm(bytes).map_err(|r| format_err(label, r))
+    }
+
+    /// Decodes a PNG image held in memory (see [`read_png`]); `label` names it in errors.
+    ///
+    /// # Errors
+    /// [`Error::Format`] for a malformed PNG or a header claiming more pixels than the bytes can
+    /// hold, [`Error::Allocation`] when the pixels do not fit in memory.
+    pub fn from_png(bytes: &[u8], label: &str) -> Result<Self> {
+        decode_png(bytes, label)
+    }
 }
 
 fn parse_pgm(bytes: &[u8]) -> std::result::Result<GrayImage, String> {
@@ -183,14 +218,17 @@ fn parse_pgm(bytes: &[u8]) -> std::result::Result<GrayImage, String> {
 /// # Errors
 /// As [`read_image`].
 pub fn read_png(path: impl AsRef<Path>) -> Result<GrayImage> {
-    let path = path.as_ref();
-    let file = File::open(path).map_err(|e| io_err(path, e))?;
-    let file_len = file.metadata().map_err(|e| io_err(path, e))?.len();
-    let mut decoder = png::Decoder::new(BufReader::new(file));
+    let (bytes, label) = read_bytes(path.as_ref())?;
+    decode_png(&bytes, &label)
+}
+
+fn decode_png(bytes: &[u8], label: &str) -> Result<GrayImage> {
+    let file_len = bytes.len();
+    let mut decoder = png::Decoder::new(std::io::Cursor::new(bytes));
     decoder.set_transformations(png::Transformations::EXPAND);
     let mut reader = decoder
         .read_info()
-        .map_err(|e| format_err(path, e.to_string()))?;
+        .map_err(|e| format_err(label, e.to_string()))?;
     // Deflate expands at most 1032:1, so pixels the file cannot hold are refused before
     // anything is allocated for them (a 70-byte header claiming 100000 x 100000 pixels).
     let size = reader.output_buffer_size();
@@ -198,7 +236,7 @@ pub fn read_png(path: impl AsRef<Path>) -> Result<GrayImage> {
     if size as u128 > holdable {
         let info = reader.info();
         return Err(format_err(
-            path,
+            label,
             format!(
                 "header claims {} x {} pixels ({size} bytes), more than a {file_len}-byte \
                  file can hold",
@@ -208,13 +246,13 @@ pub fn read_png(path: impl AsRef<Path>) -> Result<GrayImage> {
     }
     let mut buf = Vec::new();
     buf.try_reserve_exact(size).map_err(|_| Error::Allocation {
-        what: format!("the pixels of `{}`", path.display()),
+        what: format!("the pixels of `{label}`"),
         bytes: size as u128,
     })?;
     buf.resize(size, 0u8);
     let info = reader
         .next_frame(&mut buf)
-        .map_err(|e| format_err(path, e.to_string()))?;
+        .map_err(|e| format_err(label, e.to_string()))?;
     let (w, h) = (info.width as usize, info.height as usize);
     let channels = info.color_type.samples();
     let sample = |i: usize| -> f64 {
@@ -325,53 +363,73 @@ pub struct NpyArray {
 /// assert_eq!(a.data, [1.0, 2.0, 3.0, 4.0]);
 /// ```
 pub fn read_npy(path: impl AsRef<Path>) -> Result<NpyArray> {
-    let path = path.as_ref();
-    let mut bytes = Vec::new();
-    File::open(path)
-        .and_then(|mut f| f.read_to_end(&mut bytes))
-        .map_err(|e| io_err(path, e))?;
-    let npy = npyz::NpyFile::new(&bytes[..]).map_err(|e| format_err(path, e.to_string()))?;
-    let shape = npy
-        .shape()
-        .iter()
-        .map(|&s| usize::try_from(s))
-        .collect::<std::result::Result<Vec<usize>, _>>()
-        .map_err(|_| format_err(path, format!("shape {:?} does not fit usize", npy.shape())))?;
-    check_npy_body(path, &bytes, &shape, &npy.dtype())?;
-    let fortran = npy.order() == npyz::Order::Fortran;
-    let descr = match npy.dtype() {
-        npyz::DType::Plain(ts) => ts.to_string(),
-        other => return Err(format_err(path, format!("unsupported dtype {other:?}"))),
-    };
-    let bad = |e: std::io::Error| format_err(path, e.to_string());
-    // the first character is the byte order, which npyz handles
-    let data: Vec<f64> = match descr.get(1..) {
-        Some("f8") => npy.into_vec::<f64>().map_err(bad)?,
-        Some("f4") => convert(npy.into_vec::<f32>().map_err(bad)?, f64::from),
-        Some("i8") => convert(npy.into_vec::<i64>().map_err(bad)?, |v| v as f64),
-        Some("i4") => convert(npy.into_vec::<i32>().map_err(bad)?, f64::from),
-        Some("i2") => convert(npy.into_vec::<i16>().map_err(bad)?, f64::from),
-        Some("i1") => convert(npy.into_vec::<i8>().map_err(bad)?, f64::from),
-        Some("u8") => convert(npy.into_vec::<u64>().map_err(bad)?, |v| v as f64),
-        Some("u4") => convert(npy.into_vec::<u32>().map_err(bad)?, f64::from),
-        Some("u2") => convert(npy.into_vec::<u16>().map_err(bad)?, f64::from),
-        Some("u1") => convert(npy.into_vec::<u8>().map_err(bad)?, f64::from),
-        _ => {
-            return Err(format_err(
-                path,
-                format!("unsupported dtype `{descr}` (expected a real float or integer type)"),
-            ))
-        }
-    };
-    finish(path, shape, fortran, data)
+    let (bytes, label) = read_bytes(path.as_ref())?;
+    NpyArray::from_bytes(&bytes, &label)
+}
+
+impl NpyArray {
+    /// Parses a `.npy` file held in memory (see [`read_npy`]); `label` names it in errors.
+    ///
+    /// # Errors
+    /// As [`read_npy`], without the I/O errors.
+    ///
+    /// # Example
+    /// ```
+    /// use tomocal::io::NpyArray;
+    /// let p = std::env::temp_dir().join("tomocal_doc_npy_bytes.npy");
+    /// tomocal::io::write_npy(&p, &[3], &[1.0, 2.0, 3.0]).unwrap();
+    /// let mut bytes = std::fs::read(&p).unwrap();
+    /// assert_eq!(NpyArray::from_bytes(&bytes, "a.npy").unwrap().data, [1.0, 2.0, 3.0]);
+    /// bytes.truncate(bytes.len() - 8); // one value short
+    /// let e = NpyArray::from_bytes(&bytes, "a.npy").unwrap_err();
+    /// assert!(e.to_string().contains("needs 24 data bytes, the file has 16"));
+    /// ```
+    pub fn from_bytes(bytes: &[u8], label: &str) -> Result<Self> {
+        let npy = npyz::NpyFile::new(bytes).map_err(|e| format_err(label, e.to_string()))?;
+        let shape = npy
+            .shape()
+            .iter()
+            .map(|&s| usize::try_from(s))
+            .collect::<std::result::Result<Vec<usize>, _>>()
+            .map_err(|_| {
+                format_err(label, format!("shape {:?} does not fit usize", npy.shape()))
+            })?;
+        check_npy_body(label, bytes, &shape, &npy.dtype())?;
+        let fortran = npy.order() == npyz::Order::Fortran;
+        let descr = match npy.dtype() {
+            npyz::DType::Plain(ts) => ts.to_string(),
+            other => return Err(format_err(label, format!("unsupported dtype {other:?}"))),
+        };
+        let bad = |e: std::io::Error| format_err(label, e.to_string());
+        // the first character is the byte order, which npyz handles
+        let data: Vec<f64> = match descr.get(1..) {
+            Some("f8") => npy.into_vec::<f64>().map_err(bad)?,
+            Some("f4") => convert(npy.into_vec::<f32>().map_err(bad)?, f64::from),
+            Some("i8") => convert(npy.into_vec::<i64>().map_err(bad)?, |v| v as f64),
+            Some("i4") => convert(npy.into_vec::<i32>().map_err(bad)?, f64::from),
+            Some("i2") => convert(npy.into_vec::<i16>().map_err(bad)?, f64::from),
+            Some("i1") => convert(npy.into_vec::<i8>().map_err(bad)?, f64::from),
+            Some("u8") => convert(npy.into_vec::<u64>().map_err(bad)?, |v| v as f64),
+            Some("u4") => convert(npy.into_vec::<u32>().map_err(bad)?, f64::from),
+            Some("u2") => convert(npy.into_vec::<u16>().map_err(bad)?, f64::from),
+            Some("u1") => convert(npy.into_vec::<u8>().map_err(bad)?, f64::from),
+            _ => {
+                return Err(format_err(
+                    label,
+                    format!("unsupported dtype `{descr}` (expected a real float or integer type)"),
+                ))
+            }
+        };
+        finish(label, shape, fortran, data)
+    }
 }
 
 /// Checks that the data after the header is exactly what the header's shape and dtype need, so
 /// that neither a truncated file nor a header claiming a huge (or overflowing) shape gets
 /// further than this.
-fn check_npy_body(path: &Path, bytes: &[u8], shape: &[usize], dtype: &npyz::DType) -> Result<()> {
+fn check_npy_body(label: &str, bytes: &[u8], shape: &[usize], dtype: &npyz::DType) -> Result<()> {
     // magic (6), version (2), header length (2 bytes in version 1, 4 in versions 2 and 3)
-    let bad = |reason: String| format_err(path, reason);
+    let bad = |reason: String| format_err(label, reason);
     let major = *bytes.get(6).ok_or_else(|| bad("truncated header".into()))?;
     let (len_bytes, start) = if major == 1 { (2, 10) } else { (4, 12) };
     let header_len = bytes
@@ -404,24 +462,24 @@ fn convert<T>(v: Vec<T>, f: impl Fn(T) -> f64) -> Vec<f64> {
     v.into_iter().map(f).collect()
 }
 
-fn finish(path: &Path, shape: Vec<usize>, fortran: bool, data: Vec<f64>) -> Result<NpyArray> {
+fn finish(label: &str, shape: Vec<usize>, fortran: bool, data: Vec<f64>) -> Result<NpyArray> {
     let expected = crate::limits::checked_product("npy shape", &shape)?;
     if data.len() != expected {
         return Err(format_err(
-            path,
+            label,
             format!(
                 "shape {shape:?} needs {expected} values, found {}",
                 data.len()
             ),
         ));
     }
-    crate::error::ensure_finite(&path.display().to_string(), &data)?;
+    crate::error::ensure_finite(label, &data)?;
     let data = if fortran && shape.len() == 2 {
         let (r, c) = (shape[0], shape[1]);
         (0..r * c).map(|k| data[(k % c) * r + k / c]).collect()
     } else if fortran && shape.len() > 2 {
         return Err(format_err(
-            path,
+            label,
             "Fortran order with more than 2 dimensions",
         ));
     } else {

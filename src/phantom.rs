@@ -159,27 +159,42 @@ pub struct Phantom {
 impl Phantom {
     /// A phantom from shapes, without clipping.
     ///
+    /// Every number is bounded so that no value or line integral can overflow: values within
+    /// `±1e100`, semi-axes and sigmas in `[1e-6, 1e6]`, centres and angles within `±1e6` (in
+    /// normalized coordinates, where the image square is `[-1, 1]^2`), and at most
+    /// [`MAX_SHAPES`] shapes.
+    ///
     /// # Errors
-    /// [`Error::InvalidOption`] for a non-finite parameter, a non-positive semi-axis or sigma.
+    /// [`Error::InvalidOption`] naming the first shape outside those ranges (or too many).
     pub fn new(shapes: Vec<Shape>) -> Result<Self> {
+        if shapes.len() > MAX_SHAPES {
+            return Err(Error::InvalidOption {
+                option: "shapes",
+                value: shapes.len().to_string(),
+                expected: "at most 100000 shapes",
+            });
+        }
+        let value_ok = |v: f64| v.abs() <= 1e100;
+        let size_ok = |v: f64| (1e-6..=1e6).contains(&v);
+        let place_ok = |v: f64| v.abs() <= 1e6;
         for (i, s) in shapes.iter().enumerate() {
             let ok = match s {
                 Shape::Ellipse(e) => {
-                    [e.value, e.a, e.b, e.x0, e.y0, e.angle]
-                        .iter()
-                        .all(|v| v.is_finite())
-                        && e.a > 0.0
-                        && e.b > 0.0
+                    value_ok(e.value)
+                        && size_ok(e.a)
+                        && size_ok(e.b)
+                        && [e.x0, e.y0, e.angle].iter().all(|&v| place_ok(v))
                 }
                 Shape::Gaussian(g) => {
-                    [g.value, g.sigma, g.x0, g.y0].iter().all(|v| v.is_finite()) && g.sigma > 0.0
+                    value_ok(g.value) && size_ok(g.sigma) && place_ok(g.x0) && place_ok(g.y0)
                 }
             };
             if !ok {
                 return Err(Error::InvalidOption {
                     option: "shape",
                     value: format!("#{i}: {s:?}"),
-                    expected: "finite parameters and positive semi-axes / sigma",
+                    expected: "values within 1e100, semi-axes and sigma in [1e-6, 1e6], \
+                               centres and angle within 1e6",
                 });
             }
         }

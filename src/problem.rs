@@ -165,6 +165,14 @@ impl TestProblemOptions {
             return bad("angles_deg", "[]".into(), "at least one angle");
         }
         ensure_finite("angles_deg", &self.angles_deg)?;
+        if let Some(a) = self.angles_deg.iter().find(|a| a.abs() > 1e9) {
+            return bad(
+                "angles_deg",
+                a.to_string(),
+                "angles within 1e9 degrees (further out a double cannot resolve a degree's \
+                 fraction)",
+            );
+        }
         if !(self.distance.is_finite() && self.distance > std::f64::consts::FRAC_1_SQRT_2) {
             return bad(
                 "distance",
@@ -175,13 +183,19 @@ impl TestProblemOptions {
         for (name, v) in [
             ("distance_perturbation", self.distance_perturbation),
             ("angle_perturbation_deg", self.angle_perturbation_deg),
-            ("noise_level", self.noise_level),
             ("distance_bound", self.distance_bound),
             ("angle_bound", self.angle_bound),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return bad(name, v.to_string(), "a finite number >= 0");
             }
+        }
+        if !(0.0..=100.0).contains(&self.noise_level) {
+            return bad(
+                "noise_level",
+                self.noise_level.to_string(),
+                "a relative noise level in [0, 100]",
+            );
         }
         if self.n_blocks == 0 || self.angles_deg.len() % self.n_blocks != 0 {
             return bad(
@@ -299,13 +313,37 @@ impl TestProblem {
             .collect();
         let scale = opts.noise_level * norm2(&b_exact) / norm2(&eta).max(f64::MIN_POSITIVE);
         eta.iter_mut().for_each(|e| *e *= scale);
-        let b = b_exact.iter().zip(&eta).map(|(a, e)| a + e).collect();
+        let b: Vec<f64> = b_exact.iter().zip(&eta).map(|(a, e)| a + e).collect();
+        // a phantom image with huge values projects to data that overflow
+        ensure_finite(
+            "the test problem's data (are the phantom's values too large?)",
+            &b,
+        )?;
+        crate::linear::ensure_finite_norm("the test problem's data", &b)?;
 
         let step = angular_step_deg(&opts.angles_deg).to_radians();
         let half_widths: Vec<f64> = (0..opts.n_blocks)
             .flat_map(|_| [opts.angle_bound * step, opts.distance_bound * r_nominal])
             .collect();
-        let bounds = Bounds::around(&vec![0.0; layout.n_params()], &half_widths)?;
+        let bounds =
+            Bounds::around(&vec![0.0; layout.n_params()], &half_widths).map_err(|e| match e {
+                Error::InvalidBounds { index, upper, .. } => Error::InvalidOption {
+                    option: if index % 2 == 0 {
+                        "angle_bound"
+                    } else {
+                        "distance_bound"
+                    },
+                    value: format!("{} (a half-width of {upper})", {
+                        if index % 2 == 0 {
+                            opts.angle_bound
+                        } else {
+                            opts.distance_bound
+                        }
+                    }),
+                    expected: "a bound whose box has a finite width",
+                },
+                other => other,
+            })?;
 
         Ok(Self {
             options: opts.clone(),

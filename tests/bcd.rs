@@ -232,7 +232,11 @@ fn bad_input_gives_clear_errors() {
             &mut NoObserver,
         )
         .unwrap_err();
-    assert!(matches!(e, Error::InvalidBounds { index: 0, .. }), "{e}");
+    assert!(
+        matches!(e, Error::InvalidOption { option: "p0", .. }),
+        "{e}"
+    );
+    assert!(e.to_string().contains("p0[0]"), "{e}");
     let e = driver(cold(0))
         .run(&BcdProblem::from_test(&p), &mut NoObserver)
         .unwrap_err();

@@ -235,6 +235,8 @@ fn sizes_that_would_wrap_and_nan_distances_are_refused() {
     assert!(Detector::arc(1 << 40, 0.5).is_err());
     assert!(Detector::flat(1 << 40, 1.0, 10.0).is_err());
     let e = Detector::flat(4, f64::MAX, 10.0).unwrap_err();
+    assert!(e.to_string().contains("largest float"), "{e}");
+    let e = Detector::flat(4, 1e300, 10.0).unwrap_err();
     assert!(e.to_string().contains("pi/2"), "{e}");
     assert!(Detector::flat(3, 1e12, 1.0).is_err());
     assert!(Detector::flat(3, 1.0, 1.0).is_ok());

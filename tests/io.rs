@@ -33,14 +33,33 @@ fn png_round_trip_with_window() {
 }
 
 #[test]
-fn shared_spine_image_loads() {
-    let npy = PathBuf::from("../shared/data/spine_256.npy");
-    let pgm = PathBuf::from("../shared/data/spine.pgm");
-    if !npy.exists() {
-        eprintln!("../shared/data not present: skipping the spine check");
-        return;
-    }
-    let a = read_image(&npy).unwrap();
+fn shipped_float32_reference_loads() {
+    // ASTRA's CGLS image of the HTC scan: a float32 .npy written by numpy (tests/data/htc2022)
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/htc2022/ta/reference_cgls_small_256.npy");
+    let a = read_image(&p).unwrap();
+    assert_eq!((a.rows, a.cols), (256, 256));
+    // attenuation of acrylic, about 0.032 / mm, inside a 70 mm disc; zero-ish outside
+    let (lo, hi) = a
+        .data
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(l, h), &v| (l.min(v), h.max(v)));
+    assert!(
+        lo > -0.02 && lo < 0.0 && hi > 0.025 && hi < 0.06,
+        "range {lo}..{hi}"
+    );
+    // every value is a float32 (converted exactly)
+    assert!(a.data.iter().all(|&v| (v as f32) as f64 == v));
+}
+
+#[test]
+#[ignore = "needs the paper's spine image (MATLAB toolbox image, not redistributable): \
+            set TOMOCAL_SPINE_DIR to the folder with spine_256.npy and spine.pgm"]
+fn spine_image_loads() {
+    let dir = PathBuf::from(
+        std::env::var("TOMOCAL_SPINE_DIR").unwrap_or_else(|_| "../shared/data".into()),
+    );
+    let a = read_image(dir.join("spine_256.npy")).unwrap();
     assert_eq!((a.rows, a.cols), (256, 256));
     let (lo, hi) = a
         .data
@@ -50,7 +69,7 @@ fn shared_spine_image_loads() {
         lo > -2.0 && lo < 0.0 && hi > 60.0 && hi < 64.0,
         "range {lo}..{hi}"
     );
-    let b = read_image(&pgm).unwrap();
+    let b = read_image(dir.join("spine.pgm")).unwrap();
     assert_eq!((b.rows, b.cols), (367, 490));
     assert!(b.data.iter().all(|&v| (0.0..=63.0).contains(&v)));
 }

@@ -77,6 +77,7 @@ fn centre_weight(origin: [f64; 2], dir: [f64; 2]) -> f64 {
             direction: dir,
         },
     )
+    .unwrap()
     .iter()
     .filter(|p| p.0 == 4)
     .map(|p| p.1)
@@ -119,7 +120,11 @@ fn operator_rows_are_the_listed_rays() {
     a.apply(&x, &mut y, Par::Seq);
     for v in 0..3 {
         for (j, ray) in scan.rays(v).unwrap().iter().enumerate() {
-            let s: f64 = ray_weights(&grid, ray).iter().map(|&(p, l)| x[p] * l).sum();
+            let s: f64 = ray_weights(&grid, ray)
+                .unwrap()
+                .iter()
+                .map(|&(p, l)| x[p] * l)
+                .sum();
             assert!((s - y[v * 7 + j]).abs() < 1e-12);
         }
     }

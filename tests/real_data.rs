@@ -2,8 +2,10 @@
 //! formulas, an independent ASTRA reconstruction as oracle, and BCD self-calibration end to end on
 //! the HTC 2022 solid disc.
 //!
-//! The loader's error cases run on small synthetic JSON. The tests that read
-//! `../shared/data/real/` (present in CI) fail with a clear message when the data is missing.
+//! The loader's error cases run on small synthetic JSON. The measured files the tests read ship
+//! with the repository (`tests/data/htc2022/`, CC BY 4.0, see the README there); one check of
+//! the full-size scan is `#[ignore]`d because that file (3.2 MB) does not ship (run it with
+//! `cargo test --release --test real_data -- --ignored`, the folder in `TOMOCAL_HTC_FULL`).
 
 use serde_json::{json, Value};
 use std::f64::consts::PI;
@@ -22,13 +24,14 @@ use tomocal::{Bounds, Error, LinearOperator, Par};
 // ---------------------------------------------------------------------------------------------
 // helpers
 
-/// The folder of a shared data set; panics (fails the test) with a clear message if missing.
+/// The folder of a measured data set shipped in `tests/data/htc2022/`.
 fn data_dir(name: &str) -> PathBuf {
-    let dir = PathBuf::from("../shared/data/real").join(name);
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/htc2022")
+        .join(name);
     assert!(
         dir.join("geometry.json").is_file(),
-        "measured data missing: {} not found (the tests expect the shared data folder next to the \
-         repository, as in CI: ../shared/data/real/)",
+        "measured data missing: {} not found (it ships with the repository)",
         dir.join("geometry.json").display()
     );
     dir
@@ -468,7 +471,7 @@ fn image_grid_matches_the_file_convention() {
 
 #[test]
 fn measured_scans_load_and_follow_their_convention() {
-    let ta = MeasuredScan::load(data_dir("htc2022_ta"), "sinogram_small.npy").unwrap();
+    let ta = MeasuredScan::load(data_dir("ta"), "sinogram_small.npy").unwrap();
     assert_eq!((ta.n_views(), ta.n_pixels()), (360, 280));
     assert_eq!((ta.grid.nx(), ta.grid.ny()), (256, 256));
     assert!((ta.grid.pixel_size() - 0.2966446).abs() < 1e-12);
@@ -479,12 +482,27 @@ fn measured_scans_load_and_follow_their_convention() {
     let max = ta.sinogram.iter().fold(0.0f64, |m, &v| m.max(v));
     assert!(max > 1.5 && max < 3.0, "largest line integral {max}");
     check_rays_against_file(&ta);
-    let full = MeasuredScan::load(data_dir("htc2022_ta"), "sinogram.npy").unwrap();
-    assert_eq!((full.n_views(), full.n_pixels()), (720, 560));
-    assert_eq!((full.grid.nx(), full.grid.ny()), (512, 512));
-    let disc = MeasuredScan::load(data_dir("htc2022_solid_disc"), "sinogram_small.npy").unwrap();
+    // the full file's entry parses (its sinogram does not ship)
+    let json = std::fs::read_to_string(data_dir("ta").join("geometry.json")).unwrap();
+    let full = ScanDescription::from_json_str(&json, "sinogram.npy").unwrap();
+    assert_eq!((full.views(), full.detector_pixels), (720, 560));
+    assert_eq!(full.grid_size, (512, 512));
+    let disc = MeasuredScan::load(data_dir("solid_disc"), "sinogram_small.npy").unwrap();
     assert_eq!((disc.n_views(), disc.n_pixels()), (360, 280));
     check_rays_against_file(&disc);
+}
+
+#[test]
+#[ignore = "needs the full-size HTC scan (not shipped): set TOMOCAL_HTC_FULL to its htc2022_ta folder"]
+fn the_small_file_is_the_full_scan_reduced() {
+    let dir = PathBuf::from(
+        std::env::var("TOMOCAL_HTC_FULL")
+            .unwrap_or_else(|_| "../shared/data/real/htc2022_ta".into()),
+    );
+    let ta = MeasuredScan::load(data_dir("ta"), "sinogram_small.npy").unwrap();
+    let full = MeasuredScan::load(&dir, "sinogram.npy").unwrap();
+    assert_eq!((full.n_views(), full.n_pixels()), (720, 560));
+    assert_eq!((full.grid.nx(), full.grid.ny()), (512, 512));
     // the small file is the full one reduced by the providers: every second view, pairs of
     // pixels averaged; `reduced` reproduces it
     let ours = full
@@ -612,7 +630,7 @@ fn corruption_is_seeded_balanced_and_validated() {
 
 #[test]
 fn stated_geometry_agrees_with_the_astra_reconstruction() {
-    let dir = data_dir("htc2022_ta");
+    let dir = data_dir("ta");
     let scan = MeasuredScan::load(&dir, "sinogram_small.npy").unwrap();
     let reference = read_npy(dir.join("reference_cgls_small_256.npy")).unwrap();
     assert_eq!(reference.shape, [256, 256]);
@@ -654,7 +672,7 @@ fn stated_geometry_agrees_with_the_astra_reconstruction() {
 
 #[test]
 fn bcd_recovers_corrupted_source_distances_on_the_solid_disc() {
-    let full = MeasuredScan::load(data_dir("htc2022_solid_disc"), "sinogram_small.npy").unwrap();
+    let full = MeasuredScan::load(data_dir("solid_disc"), "sinogram_small.npy").unwrap();
     // 180 views x 140 pixels, 128 x 128 grid of 0.59 mm
     let scan = full
         .reduced(&Reduction {

@@ -5,6 +5,31 @@ use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 use tomocal::{Error, Result};
 
+/// Runs an example's body: an error is printed in its one-line Display form (not the Debug
+/// form `fn main() -> Result` prints) and the process exits with status 1.
+pub fn report(result: Result<()>) {
+    if let Err(e) = result {
+        eprintln!("error: {e}");
+        std::process::exit(1);
+    }
+}
+
+/// The paper's spine image as the examples expect it, or an error saying in one line what to
+/// pass and where the file comes from.
+pub const SPINE_DEFAULT: &str = "../shared/data/spine_256.npy";
+
+/// `Ok` when `path` exists; otherwise an [`Error::Io`] whose message says which flag takes
+/// another path and where the file comes from.
+pub fn require_file(path: &Path, flag: &str, what: &str, origin: &str) -> Result<()> {
+    if path.is_file() {
+        return Ok(());
+    }
+    Err(Error::Io {
+        path: path.display().to_string(),
+        message: format!("{what} is not there: pass {flag} PATH ({origin})"),
+    })
+}
+
 /// Creates (if needed) and returns the output folder: the first command-line argument that is not
 /// a flag, or `default`.
 pub fn out_dir(default: &str) -> Result<PathBuf> {
@@ -244,15 +269,13 @@ pub fn box_plot(path: &Path, groups: &[(String, Vec<f64>)]) -> Result<()> {
 
 /// Reads the spine image and box-averages it to `n x n` (`n` must divide its size).
 pub fn load_spine(path: &Path, n: usize) -> Result<Vec<f64>> {
-    if !path.exists() {
-        return Err(Error::Io {
-            path: path.display().to_string(),
-            message: "the spine image is missing: the accelerators, fixedpoint and stopping \
-                      experiments need the 256 x 256 spine image of the paper (run from the \
-                      repository root next to ../shared/data/, or pass --spine PATH)"
-                .into(),
-        });
-    }
+    require_file(
+        path,
+        "--spine",
+        "the paper's 256 x 256 spine image",
+        "a float64 .npy of MATLAB's spine.tif resized to 256 x 256, as the paper did; it is \
+         not redistributable, so it does not ship with tomocal",
+    )?;
     let a = tomocal::io::read_npy(path)?;
     if a.shape.len() != 2 || a.shape[0] != a.shape[1] {
         return Err(Error::Format {

@@ -249,8 +249,8 @@ impl<'a> BcdProblem<'a> {
     /// bounds puts a source inside the image's circumscribed circle.
     ///
     /// # Errors
-    /// [`Error::DimensionMismatch`], [`Error::NonFinite`], [`Error::InvalidBounds`] (a start outside
-    /// the bounds names its index), [`Error::InvalidGeometry`].
+    /// [`Error::DimensionMismatch`], [`Error::NonFinite`], [`Error::InvalidOption`] (a start
+    /// outside the bounds, naming the index, the value and its bounds), [`Error::InvalidGeometry`].
     pub fn validate(&self) -> Result<()> {
         ensure_len(
             "views of the layout",
@@ -259,6 +259,7 @@ impl<'a> BcdProblem<'a> {
         )?;
         ensure_len("data b", self.nominal.data_len(), self.b.len())?;
         ensure_finite("data b", self.b)?;
+        crate::linear::ensure_finite_norm("data b", self.b)?;
         ensure_len("bounds", self.layout.n_params(), self.bounds.len())?;
         if let Some(p0) = self.p0 {
             ensure_len("p0", self.layout.n_params(), p0.len())?;
@@ -266,10 +267,15 @@ impl<'a> BcdProblem<'a> {
             if let Some(i) = (0..p0.len())
                 .find(|&i| !(self.bounds.lower()[i]..=self.bounds.upper()[i]).contains(&p0[i]))
             {
-                return Err(Error::InvalidBounds {
-                    index: i,
-                    lower: self.bounds.lower()[i],
-                    upper: self.bounds.upper()[i],
+                return Err(Error::InvalidOption {
+                    option: "p0",
+                    value: format!(
+                        "p0[{i}] = {} outside its bounds [{}, {}]",
+                        p0[i],
+                        self.bounds.lower()[i],
+                        self.bounds.upper()[i]
+                    ),
+                    expected: "a start inside the bounds",
                 });
             }
         }

@@ -211,7 +211,11 @@ impl LinearSolver for Fista {
             Penalty::None => None,
             Penalty::Tikhonov(l) | Penalty::L1(l) => Some(l),
         };
-        let step = match o.step {
+        // An estimated step is checked every iteration (Beck and Teboulle's sufficient-decrease
+        // test, which costs no extra product unless it fails): the power iteration gives a
+        // lower bound of ||A||, which can be low enough for the iteration to diverge.
+        let estimated = o.step.is_none();
+        let mut step = match o.step {
             Some(t) => t,
             None => {
                 let est = norm_estimate(op, o.norm_max_iter, o.norm_tol, par)?;
@@ -226,7 +230,7 @@ impl LinearSolver for Fista {
             }
         };
         let (lo, hi) = (o.x_min, o.x_max);
-        let prox = move |v: f64| -> f64 {
+        let prox = move |v: f64, step: f64| -> f64 {
             let s = if mu > 0.0 {
                 let a = v.abs() - step * mu;
                 if a > 0.0 {
@@ -288,19 +292,31 @@ impl LinearSolver for Fista {
             // x_old <- x, x <- prox(y - t grad), with the change and the old norm fused.
             std::mem::swap(&mut x, &mut x_old);
             std::mem::swap(&mut ax, &mut ax_old);
-            let (mut dsq, mut osq) = (0.0, 0.0);
-            for (((xi, xo), yi), gi) in x.iter_mut().zip(&x_old).zip(&y).zip(&grad) {
-                *xi = prox(yi - step * (gi + lam2 * yi));
-                dsq += (*xi - xo) * (*xi - xo);
-                osq += xo * xo;
-            }
-            op.apply(&x, &mut ax, par);
-            counts.forward += 1;
-            let mut rr = 0.0;
-            for (a, bi) in ax.iter().zip(b) {
-                rr += (a - bi) * (a - bi);
-            }
-            ensure_finite_scalar("FISTA residual", k, rr + dsq)?;
+            let f_y = 0.5 * (dot(&res, &res) + lam2 * dot(&y, &y));
+            let (dsq, osq, rr) = loop {
+                let (mut dsq, mut osq, mut lin, mut ysq) = (0.0, 0.0, 0.0, 0.0);
+                for (((xi, xo), yi), gi) in x.iter_mut().zip(&x_old).zip(&y).zip(&grad) {
+                    let g = gi + lam2 * yi;
+                    *xi = prox(yi - step * g, step);
+                    dsq += (*xi - xo) * (*xi - xo);
+                    osq += xo * xo;
+                    lin += g * (*xi - yi);
+                    ysq += (*xi - yi) * (*xi - yi);
+                }
+                op.apply(&x, &mut ax, par);
+                counts.forward += 1;
+                let mut rr = 0.0;
+                for (a, bi) in ax.iter().zip(b) {
+                    rr += (a - bi) * (a - bi);
+                }
+                ensure_finite_scalar("FISTA residual", k, rr + dsq)?;
+                let f_x = 0.5 * (rr + lam2 * dot(&x, &x));
+                let bound = f_y + lin + ysq / (2.0 * step);
+                if !estimated || f_x <= bound + 1e-12 * f_y.abs().max(f_x.abs()) || step == 0.0 {
+                    break (dsq, osq, rr);
+                }
+                step *= 0.5;
+            };
             let rel_res = rr.sqrt() / b_ref;
             if tracker.record(&x, rel_res, reg_param, None) == Control::Stop {
                 stop = LinearStop::Cancelled;

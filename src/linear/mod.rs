@@ -200,13 +200,16 @@ impl<'a> LinearProblem<'a> {
         }
         ensure_len("b", m, self.b.len())?;
         ensure_finite("b", self.b)?;
+        ensure_finite_norm("b", self.b)?;
         if let Some(x0) = self.x0 {
             ensure_len("x0", n, x0.len())?;
             ensure_finite("x0", x0)?;
+            ensure_finite_norm("x0", x0)?;
         }
         if let Some(xt) = self.x_true {
             ensure_len("x_true", n, xt.len())?;
             ensure_finite("x_true", xt)?;
+            ensure_finite_norm("x_true", xt)?;
         }
         if let Some(check) = &self.adjoint_check {
             check.run("A", self.op, self.par)?;
@@ -614,13 +617,30 @@ pub(crate) fn check_noise(noise_level: Option<f64>, eta: f64) -> Result<()> {
     Ok(())
 }
 
+/// [`Error::NonFinite`] when the norm of finite values overflows (entries near `f64::MAX`):
+/// no solver can form residuals of such a vector.
+pub(crate) fn ensure_finite_norm(what: &str, v: &[f64]) -> Result<()> {
+    let norm = crate::linop::norm2(v);
+    if norm.is_finite() {
+        Ok(())
+    } else {
+        Err(Error::NonFinite {
+            what: format!("the norm of {what} (its entries are too large: rescale {what})"),
+            index: 0,
+            value: norm,
+        })
+    }
+}
+
 /// Returns `Error::NonFinite` when `value` is not finite (a value produced by the operator).
 pub(crate) fn ensure_finite_scalar(what: &str, iter: usize, value: f64) -> Result<()> {
     if value.is_finite() {
         Ok(())
     } else {
         Err(Error::NonFinite {
-            what: format!("{what} at iteration {iter} (check the operator)"),
+            what: format!(
+                "{what} at iteration {iter} (check the operator, and the scale of b and x0)"
+            ),
             index: 0,
             value,
         })

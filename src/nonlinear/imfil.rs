@@ -294,6 +294,9 @@ struct Run<'p, 'a> {
     budget: usize,
     /// When `complete_history` is off, only a few entries are kept: indices of kept entries.
     best: usize,
+    /// The scaled start and the (projected) start itself: `lower + z0 * width` may round away
+    /// from it in a wide box, and the solver must never end worse than where it started.
+    start: (Vec<f64>, Vec<f64>),
 }
 
 impl Run<'_, '_> {
@@ -306,9 +309,13 @@ impl Run<'_, '_> {
         if self.prob.evaluations >= self.budget {
             return Ok(None);
         }
-        for (i, (xi, zi)) in self.x.iter_mut().zip(z).enumerate() {
-            *xi =
-                (self.lower[i] + zi * self.width[i]).clamp(self.prob.lower[i], self.prob.upper[i]);
+        if z == self.start.0.as_slice() {
+            self.x.copy_from_slice(&self.start.1);
+        } else {
+            for (i, (xi, zi)) in self.x.iter_mut().zip(z).enumerate() {
+                *xi = (self.lower[i] + zi * self.width[i])
+                    .clamp(self.prob.lower[i], self.prob.upper[i]);
+            }
         }
         let k = self.hist.len();
         self.hist.z.extend_from_slice(z);
@@ -393,6 +400,7 @@ impl BoundedLeastSquares for ImplicitFiltering {
             x: vec![0.0; n],
             budget: o.budget,
             best: 0,
+            start: (z0.clone(), x0.clone()),
         };
         let mut centre = run.eval(&z0)?.expect("budget >= 1 is validated");
         let f0 = run.hist.cost[centre];
@@ -573,11 +581,17 @@ impl BoundedLeastSquares for ImplicitFiltering {
         let best = run.best;
         let zb = run.hist.z(best).to_vec();
         let cost = run.hist.cost[best];
-        let xb: Vec<f64> = (0..n)
-            .map(|i| {
-                (run.lower[i] + zb[i] * run.width[i]).clamp(run.prob.lower[i], run.prob.upper[i])
-            })
-            .collect();
+        // the point that was evaluated (the start exactly, when it is the best)
+        let xb: Vec<f64> = if zb == run.start.0 {
+            run.start.1.clone()
+        } else {
+            (0..n)
+                .map(|i| {
+                    (run.lower[i] + zb[i] * run.width[i])
+                        .clamp(run.prob.lower[i], run.prob.upper[i])
+                })
+                .collect()
+        };
         Ok(prob.finish(&xb, cost, iterations, stop))
     }
 }

@@ -729,7 +729,21 @@ impl BoundedLeastSquares for TrustRegionReflective {
             return Ok(prob.finish(&[], c, 0, NlsStop::AllFixed));
         }
         let (lb, ub) = (prob.lower.clone(), prob.upper.clone());
+        let given = x.clone();
         make_strictly_feasible(&mut x, &lb, &ub, 1e-10);
+        // A start on a bound is moved inside (the method needs an interior point); the given
+        // start is evaluated too, when the budget allows, so that the result is never worse.
+        let fallback = if x != given && o.max_evaluations.is_none_or(|b| b >= 2) {
+            prob.eval(&given, &mut fv)?;
+            Some((given, half_sq(&fv)))
+        } else {
+            None
+        };
+        let better =
+            |prob: &mut Problem<'_>, x: &[f64], cost: f64, iterations, stop| match &fallback {
+                Some((p, c)) if *c < cost => prob.finish(p, *c, iterations, stop),
+                _ => prob.finish(x, cost, iterations, stop),
+            };
         prob.eval(&x, &mut fv)?;
         let mut cost = half_sq(&fv);
         let mut jac = Mat::<f64>::zeros(m, n);
@@ -741,7 +755,7 @@ impl BoundedLeastSquares for TrustRegionReflective {
             &mut prob, &mut x, &fv, &mut jac, &mut w1, &mut w2, fd_budget,
         )?
         else {
-            return Ok(prob.finish(&x, cost, 0, NlsStop::BudgetExhausted));
+            return Ok(better(&mut prob, &x, cost, 0, NlsStop::BudgetExhausted));
         };
         let jac_cost = if analytic {
             0
@@ -878,7 +892,7 @@ impl BoundedLeastSquares for TrustRegionReflective {
             iterations += 1;
         }
         let stop = status.unwrap_or(NlsStop::BudgetExhausted);
-        Ok(prob.finish(&x, cost, iterations, stop))
+        Ok(better(&mut prob, &x, cost, iterations, stop))
     }
 }
 

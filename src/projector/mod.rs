@@ -282,6 +282,10 @@ pub(crate) fn for_each_view(
 /// The nonzeros of one row of `A`: `(pixel, length)` pairs (world units) of `ray` on `grid`,
 /// sorted by pixel index.
 ///
+/// # Errors
+/// [`crate::Error::InvalidGeometry`] for a ray whose origin or direction is not finite, or
+/// whose direction is zero (it has no line).
+///
 /// # Example
 /// ```
 /// use tomocal::geometry::{ImageGrid, Ray};
@@ -289,13 +293,28 @@ pub(crate) fn for_each_view(
 /// let grid = ImageGrid::square(2).unwrap();
 /// // the diagonal from bottom-left to top-right crosses pixels 1 and 2, sqrt(2) each
 /// let ray = Ray { origin: [-5.0, -5.0], direction: [0.5f64.sqrt(), 0.5f64.sqrt()] };
-/// let w = ray_weights(&grid, &ray);
+/// let w = ray_weights(&grid, &ray).unwrap();
 /// assert_eq!(w.iter().map(|p| p.0).collect::<Vec<_>>(), [1, 2]);
 /// assert!((w[0].1 - 2f64.sqrt()).abs() < 1e-14);
+/// assert!(ray_weights(&grid, &Ray { origin: [0.0, 5.0], direction: [0.0, 0.0] }).is_err());
 /// ```
-pub fn ray_weights(grid: &ImageGrid, ray: &Ray) -> Vec<(usize, f64)> {
-    let frame = GridFrame::new(grid);
+pub fn ray_weights(grid: &ImageGrid, ray: &Ray) -> Result<Vec<(usize, f64)>> {
     let n = ray.direction[0].hypot(ray.direction[1]);
+    let finite = ray
+        .origin
+        .iter()
+        .chain(&ray.direction)
+        .all(|v| v.is_finite());
+    if !(finite && n > 0.0 && n.is_finite()) {
+        return Err(crate::Error::InvalidGeometry {
+            view: None,
+            reason: format!(
+                "ray with origin {:?} and direction {:?} is not a line",
+                ray.origin, ray.direction
+            ),
+        });
+    }
+    let frame = GridFrame::new(grid);
     let unit = Ray {
         origin: ray.origin,
         direction: [ray.direction[0] / n, ray.direction[1] / n],
@@ -303,5 +322,5 @@ pub fn ray_weights(grid: &ImageGrid, ray: &Ray) -> Vec<(usize, f64)> {
     let mut out = Vec::new();
     siddon::trace(&frame, &unit, |p, l| out.push((p, l * frame.h)));
     out.sort_by_key(|p| p.0);
-    out
+    Ok(out)
 }

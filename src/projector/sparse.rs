@@ -398,7 +398,7 @@ mod tests {
                     let (ri, rv) = (&mut idx[..n], &mut val[..n]);
                     order_row(ri, rv);
                     assert!(is_sorted(ri), "order_row left {ri:?} unsorted");
-                    let want = ray_weights(&grid, &ray);
+                    let want = ray_weights(&grid, &ray).unwrap();
                     let got: Vec<(usize, f64)> = ri
                         .iter()
                         .zip(rv.iter())

@@ -806,6 +806,16 @@ fn parse_description(json: &str, file_name: &str, path: &str) -> Result<ScanDesc
             }
         },
     };
+    if let Some(i) = angles_deg.iter().position(|a| !a.is_finite()) {
+        return Err(Error::InvalidGeometry {
+            view: Some(i),
+            reason: format!(
+                "angle {} deg of `files.{file_name}.angles_deg` in `{path}` is not finite \
+                 (start + i * step overflows)",
+                angles_deg[i]
+            ),
+        });
+    }
     if let Some(c) = count {
         if c != angles_deg.len() {
             return Err(Error::DimensionMismatch {

@@ -445,9 +445,9 @@ fn check_npy_body(label: &str, bytes: &[u8], shape: &[usize], dtype: &npyz::DTyp
         npyz::DType::Plain(ts) => ts.num_bytes().unwrap_or(0),
         _ => 0,
     };
-    let need = shape
-        .iter()
-        .try_fold(item, |acc, &s| acc.checked_mul(s))
+    let need = crate::limits::checked_product("npy data bytes", shape)
+        .ok()
+        .and_then(|n| n.checked_mul(item))
         .ok_or_else(|| bad(format!("shape {shape:?} overflows")))?;
     if need != body {
         return Err(bad(format!(

@@ -70,8 +70,12 @@ pub(crate) fn ensure_allocatable(len: usize, what: &str) -> Result<()> {
 /// ```
 /// assert_eq!(tomocal::limits::checked_product("pixels", &[3, 4]).unwrap(), 12);
 /// assert!(tomocal::limits::checked_product("pixels", &[1 << 40, 1 << 40]).is_err());
+/// assert_eq!(tomocal::limits::checked_product("pixels", &[1 << 40, 1 << 40, 0]).unwrap(), 0);
 /// ```
 pub fn checked_product(what: &str, factors: &[usize]) -> Result<usize> {
+    if factors.contains(&0) {
+        return Ok(0); // an empty array, however long its other sides
+    }
     factors
         .iter()
         .try_fold(1usize, |acc, &f| acc.checked_mul(f))

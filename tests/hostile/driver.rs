@@ -1,6 +1,6 @@
 //! The BCD driver: hostile problems and options, and components that fail mid-run.
 
-use crate::runner::{check, float, names, size};
+use crate::runner::{check, float, names, quiet_intended_panics, size};
 use proptest::prelude::*;
 use tomocal::accel::{Anderson, NoAcceleration};
 use tomocal::bcd::{
@@ -37,7 +37,7 @@ enum Edit {
 }
 
 #[test]
-fn bcd_problems() {
+pub(crate) fn bcd_problems() {
     let edit = prop_oneof![
         3 => Just(Edit::None),
         2 => (0usize..6, float()).prop_map(|(i, v)| Edit::P0(i, v)),
@@ -131,7 +131,7 @@ fn bcd_problems() {
 }
 
 #[test]
-fn bcd_options() {
+pub(crate) fn bcd_options() {
     let var = (
         float(),
         float(),
@@ -230,7 +230,7 @@ fn bcd_options() {
 }
 
 #[test]
-fn observers_that_cancel_or_panic() {
+pub(crate) fn observers_that_cancel_or_panic() {
     let p = tiny(3);
     let bcd = Bcd::new(
         HybridLsqr::default(),
@@ -250,7 +250,7 @@ fn observers_that_cancel_or_panic() {
             let mut obs = from_fn(|r: &tomocal::bcd::BcdRecord| {
                 if r.iter == k {
                     if panic {
-                        panic!("observer fails at {k}");
+                        panic!("intended: observer fails at {k}");
                     }
                     Control::Stop
                 } else {

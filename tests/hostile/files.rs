@@ -112,7 +112,7 @@ fn npy_case() -> impl Strategy<Value = (usize, bool, Vec<u64>, Vec<f64>)> {
 }
 
 #[test]
-fn npy_files_read_back_exactly() {
+pub(crate) fn npy_files_read_back_exactly() {
     check(
         "NpyArray::from_bytes (valid)",
         8_000,
@@ -150,7 +150,7 @@ fn npy_files_read_back_exactly() {
 }
 
 #[test]
-fn damaged_npy_files_are_errors_never_wrong_arrays() {
+pub(crate) fn damaged_npy_files_are_errors_never_wrong_arrays() {
     let mutation = prop_oneof![
         (0usize..400).prop_map(Mutation::Truncate),
         (0usize..400, any::<u8>()).prop_map(|(i, b)| Mutation::Byte(i, b)),
@@ -201,7 +201,7 @@ fn damaged_npy_files_are_errors_never_wrong_arrays() {
             }
             match NpyArray::from_bytes(&bytes, "damaged.npy") {
                 Ok(a) => {
-                    let n = a.shape.iter().try_fold(1usize, |p, &s| p.checked_mul(s));
+                    let n = tomocal::limits::checked_product("shape", &a.shape).ok();
                     prop_assert_eq!(
                         n,
                         Some(a.data.len()),
@@ -212,7 +212,9 @@ fn damaged_npy_files_are_errors_never_wrong_arrays() {
                     prop_assert!(a.data.iter().all(|v| v.is_finite()));
                     match &m {
                         Mutation::Shape(_) => {
-                            let need = claimed.iter().try_fold(item, |p, &s| p.checked_mul(s));
+                            let need = tomocal::limits::checked_product("shape", &claimed)
+                                .ok()
+                                .and_then(|n| n.checked_mul(item));
                             prop_assert_eq!(
                                 need,
                                 Some(body.len()),
@@ -242,7 +244,7 @@ enum Mutation {
 }
 
 #[test]
-fn writers_check_their_sizes() {
+pub(crate) fn writers_check_their_sizes() {
     let dir = std::env::temp_dir().join(format!("tomocal_hostile_{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("w.npy");
@@ -252,7 +254,7 @@ fn writers_check_their_sizes() {
         (prop::collection::vec(size(), 0..4), 0usize..7),
         |(shape, len)| {
             let data: Vec<f64> = (0..len).map(|k| k as f64 - 2.5).collect();
-            let fits = shape.iter().try_fold(1usize, |p, &s| p.checked_mul(s)) == Some(len);
+            let fits = tomocal::limits::checked_product("shape", &shape).ok() == Some(len);
             match write_npy(&path, &shape, &data) {
                 Ok(()) => {
                     prop_assert!(fits);
@@ -344,7 +346,7 @@ fn pgm_bytes(p5: bool, header: &str, values: &[u32], maxval: u32) -> Vec<u8> {
 }
 
 #[test]
-fn pgm_images() {
+pub(crate) fn pgm_images() {
     check(
         "GrayImage::from_pgm (valid)",
         3_000,
@@ -476,7 +478,7 @@ fn png_file(w: u32, h: u32, color: usize, sixteen: bool) -> Vec<u8> {
 }
 
 #[test]
-fn png_images() {
+pub(crate) fn png_images() {
     let claim = prop_oneof![
         Just(0u32),
         Just(1),
@@ -630,7 +632,7 @@ fn set(root: &mut Value, path: &[&str], v: Option<Value>) {
 }
 
 #[test]
-fn geometry_descriptions() {
+pub(crate) fn geometry_descriptions() {
     let edit = (0..FIELDS.len(), prop::option::weighted(0.9, json_value()));
     check(
         "ScanDescription::from_json_str",
@@ -740,7 +742,7 @@ fn geometry_descriptions() {
 }
 
 #[test]
-fn corruptions() {
+pub(crate) fn corruptions() {
     let case = (1usize..13, float(), size(), float(), float(), any::<u64>());
     check(
         "Corruption::offsets",

@@ -13,7 +13,7 @@ fn side_ok(n: usize) -> bool {
 }
 
 #[test]
-fn image_grids() {
+pub(crate) fn image_grids() {
     check(
         "ImageGrid::new",
         20_000,
@@ -65,7 +65,7 @@ fn rays_count() -> impl Strategy<Value = usize> {
 }
 
 #[test]
-fn detectors() {
+pub(crate) fn detectors() {
     check(
         "Detector::arc",
         8_000,
@@ -137,7 +137,7 @@ fn view() -> impl Strategy<Value = (f64, f64)> {
 }
 
 #[test]
-fn scans() {
+pub(crate) fn scans() {
     let det = Detector::arc(5, 0.5).unwrap();
     let views = prop::collection::vec(view(), 0..6);
     check("FanBeam::new", 8_000, views, |views| {
@@ -183,7 +183,7 @@ fn scans() {
 /// The projection of one view, against an independent path (the sorted ray weights) and the
 /// rule that a valid view's source lies outside the image's circle and not absurdly far.
 #[test]
-fn single_view_projections() {
+pub(crate) fn single_view_projections() {
     let grid = ImageGrid::new(6, 5, 0.7).unwrap();
     let x: Vec<f64> = (0..30).map(|k| ((k * 37) % 11) as f64 - 3.0).collect();
     let dets = [
@@ -253,7 +253,7 @@ fn single_view_projections() {
 /// Arbitrary rays (any origin and direction, axis-parallel ones on grid lines included):
 /// `ray_weights` never returns an index outside the grid, and its lengths sum to the chord.
 #[test]
-fn ray_weights_stay_inside() {
+pub(crate) fn ray_weights_stay_inside() {
     let coord = prop_oneof![6 => -8.0f64..8.0, 1 => (-8i32..8).prop_map(f64::from), 1 => float()];
     let cases = (
         1usize..7,
@@ -291,7 +291,7 @@ fn ray_weights_stay_inside() {
 }
 
 #[test]
-fn projectors_on_hostile_scans() {
+pub(crate) fn projectors_on_hostile_scans() {
     let grid = ImageGrid::new(5, 4, 1.0).unwrap();
     let views = prop::collection::vec(
         (
@@ -339,7 +339,7 @@ fn projectors_on_hostile_scans() {
 }
 
 #[test]
-fn vector_rows() {
+pub(crate) fn vector_rows() {
     let row = prop::array::uniform6(prop_oneof![4 => -500.0f64..500.0, 1 => float()]);
     check(
         "FanFlatVec::to_params",
@@ -368,7 +368,7 @@ fn vector_rows() {
 }
 
 #[test]
-fn bounds_and_layouts() {
+pub(crate) fn bounds_and_layouts() {
     let pair = (float(), float());
     check(
         "Bounds::new",
@@ -437,7 +437,7 @@ fn bounds_and_layouts() {
 }
 
 #[test]
-fn phantoms() {
+pub(crate) fn phantoms() {
     let ellipse = (
         float(),
         mostly(0.01..1.0),

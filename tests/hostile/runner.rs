@@ -8,13 +8,17 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
-/// Multiplier of every case count (`TOMOCAL_FUZZ_SCALE`, default 1).
+/// Set by the long run: every count times 40 unless `TOMOCAL_FUZZ_SCALE` says otherwise.
+pub static LONG: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Multiplier of every case count (`TOMOCAL_FUZZ_SCALE`, default 1, or 40 in the long run).
 pub fn scale() -> u32 {
+    let default = if LONG.load(Ordering::SeqCst) { 40 } else { 1 };
     std::env::var("TOMOCAL_FUZZ_SCALE")
         .ok()
         .and_then(|s| s.parse().ok())
         .filter(|&s| s >= 1)
-        .unwrap_or(1)
+        .unwrap_or(default)
 }
 
 /// Seed offset (`TOMOCAL_FUZZ_SEED`, default 0): the default draws are the same on every run.
@@ -42,6 +46,46 @@ fn in_flight() -> &'static Mutex<HashMap<std::thread::ThreadId, (String, Instant
         });
         Mutex::new(HashMap::new())
     })
+}
+
+/// A case in progress; dropped (also when the case panics) it leaves the watchdog's table.
+struct InFlight(std::thread::ThreadId);
+
+impl InFlight {
+    fn start(id: std::thread::ThreadId, name: &str) -> Self {
+        in_flight()
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(id, (name.to_string(), Instant::now()));
+        InFlight(id)
+    }
+}
+
+impl Drop for InFlight {
+    fn drop(&mut self) {
+        in_flight()
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .remove(&self.0);
+    }
+}
+
+/// Silences the default panic message of panics a test provokes on purpose (their message
+/// starts with `intended:`); every other panic is reported as usual.
+pub fn quiet_intended_panics() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let default = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            let intended = info
+                .payload()
+                .downcast_ref::<String>()
+                .is_some_and(|m| m.starts_with("intended:"));
+            if !intended {
+                default(info);
+            }
+        }));
+    });
 }
 
 /// Total generated inputs run so far (all properties of this process).
@@ -78,16 +122,8 @@ pub fn check<S>(
         TestRunner::new_with_rng(config, TestRng::from_seed(RngAlgorithm::ChaCha, &seed));
     let id = std::thread::current().id();
     let result = runner.run(&strategy, |value| {
-        in_flight()
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .insert(id, (name.to_string(), Instant::now()));
-        let r = test(value);
-        in_flight()
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .remove(&id);
-        r
+        let _case = InFlight::start(id, name);
+        test(value)
     });
     if let Err(e) = result {
         panic!("property `{name}` failed: {e}");

@@ -251,7 +251,7 @@ fn solver(
 }
 
 #[test]
-fn linear_solvers() {
+pub(crate) fn linear_solvers() {
     let case = (
         dense_problem(),
         0usize..6,
@@ -315,7 +315,7 @@ fn linear_solvers() {
 }
 
 #[test]
-fn linear_problems_with_bad_vectors() {
+pub(crate) fn linear_problems_with_bad_vectors() {
     let v =
         |n: usize| prop::collection::vec(prop_oneof![6 => -1.0f64..1.0, 1 => float()], n..n + 2);
     let case = (
@@ -401,7 +401,7 @@ impl LinearOperator for Faulty {
 }
 
 #[test]
-fn misbehaving_operators_are_reported() {
+pub(crate) fn misbehaving_operators_are_reported() {
     let fault = prop_oneof![
         (0usize..30).prop_map(|k| (k, 1.0, None)),
         prop_oneof![Just(2.0), Just(-1.0), Just(0.0), Just(1.0 + 1e-6)].prop_map(|s| (
@@ -456,7 +456,7 @@ fn misbehaving_operators_are_reported() {
 }
 
 #[test]
-fn iteration_caps_of_any_size() {
+pub(crate) fn iteration_caps_of_any_size() {
     // caps up to usize::MAX allocate nothing in proportion: a stopping rule ends each run
     let cap = prop_oneof![
         Just(usize::MAX),
@@ -530,7 +530,7 @@ fn iteration_caps_of_any_size() {
 }
 
 #[test]
-fn norm_estimates_and_dot_tests() {
+pub(crate) fn norm_estimates_and_dot_tests() {
     check(
         "norm_estimate",
         2_000,
@@ -622,7 +622,7 @@ fn bound_pair() -> impl Strategy<Value = (f64, f64)> {
 }
 
 #[test]
-fn bounded_least_squares() {
+pub(crate) fn bounded_least_squares() {
     let case = (1usize..4, 1usize..5).prop_flat_map(|(n, m)| {
         (
             prop::collection::vec(prop::collection::vec(-3.0f64..3.0, n), m),
@@ -727,7 +727,7 @@ fn bounded_least_squares() {
 }
 
 #[test]
-fn nonlinear_options() {
+pub(crate) fn nonlinear_options() {
     let case = (
         size(),
         0u32..60,
@@ -826,7 +826,7 @@ fn accel_method() -> impl Strategy<Value = AccelMethod> {
 }
 
 #[test]
-fn accelerators() {
+pub(crate) fn accelerators() {
     let case = (
         accel_method(),
         1usize..6,
@@ -909,7 +909,7 @@ fn accelerators() {
 // gauge fit and test problems
 
 #[test]
-fn gauge_fits() {
+pub(crate) fn gauge_fits() {
     let views = || prop::collection::vec((mostly(-7.0..7.0), mostly(1.0..100.0)), 0..6);
     check("gauge_fit", 3_000, (views(), views()), |(r, e)| {
         let to = |v: &[(f64, f64)]| {
@@ -956,7 +956,7 @@ enum ProblemEdit {
 }
 
 #[test]
-fn test_problems() {
+pub(crate) fn test_problems() {
     let edit = prop_oneof![
         4 => Just(ProblemEdit::None),
         1 => size().prop_map(ProblemEdit::N),

@@ -618,9 +618,10 @@ fn detectors_match(a: &Detector, b: &Detector, scale: f64) -> bool {
 }
 
 /// The source must lie strictly outside the image's circumscribed circle and at most
-/// [`crate::limits::MAX_DISTANCE_RATIO`] radii away (written so that NaN fails).
+/// [`crate::limits::MAX_DISTANCE_RATIO`] radii away; a NaN distance fails.
 pub(crate) fn check_source_outside(view: usize, distance: f64, circumradius: f64) -> Result<()> {
-    if !(distance > circumradius) {
+    // (written so that a NaN distance fails)
+    if distance.is_nan() || distance <= circumradius {
         return Err(Error::InvalidGeometry {
             view: Some(view),
             reason: format!(
@@ -630,7 +631,7 @@ pub(crate) fn check_source_outside(view: usize, distance: f64, circumradius: f64
         });
     }
     let far = crate::limits::MAX_DISTANCE_RATIO * circumradius;
-    if !(distance <= far) {
+    if distance > far {
         return Err(Error::InvalidGeometry {
             view: Some(view),
             reason: format!(

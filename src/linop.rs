@@ -226,7 +226,7 @@ impl AdjointCheck {
             x.iter_mut().for_each(|v| *v = rng.random_range(-1.0..=1.0));
             y.iter_mut().for_each(|v| *v = rng.random_range(-1.0..=1.0));
             let d = adjoint_defect(op, &x, &y, par);
-            if !(d <= self.tol) {
+            if d.is_nan() || d > self.tol {
                 return Err(Error::AdjointMismatch {
                     what: what.to_string(),
                     defect: d,

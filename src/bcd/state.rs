@@ -130,7 +130,7 @@ fn decode(row: &[f64], path: &str, index: usize) -> Result<BcdRecord> {
         reason: format!("record {index}: {what} is not valid"),
     };
     let count = |v: f64, what: &str| -> Result<usize> {
-        if v >= 0.0 && v < 9.007_199_254_740_992e15 && v.fract() == 0.0 {
+        if (0.0..9.007_199_254_740_992e15).contains(&v) && v.fract() == 0.0 {
             Ok(v as usize)
         } else {
             Err(bad(what))

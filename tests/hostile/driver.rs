@@ -242,6 +242,7 @@ pub(crate) fn observers_that_cancel_or_panic() {
         stop_tol: 0.0,
         ..Default::default()
     });
+    quiet_intended_panics();
     check(
         "BCD observers",
         200,

@@ -508,11 +508,12 @@ pub(crate) fn phantoms() {
             Ok(())
         },
     );
+    let pixel = ImageGrid::square(1).unwrap();
     check("Phantom sizes", 2_000, (size(), size()), |(count, k)| {
         let r = Phantom::random_ellipses(count.min(1 << 20), 1);
         prop_assert_eq!(r.is_ok(), count <= tomocal::phantom::MAX_SHAPES);
         let p = Phantom::modified_shepp_logan();
-        let r = p.rasterize(&grid, Frame::ImageSquare, k);
+        let r = p.rasterize(&pixel, Frame::ImageSquare, k);
         prop_assert_eq!(r.is_ok(), k <= tomocal::phantom::MAX_SUPERSAMPLING);
         Ok(())
     });

@@ -1,126 +1,151 @@
 //! The success-rate protocol of `tomocal::calibration`: BCD on many random draws of several
-//! problem families, tomocal's default method against the paper's.
+//! problem families, scored gauge-free on honest data (see the module docs), with the strict
+//! scores beside them.
 //!
 //! ```text
 //! cargo run --release --example calibration_benchmark -- [--seeds S] [--families a,b,...]
-//!     [--methods tomocal,no-scan,no-outliers,paper] [--first-seed K] [--records R] [--out DIR]
+//!     [--methods tomocal,paper,...] [--first-seed K] [--records R] [--paper-data] [--out DIR]
 //! ```
 //!
-//! Families: `appendix` (the paper's appendix example, N = 64, 4 blocks), `pv64` / `pv128`
-//! (per-view U(-0.25, 0.25) at N = 64 / 128), `pv64w` / `pv128w` (per-view U(-0.5, 0.5)),
-//! `spine128` (the spine image at N = 128, per-view U(-0.25, 0.25); needs
-//! `../shared/data/spine_256.npy`), `small` (the appendix at N = 32), `sl64` / `sl128` / `sl256`
-//! (Shepp-Logan, 4 blocks, U(-0.25, 0.25), the paper's default test problem, at N = 64 / 128 /
-//! 256). Methods: `tomocal` (the
-//! default: variable projection with the common-distance scan and the outlier search, no
-//! acceleration, `--records` records, default 16), `no-scan` (without the scan), `no-outliers`
-//! (without the outlier search), `paper` (per-block implicit filtering with Anderson, the paper's
-//! appendix setting, 10 records). All use hybrid LSQR with its defaults for the image. Writes `table.md`,
-//! `outcomes.csv` and `ratio.png` (image error over the floor per draw, as box plots) into
-//! `results/calibration/` or `--out DIR`.
+//! Families (honest data: exact line integrals of analytic phantoms, a 4x finer grid for images;
+//! the gauge anchored at the nominal geometry):
+//! - `appendix` (the paper's appendix example: Shepp-Logan N = 64, 4 blocks, U(+-0.125)),
+//!   `small` (the same at N = 32);
+//! - per view, U(+-0.25) widths and degrees, bounds equal to the support: `pv64`, `pv128`
+//!   (Shepp-Logan), and for the shipped images (`tests/data/images`, CC0) `camera64`,
+//!   `camera128`, `grass64`, `grass128`, `retina64`, `retina128`;
+//! - `spine256` (the paper's table-3 setting: the spine at N = 256 per view, U(+-0.25); needs
+//!   `--spine PATH` or `../shared/data/spine_256.npy`), `spine128`;
+//! - `sl256` (Shepp-Logan N = 256, 4 blocks, U(+-0.25): the blocked target of the BCD issue),
+//!   `sl64`, `sl128`.
+//!
+//! `--paper-data` runs the families in the paper's setting instead (data from the same grid, the
+//! gauge free), for the record. Methods: `tomocal` (the default BCD: variable projection, the
+//! outlier search, no acceleration, `--records` records, default 16; per view 32), `paper`
+//! (per-block implicit filtering with Anderson, 10 records), and ablations `no-outliers`,
+//! `free-gauge` (the gauge free, with the common-distance scan). All use hybrid LSQR with its
+//! defaults for the image. Writes `table.md`, `outcomes.csv` and `ratio.png` (gauge-free image
+//! error over the floor per draw) into `results/calibration/` or `--out DIR`.
 
 #[path = "common/mod.rs"]
 mod common;
 
-use common::{box_plot, load_spine};
+use common::{box_plot, load_image};
 use std::fmt::Write as _;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 use tomocal::accel::{Anderson, NoAcceleration};
-use tomocal::bcd::{Bcd, BcdOptions, GeometryStep, VarProOptions};
+use tomocal::bcd::{Bcd, BcdOptions, Gauge, GeometryStep, VarProOptions};
 use tomocal::calibration::{run_family, Family, SeedOutcome, Summary};
 use tomocal::linear::HybridLsqr;
 use tomocal::nonlinear::ImplicitFiltering;
-use tomocal::problem::PhantomChoice;
+use tomocal::problem::{PhantomChoice, TestProblemOptions};
 use tomocal::{Error, Result};
 
 /// Shepp-Logan, 4 blocks, the default test problem (offsets U(-0.25, 0.25), bounds +-1 image
-/// width and +-1 degree) at size `n`.
+/// width and +-1 degree) at size `n`, honest data.
 fn four_blocks(n: usize) -> Family {
-    Family {
-        name: format!("Shepp-Logan 4 blocks U(+-0.25) N={n}"),
-        options: tomocal::problem::TestProblemOptions {
+    Family::appendix()
+        .with_size(n)
+        .with_options(TestProblemOptions {
             n,
             ..Default::default()
-        },
+        })
+        .named(&format!("Shepp-Logan 4 blocks U(+-0.25) N={n}"))
+}
+
+/// Small conveniences on top of the library's constructors.
+trait FamilyExt {
+    fn with_options(self, options: TestProblemOptions) -> Self;
+    fn named(self, name: &str) -> Self;
+}
+
+impl FamilyExt for Family {
+    fn with_options(mut self, options: TestProblemOptions) -> Self {
+        let data = self.options.data;
+        self.options = TestProblemOptions { data, ..options };
+        self
+    }
+    fn named(mut self, name: &str) -> Self {
+        self.name = name.into();
+        self
     }
 }
 
-fn family(name: &str) -> Result<Family> {
+fn family(name: &str, spine: &Path) -> Result<Family> {
+    let image = |img: &str, n: usize| -> Result<Family> {
+        Ok(Family::per_view(n, 0.5).with_phantom(img, PhantomChoice::Image(load_image(img)?)))
+    };
     Ok(match name {
         "appendix" => Family::appendix(),
         "small" => Family::appendix().with_size(32),
         "pv64" => Family::per_view(64, 0.5),
         "pv128" => Family::per_view(128, 0.5),
-        "pv64w" => Family::per_view(64, 1.0),
+        "camera64" => image("camera", 64)?,
+        "camera128" => image("camera", 128)?,
+        "grass64" => image("grass", 64)?,
+        "grass128" => image("grass", 128)?,
+        "retina64" => image("retina", 64)?,
+        "retina128" => image("retina", 128)?,
         "sl64" => four_blocks(64),
         "sl128" => four_blocks(128),
         "sl256" => four_blocks(256),
-        "pv128w" => Family::per_view(128, 1.0),
-        "spine128" => {
-            let spine = load_spine(Path::new(common::SPINE_DEFAULT), 128)?;
-            Family::per_view(128, 0.5).with_phantom("spine", PhantomChoice::Image(spine))
+        "spine128" | "spine256" => {
+            let n = if name == "spine128" { 128 } else { 256 };
+            common::require_file(
+                spine,
+                "--spine",
+                "the paper's 256 x 256 spine image",
+                "a float64 .npy of MATLAB's spine.tif resized to 256 x 256; not redistributable",
+            )?;
+            let img = tomocal::io::read_npy(spine)?;
+            Family::per_view(n, 0.5).with_phantom("spine", PhantomChoice::Image(img.data))
         }
         other => {
             return Err(Error::InvalidOption {
                 option: "--families",
                 value: other.into(),
-                expected:
-                    "appendix, small, pv64, pv128, pv64w, pv128w, spine128, sl64, sl128, sl256",
+                expected: "appendix, small, pv64, pv128, camera64, camera128, grass64, grass128, \
+                           retina64, retina128, sl64, sl128, sl256, spine128, spine256",
             })
         }
     })
 }
 
-fn run(
-    method: &str,
-    fam: &Family,
-    seeds: std::ops::Range<u64>,
-    records: usize,
-) -> Result<Vec<SeedOutcome>> {
+fn run(method: &str, fam: &Family, seeds: std::ops::Range<u64>, records: usize) -> Result<Vec<SeedOutcome>> {
+    let per_view = fam.options.n_blocks == fam.options.angles_deg.len();
+    let records = if per_view { 2 * records } else { records };
     let options = |geometry_step| BcdOptions {
         max_iter: records,
         geometry_step,
         ..Default::default()
     };
-    let linear = HybridLsqr::default();
+    let ours = |o: BcdOptions| Bcd::new(HybridLsqr::default(), ImplicitFiltering::default(), NoAcceleration::new()).with_options(o);
     match method {
-        "tomocal" => run_family(
-            &Bcd::new(linear, ImplicitFiltering::default(), NoAcceleration::new())
-                .with_options(options(GeometryStep::default())),
-            fam,
-            seeds.clone(),
-        ),
-        "no-scan" => run_family(
-            &Bcd::new(linear, ImplicitFiltering::default(), NoAcceleration::new()).with_options(
-                options(GeometryStep::VariableProjection(VarProOptions {
-                    scan: None,
-                    ..Default::default()
-                })),
-            ),
-            fam,
-            seeds.clone(),
-        ),
+        "tomocal" => run_family(&ours(options(GeometryStep::default())), fam, seeds),
         "no-outliers" => run_family(
-            &Bcd::new(linear, ImplicitFiltering::default(), NoAcceleration::new()).with_options(
-                options(GeometryStep::VariableProjection(VarProOptions {
-                    outliers: None,
-                    ..Default::default()
-                })),
-            ),
+            &ours(options(GeometryStep::VariableProjection(VarProOptions {
+                outliers: None,
+                ..Default::default()
+            }))),
             fam,
-            seeds.clone(),
+            seeds,
+        ),
+        "free-gauge" => run_family(
+            &ours(options(GeometryStep::default())),
+            &fam.clone().with_gauge(Gauge::Free),
+            seeds,
         ),
         "paper" => run_family(
-            &Bcd::new(linear, ImplicitFiltering::default(), Anderson::default())
+            &Bcd::new(HybridLsqr::default(), ImplicitFiltering::default(), Anderson::default())
                 .with_options(BcdOptions::paper()),
             fam,
-            seeds.clone(),
+            seeds,
         ),
         other => Err(Error::InvalidOption {
             option: "--methods",
             value: other.into(),
-            expected: "tomocal, no-scan, no-outliers, paper",
+            expected: "tomocal, no-outliers, free-gauge, paper",
         }),
     }
 }
@@ -136,25 +161,28 @@ fn benchmark() -> Result<()> {
             .position(|a| a == name)
             .and_then(|i| args.get(i + 1).cloned())
     };
-    let first: u64 = flag("--first-seed")
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(0);
-    let records: usize = flag("--records").map_or(Ok(16), |s| match s.parse() {
-        Ok(r) if r > 0 => Ok(r),
-        _ => Err(Error::InvalidOption {
-            option: "--records",
-            value: s.clone(),
-            expected: "a positive number of records",
-        }),
-    })?;
-    let seeds: u64 = flag("--seeds").map_or(Ok(20), |s| {
-        s.parse().map_err(|_| Error::InvalidOption {
-            option: "--seeds",
-            value: s.clone(),
-            expected: "a number of seeds",
+    let count = |name: &str, default: u64| -> Result<u64> {
+        flag(name).map_or(Ok(default), |s| {
+            s.parse().map_err(|_| Error::InvalidOption {
+                option: "count flag",
+                value: format!("{name} {s}"),
+                expected: "a non-negative integer",
+            })
         })
-    })?;
-    let families = flag("--families").unwrap_or_else(|| "appendix,pv64,pv64w".into());
+    };
+    let first = count("--first-seed", 0)?;
+    let seeds = count("--seeds", 20)?;
+    let records = count("--records", 16)? as usize;
+    if records == 0 {
+        return Err(Error::InvalidOption {
+            option: "--records",
+            value: "0".into(),
+            expected: "a positive number of records",
+        });
+    }
+    let paper_data = args.iter().any(|a| a == "--paper-data");
+    let spine = flag("--spine").map_or_else(|| PathBuf::from(common::SPINE_DEFAULT), PathBuf::from);
+    let families = flag("--families").unwrap_or_else(|| "appendix,pv64,camera64".into());
     let methods = flag("--methods").unwrap_or_else(|| "tomocal,paper".into());
     let out = flag("--out").unwrap_or_else(|| "results/calibration".into());
     std::fs::create_dir_all(&out).map_err(|e| Error::Io {
@@ -166,12 +194,16 @@ fn benchmark() -> Result<()> {
     let mut table = String::from(Summary::markdown_header());
     table.push('\n');
     let mut csv = String::from(
-        "family,method,seed,floor,initial_image,image,angle_rel,distance_rel,distance_abs_widths,\
-         angle_abs_deg,angle_abs_steps,gauge_scale,gauge_distance_abs_widths,records,seconds,success\n",
+        "family,method,seed,floor,initial_image,image_gauge_free,floor_gauge_free,gauge_distance_abs_widths,\
+         gauge_angle_abs_deg,gauge_scale,gauge_rotation_deg,image_strict,distance_abs_widths_strict,\
+         angle_abs_deg_strict,records,seconds,success,success_strict\n",
     );
     let mut groups: Vec<(String, Vec<f64>)> = Vec::new();
     for fname in families.split(',') {
-        let fam = family(fname)?;
+        let mut fam = family(fname, &spine)?;
+        if paper_data {
+            fam = fam.paper_setting();
+        }
         for method in methods.split(',') {
             let t = Instant::now();
             let outcomes = run(method, &fam, first..first + seeds, records)?;
@@ -183,27 +215,29 @@ fn benchmark() -> Result<()> {
             for o in &outcomes {
                 let _ = writeln!(
                     csv,
-                    "{},{method},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{:.3},{}",
+                    "{},{method},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{:.3},{},{}",
                     fam.name,
                     o.seed,
                     o.floor,
                     o.initial_image,
+                    o.image_gauge_free,
+                    o.floor_gauge_free,
+                    o.gauge_distance_abs,
+                    o.gauge_angle_abs_deg,
+                    o.gauge_scale,
+                    o.gauge_rotation_deg,
                     o.image,
-                    o.angle_rel,
-                    o.distance_rel,
                     o.distance_abs,
                     o.angle_abs_deg,
-                    o.angle_abs_steps,
-                    o.gauge_scale,
-                    o.gauge_distance_abs,
                     o.records,
                     o.seconds,
-                    o.success
+                    o.success,
+                    o.success_strict
                 );
             }
             groups.push((
                 format!("{} / {method}", fam.name),
-                outcomes.iter().map(|o| o.image / o.floor).collect(),
+                outcomes.iter().map(|o| o.image_gauge_free / o.floor_gauge_free).collect(),
             ));
         }
     }
@@ -216,9 +250,6 @@ fn benchmark() -> Result<()> {
     write("table.md", &table)?;
     write("outcomes.csv", &csv)?;
     box_plot(&out.join("ratio.png"), &groups)?;
-    println!(
-        "\nwrote table.md, outcomes.csv and ratio.png to {}",
-        out.display()
-    );
+    println!("\nwrote table.md, outcomes.csv and ratio.png to {}", out.display());
     Ok(())
 }

@@ -517,6 +517,7 @@ fn corruption_experiment(
             p0: None,
             x_true: None,
             p_true: Some(&p_true),
+            gauge: Default::default(),
         };
         Some(run_bcd(args, args.coarse, &problem)?.offsets)
     } else {
@@ -531,6 +532,7 @@ fn corruption_experiment(
         p0: p0.as_deref(),
         x_true: Some(x_stated),
         p_true: Some(&p_true),
+        gauge: Default::default(),
     };
     let res = run_bcd(args, args.iters, &problem)?;
     let seconds = start.elapsed().as_secs_f64();
@@ -760,6 +762,7 @@ fn run() -> Result<()> {
         p0: None,
         x_true: None,
         p_true: None,
+        gauge: Default::default(),
     };
     let from_stated = run_bcd(&args, args.iters, &problem)?;
     let (sa, sd) = setup.layout.split(&from_stated.offsets)?;

@@ -1,22 +1,31 @@
 //! A success-rate protocol for self-calibration: run BCD on many random draws of a problem family
-//! and count how often it recovers the image and the source distances.
+//! and count how often it recovers what the data determine.
 //!
-//! One draw (a seed) **succeeds** when both hold:
-//! - the final image error is within 10% of the *floor*, the error of the same linear solver with
-//!   the true geometry: `image <= 1.1 floor`;
-//! - the worst block's absolute distance-offset error is below 10% of the perturbation width:
-//!   `max_k |dR_k - dR_k^true| < 0.1 w` (image widths; `w` is
-//!   [`TestProblemOptions::distance_perturbation`], the width of the uniform draw).
+//! # What is scored
+//! A common magnification of the source distances with a common rotation of the source angles
+//! is an exact gauge of fan-beam data (`docs/calibration.md`, "The gauge"): no method can
+//! recover it from continuous data, and on the paper's test data only the pixel grid of the
+//! inverse crime identifies it. So a draw is scored **gauge-free**: [`gauge_fit`] finds the
+//! similarity (scale `s`, rotation `alpha`) that takes the true views closest to the estimated
+//! ones; the geometry error is what is left per view, and the image is compared with the true
+//! image moved by that similarity ([`TestProblem::moved_truth`]: the image the data determine for
+//! that geometry). A seed **succeeds** when both hold:
+//! - the gauge-free image error is within 10% of the *floor in the same frame*, the error of the
+//!   same linear solver with the true geometry moved by that similarity, against the moved true
+//!   image: `image_gauge_free <= 1.1 floor_gauge_free`;
+//! - the worst view's gauge-free distance error is below 10% of the perturbation width `w` (image
+//!   widths; [`TestProblemOptions::distance_perturbation`]).
 //!
-//! Angles are reported (relative, degrees, and fractions of the angular step) but are not part
-//! of the criterion: at the paper's sizes an angle offset of a tenth of a degree moves the image
-//! edge by a few hundredths of a pixel, and a common angle offset is nearly a rotation of the
-//! image (a gauge).
+//! The strict scores (errors in the fixed frame, as the paper measured them) are kept next to
+//! them: [`SeedOutcome::image`], [`SeedOutcome::distance_abs`], [`SeedOutcome::success_strict`].
+//! They measure the gauge too, which only the inverse crime identifies.
 //!
-//! The common part of the distance offsets (a magnification) and of the angle offsets (a
-//! rotation) is an exact gauge of continuous data; on test problems only the pixel grid of the
-//! inverse crime identifies it. [`SeedOutcome::gauge_scale`] and
-//! [`SeedOutcome::gauge_distance_abs`] ([`gauge_fit`]) separate it from what the data determine.
+//! # Data
+//! Families default to honest data ([`DataModel::honest_for`]: exact line integrals of analytic
+//! phantoms, a 4 times finer grid for images) and the gauge anchored at the nominal geometry
+//! ([`Gauge::Nominal`]); [`Family::paper_setting`] gives the paper's (same-grid data, free gauge)
+//! for the record. Data made elsewhere run through [`run_problem`] with a [`TestProblem`] built
+//! by [`TestProblem::from_parts`].
 //!
 //! Seeds run in parallel (rayon), each BCD run single-threaded, so the outcome of a seed does not
 //! depend on the thread count.
@@ -33,49 +42,60 @@
 //! let outcomes = run_family(&bcd, &family, 0..2).unwrap();
 //! let summary = Summary::new(&outcomes);
 //! assert_eq!(summary.seeds, 2);
-//! assert!(outcomes.iter().all(|o| o.image <= o.initial_image));
+//! // the gauge-free image error never exceeds the first image's (the nominal geometry's)
+//! assert!(outcomes.iter().all(|o| o.image_gauge_free <= o.initial_image));
 //! ```
 
 use crate::accel::FixedPointAccelerator;
-use crate::bcd::{Bcd, BcdProblem};
+use crate::bcd::{Bcd, BcdProblem, Gauge};
 use crate::error::{ensure_finite, Error, Result};
 use crate::geometry::ViewParams;
 use crate::linear::{LinearProblem, LinearSolver};
+use crate::projector::MatrixFreeProjector;
 use crate::nonlinear::BoundedLeastSquares;
 use crate::observe::NoObserver;
-use crate::problem::{PhantomChoice, TestProblemOptions};
+use crate::problem::{DataModel, PhantomChoice, TestProblem, TestProblemOptions};
 use crate::Par;
 use rayon::prelude::*;
 use std::time::Instant;
 
-/// A problem family: test-problem options whose `seed` the protocol varies.
+/// A problem family: test-problem options whose `seed` the protocol varies, and how the gauge
+/// is anchored.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Family {
     /// A short name for tables.
     pub name: String,
     /// The options (the seed is replaced per draw).
     pub options: TestProblemOptions,
+    /// The gauge of the BCD problem.
+    pub gauge: Gauge,
 }
 
 impl Family {
-    /// The paper's appendix example ([`TestProblemOptions::appendix`]): `N = 64`, 4 blocks,
-    /// offsets `U(-0.125, 0.125)` (widths, degrees), bounds `+-0.25`, 1% noise.
-    pub fn appendix() -> Self {
+    fn honest(name: String, options: TestProblemOptions) -> Self {
+        let data = DataModel::honest_for(&options.phantom);
         Self {
-            name: "appendix".into(),
-            options: TestProblemOptions::appendix(0),
+            name,
+            options: TestProblemOptions { data, ..options },
+            gauge: Gauge::Nominal,
         }
     }
 
+    /// The paper's appendix example ([`TestProblemOptions::appendix`]): `N = 64`, 4 blocks,
+    /// offsets `U(-0.125, 0.125)` (widths, degrees), bounds `+-0.25`, 1% noise; honest data.
+    pub fn appendix() -> Self {
+        Self::honest("appendix".into(), TestProblemOptions::appendix(0))
+    }
+
     /// Per-view offsets `U(-w/2, w/2)` (image widths and degrees) at size `n`, Shepp-Logan, bounds
-    /// equal to the support of the draw, 1% noise.
+    /// equal to the support of the draw, 1% noise; honest data.
     pub fn per_view(n: usize, width: f64) -> Self {
         let base = TestProblemOptions::default();
         let n_views = base.angles_deg.len();
         let step = base.angles_deg[1] - base.angles_deg[0];
-        Self {
-            name: format!("per-view U(+-{}) N={n}", width / 2.0),
-            options: TestProblemOptions {
+        Self::honest(
+            format!("per-view U(+-{}) N={n}", width / 2.0),
+            TestProblemOptions {
                 n,
                 n_blocks: n_views,
                 distance_perturbation: width,
@@ -84,7 +104,16 @@ impl Family {
                 angle_bound: width / 2.0 / step,
                 ..base
             },
-        }
+        )
+    }
+
+    /// The paper's setting for the record: data made on the reconstruction's own grid (the
+    /// inverse crime) and the gauge free.
+    pub fn paper_setting(mut self) -> Self {
+        self.options.data = DataModel::SameGrid;
+        self.gauge = Gauge::Free;
+        self.name = format!("{} (paper's data)", self.name);
+        self
     }
 
     /// The same family at another image size.
@@ -96,10 +125,20 @@ impl Family {
         self
     }
 
-    /// The same family with another true image (for example the spine).
+    /// The same family with another true image (for example the spine), with the honest data
+    /// model for it unless the family uses the paper's data.
     pub fn with_phantom(mut self, name: &str, phantom: PhantomChoice) -> Self {
+        if self.options.data != DataModel::SameGrid {
+            self.options.data = DataModel::honest_for(&phantom);
+        }
         self.options.phantom = phantom;
         self.name = format!("{} {name}", self.name);
+        self
+    }
+
+    /// The same family with another gauge anchoring.
+    pub fn with_gauge(mut self, gauge: Gauge) -> Self {
+        self.gauge = gauge;
         self
     }
 }
@@ -113,31 +152,51 @@ pub struct SeedOutcome {
     pub floor: f64,
     /// Image error with the nominal geometry (BCD's first record).
     pub initial_image: f64,
-    /// Final image error.
+    /// Final image error against the true image moved by the gauge similarity (the scored one).
+    pub image_gauge_free: f64,
+    /// The floor in that frame: the same solver with the true geometry moved by the similarity,
+    /// against the moved true image (what `image_gauge_free` is compared with).
+    pub floor_gauge_free: f64,
+    /// Worst view's distance error once the common magnification is removed
+    /// ([`GaugeFit::distance_residual`]), image widths (the scored one).
+    pub gauge_distance_abs: f64,
+    /// Worst view's angle error once the common rotation is removed, degrees.
+    pub gauge_angle_abs_deg: f64,
+    /// The common magnification of the estimated distances over the true ones ([`gauge_fit`]).
+    pub gauge_scale: f64,
+    /// The common rotation of the estimated angles over the true ones, degrees.
+    pub gauge_rotation_deg: f64,
+    /// Strict: final image error in the fixed frame.
     pub image: f64,
-    /// Final relative angle-offset error (the paper's: `||dtheta - dtheta*|| / ||dtheta*||`).
+    /// Strict: final relative angle-offset error (the paper's: `||dtheta - dtheta*|| / ||dtheta*||`).
     pub angle_rel: f64,
-    /// Final relative distance-offset error.
+    /// Strict: final relative distance-offset error.
     pub distance_rel: f64,
-    /// Worst block's absolute distance-offset error, image widths.
+    /// Strict: worst block's absolute distance-offset error, image widths.
     pub distance_abs: f64,
-    /// Worst block's absolute angle-offset error, degrees.
+    /// Strict: worst block's absolute angle-offset error, degrees.
     pub angle_abs_deg: f64,
     /// The same as a fraction of the angular step.
     pub angle_abs_steps: f64,
-    /// The common magnification of the estimated distances over the true ones
-    /// ([`gauge_fit`]); 1 when the common distance offset is right.
-    pub gauge_scale: f64,
-    /// Worst view's distance error once the common magnification is removed
-    /// ([`GaugeFit::distance_residual`]), image widths: the part of the geometry the data
-    /// identify without the inverse crime (docs/calibration.md, "The gauge").
-    pub gauge_distance_abs: f64,
     /// History records of the run.
     pub records: usize,
     /// Wall time of the BCD run (single-threaded), seconds.
     pub seconds: f64,
-    /// The success criterion of the module docs.
+    /// The gauge-free success criterion of the module docs.
     pub success: bool,
+    /// The strict criterion (image and distances in the fixed frame), for comparison.
+    pub success_strict: bool,
+}
+
+/// One draw with what it produced: the outcome, the final image and the estimated views.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SeedRun {
+    /// The scores.
+    pub outcome: SeedOutcome,
+    /// The final image.
+    pub x: Vec<f64>,
+    /// The estimated views (nominal plus offsets).
+    pub views: Vec<ViewParams>,
 }
 
 /// Runs `bcd` on `family` for every seed in `seeds`, in parallel over seeds (each run with
@@ -179,6 +238,47 @@ where
         ..family.options.clone()
     }
     .build()?;
+    let run = run_problem(bcd, &p, family.gauge, family.options.distance_perturbation)?;
+    Ok(SeedOutcome { seed, ..run.outcome })
+}
+
+/// The protocol on one problem, however its data were made (a test problem, or data from
+/// another projector through [`TestProblem::from_parts`]): BCD with `gauge`, the floor, the
+/// gauge-free and strict scores with the criterion's width `width` (image widths), and the final
+/// image and views.
+///
+/// # Errors
+/// The errors of the floor's solve, of the BCD run and of [`gauge_fit`].
+///
+/// # Example
+/// ```
+/// use tomocal::accel::NoAcceleration;
+/// use tomocal::bcd::{Bcd, BcdOptions, Gauge};
+/// use tomocal::calibration::run_problem;
+/// use tomocal::linear::HybridLsqr;
+/// use tomocal::nonlinear::ImplicitFiltering;
+/// use tomocal::problem::{DataModel, TestProblemOptions};
+/// let p = TestProblemOptions { n: 16, data: DataModel::ExactLineIntegrals,
+///     ..TestProblemOptions::appendix(3) }.build()?;
+/// let bcd = Bcd::new(HybridLsqr::default(), ImplicitFiltering::default(), NoAcceleration::new())
+///     .with_options(BcdOptions { max_iter: 4, ..Default::default() });
+/// let run = run_problem(&bcd, &p, Gauge::Nominal, 0.25)?;
+/// assert_eq!(run.x.len(), 256);
+/// assert_eq!(run.views.len(), 180);
+/// assert!(run.outcome.image_gauge_free < run.outcome.initial_image);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
+pub fn run_problem<L, N, A>(
+    bcd: &Bcd<L, N, A>,
+    p: &TestProblem,
+    gauge: Gauge,
+    width: f64,
+) -> Result<SeedRun>
+where
+    L: LinearSolver,
+    N: BoundedLeastSquares,
+    A: FixedPointAccelerator + Clone,
+{
     let a_true = p.true_operator()?;
     let floor = bcd
         .linear
@@ -193,7 +293,7 @@ where
         .rel_error
         .unwrap_or(f64::NAN);
     let start = Instant::now();
-    let res = bcd.run(&BcdProblem::from_test(&p), &mut NoObserver)?;
+    let res = bcd.run(&BcdProblem::from_test(p).with_gauge(gauge), &mut NoObserver)?;
     let seconds = start.elapsed().as_secs_f64();
     let errors = |k: usize| {
         res.history[k]
@@ -201,43 +301,79 @@ where
             .expect("the test problem knows its truth")
     };
     let last = errors(res.history.len() - 1);
-    let (width, nb) = (p.width(), p.layout.n_blocks());
+    let (w, nb) = (p.width(), p.layout.n_blocks());
     let worst = |j: usize| {
         (0..nb)
             .map(|k| (res.offsets[2 * k + j] - p.true_offsets[2 * k + j]).abs())
             .fold(0.0, f64::max)
     };
-    let distance_abs = worst(1) / width;
+    let distance_abs = worst(1) / w;
     let angle_abs_deg = worst(0).to_degrees();
-    let angles = &family.options.angles_deg;
+    let angles = &p.options.angles_deg;
     let step = if angles.len() > 1 {
         (angles[1] - angles[0]).abs()
     } else {
         f64::NAN
     };
-    let gauge = gauge_fit(p.truth.views(), &res.views)?;
-    let gauge_distance_abs = gauge
-        .distance_residual
+    let gauge_fit = gauge_fit(p.truth.views(), &res.views)?;
+    let abs_max = |v: &[f64]| v.iter().fold(0.0f64, |m, d| m.max(d.abs()));
+    let gauge_distance_abs = abs_max(&gauge_fit.distance_residual) / w;
+    // the image the data determine for the estimated frame, and the floor in that frame: the
+    // same solver with the true geometry moved by the similarity
+    let (s, alpha) = (gauge_fit.scale, gauge_fit.rotation);
+    let moved = p.moved_truth(s, alpha)?;
+    let moved_views: Vec<ViewParams> = p
+        .truth
+        .views()
         .iter()
-        .fold(0.0f64, |m, d| m.max(d.abs()))
-        / width;
-    let success =
-        last.image <= 1.1 * floor && distance_abs < 0.1 * family.options.distance_perturbation;
-    Ok(SeedOutcome {
-        seed,
-        floor,
-        initial_image: errors(0).image,
-        image: last.image,
-        angle_rel: last.angle,
-        distance_rel: last.distance,
-        distance_abs,
-        angle_abs_deg,
-        angle_abs_steps: angle_abs_deg / step,
-        gauge_scale: gauge.scale,
-        gauge_distance_abs,
-        records: res.history.len(),
-        seconds,
-        success,
+        .map(|v| ViewParams::new(v.angle + alpha, s * v.distance))
+        .collect();
+    let a_moved = MatrixFreeProjector::new(p.grid, p.truth.with_views(moved_views)?)?;
+    let floor_gauge_free = bcd
+        .linear
+        .solve(
+            &LinearProblem::new(&a_moved, &p.b)
+                .with_x_true(&moved)
+                .with_par(bcd.options.par),
+            &mut NoObserver,
+        )?
+        .info
+        .at_stop
+        .rel_error
+        .unwrap_or(f64::NAN);
+    let image_gauge_free = crate::linop::norm2(
+        &res.x
+            .iter()
+            .zip(&moved)
+            .map(|(a, b)| a - b)
+            .collect::<Vec<_>>(),
+    ) / crate::linop::norm2(&moved).max(f64::MIN_POSITIVE);
+    let success = image_gauge_free <= 1.1 * floor_gauge_free && gauge_distance_abs < 0.1 * width;
+    let success_strict = last.image <= 1.1 * floor && distance_abs < 0.1 * width;
+    Ok(SeedRun {
+        outcome: SeedOutcome {
+            seed: p.options.seed,
+            floor,
+            initial_image: errors(0).image,
+            image_gauge_free,
+            floor_gauge_free,
+            gauge_distance_abs,
+            gauge_angle_abs_deg: abs_max(&gauge_fit.angle_residual).to_degrees(),
+            gauge_scale: gauge_fit.scale,
+            gauge_rotation_deg: gauge_fit.rotation.to_degrees(),
+            image: last.image,
+            angle_rel: last.angle,
+            distance_rel: last.distance,
+            distance_abs,
+            angle_abs_deg,
+            angle_abs_steps: angle_abs_deg / step,
+            records: res.history.len(),
+            seconds,
+            success,
+            success_strict,
+        },
+        x: res.x,
+        views: res.views,
     })
 }
 
@@ -345,12 +481,18 @@ pub fn gauge_fit(reference: &[ViewParams], estimate: &[ViewParams]) -> Result<Ga
 pub struct Summary {
     /// Number of draws.
     pub seeds: usize,
-    /// Draws that succeeded.
+    /// Draws that succeeded (the gauge-free criterion).
     pub successes: usize,
-    /// Median of `image / floor`.
+    /// Draws that succeeded by the strict criterion.
+    pub successes_strict: usize,
+    /// Median of `image_gauge_free / floor`.
     pub median_ratio: f64,
-    /// Worst `image / floor`.
+    /// Worst `image_gauge_free / floor`.
     pub worst_ratio: f64,
+    /// Worst gauge-free distance error (image widths).
+    pub worst_gauge_distance_abs: f64,
+    /// Median of the strict `image / floor`.
+    pub median_ratio_strict: f64,
     /// Median relative distance-offset error.
     pub median_distance_rel: f64,
     /// Worst absolute distance-offset error (image widths).
@@ -384,8 +526,11 @@ impl Summary {
         Self {
             seeds: outcomes.len(),
             successes: outcomes.iter().filter(|o| o.success).count(),
-            median_ratio: median(col(|o| o.image / o.floor)),
-            worst_ratio: max(col(|o| o.image / o.floor)),
+            successes_strict: outcomes.iter().filter(|o| o.success_strict).count(),
+            median_ratio: median(col(|o| o.image_gauge_free / o.floor_gauge_free)),
+            worst_ratio: max(col(|o| o.image_gauge_free / o.floor_gauge_free)),
+            worst_gauge_distance_abs: max(col(|o| o.gauge_distance_abs)),
+            median_ratio_strict: median(col(|o| o.image / o.floor)),
             median_distance_rel: median(col(|o| o.distance_rel)),
             worst_distance_abs: max(col(|o| o.distance_abs)),
             median_angle_rel: median(col(|o| o.angle_rel)),
@@ -401,23 +546,27 @@ impl Summary {
 
     /// The markdown table header matching [`Summary::markdown_row`].
     pub fn markdown_header() -> &'static str {
-        "| family | method | success | median image/floor | worst image/floor | median R err (rel) | \
-         worst R err (widths) | median angle err (rel) | median angle err (steps) | median time (s) |\n\
-         |---|---|---|---|---|---|---|---|---|---|"
+        "| family | method | success (gauge-free) | median image/floor | worst image/floor | \
+         worst R err, gauge-free (widths) | strict success | strict median image/floor | \
+         strict worst R err (widths) | median angle err (steps) | median time (s) |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|"
     }
 
-    /// One markdown table row.
+    /// One markdown table row (the gauge-free columns first; the strict ones, which score the
+    /// gauge too, after them).
     pub fn markdown_row(&self, family: &str, method: &str) -> String {
         format!(
-            "| {family} | {method} | {}/{} ({:.0}%) | {:.3} | {:.3} | {:.4} | {:.4} | {:.3} | {:.3} | {:.2} |",
+            "| {family} | {method} | {}/{} ({:.0}%) | {:.3} | {:.3} | {:.4} | {}/{} | {:.3} | {:.4} | {:.3} | {:.2} |",
             self.successes,
             self.seeds,
             100.0 * self.rate(),
             self.median_ratio,
             self.worst_ratio,
-            self.median_distance_rel,
+            self.worst_gauge_distance_abs,
+            self.successes_strict,
+            self.seeds,
+            self.median_ratio_strict,
             self.worst_distance_abs,
-            self.median_angle_rel,
             self.median_angle_steps,
             self.median_seconds
         )
@@ -433,17 +582,22 @@ mod tests {
             seed,
             floor: 0.1,
             initial_image: 0.8,
-            image,
+            image_gauge_free: image,
+            floor_gauge_free: 0.1,
+            gauge_distance_abs: 0.001 * seed as f64,
+            gauge_angle_abs_deg: 0.01,
+            gauge_scale: 1.0,
+            gauge_rotation_deg: 0.0,
+            image: 2.0 * image,
             angle_rel: 0.5,
             distance_rel: 0.01 * seed as f64,
-            distance_abs: 0.001 * seed as f64,
+            distance_abs: 0.002 * seed as f64,
             angle_abs_deg: 0.01,
             angle_abs_steps: 0.005,
-            gauge_scale: 1.0,
-            gauge_distance_abs: 0.001,
             records: 5,
             seconds: seed as f64,
             success,
+            success_strict: false,
         }
     }
 
@@ -459,7 +613,10 @@ mod tests {
         assert!((s.median_ratio - 1.05).abs() < 1e-12);
         assert!((s.worst_ratio - 3.0).abs() < 1e-12);
         assert!((s.median_seconds - 2.0).abs() < 1e-12);
-        assert!((s.worst_distance_abs - 0.003).abs() < 1e-15);
+        assert!((s.worst_distance_abs - 0.006).abs() < 1e-15);
+        assert!((s.worst_gauge_distance_abs - 0.003).abs() < 1e-15);
+        assert!((s.median_ratio_strict - 2.1).abs() < 1e-12);
+        assert_eq!(s.successes_strict, 0);
         assert!(s
             .markdown_row("f", "m")
             .starts_with("| f | m | 2/3 (67%) | 1.050 |"));

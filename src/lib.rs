@@ -18,6 +18,7 @@ pub mod observe;
 pub mod phantom;
 pub mod problem;
 pub mod projector;
+pub mod resample;
 
 pub use accel::{
     AccelMethod, AccelStep, Anderson, AndersonOptions, CrossedSecant, FixedPointAccelerator,

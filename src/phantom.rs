@@ -307,6 +307,72 @@ impl Phantom {
         }
     }
 
+    /// The phantom moved by the gauge similarity: magnified by `scale` and turned by `rotation`
+    /// (radians, counter-clockwise) about the centre, its values divided by `scale`. Projected
+    /// with every source distance times `scale` and every source angle plus `rotation`, it gives
+    /// the data this phantom gives with the unmoved geometry (the rigid fan's gauge,
+    /// `docs/calibration.md`).
+    ///
+    /// # Errors
+    /// [`Error::InvalidOption`] for a scale that is not positive and finite or a rotation that is
+    /// not finite, and the errors of [`Phantom::new`] for a move that takes shapes out of range.
+    ///
+    /// # Example
+    /// ```
+    /// use tomocal::geometry::{ImageGrid, Ray};
+    /// use tomocal::phantom::{Frame, Phantom};
+    /// let p = Phantom::modified_shepp_logan();
+    /// let grid = ImageGrid::square(64).unwrap();
+    /// let moved = p.moved(1.1, 0.2).unwrap();
+    /// // a ray through the origin, turned by 0.2 rad: the same line integral as before
+    /// let ray = Ray { origin: [0.0, 100.0], direction: [0.0, -1.0] };
+    /// let (s, c) = 0.2f64.sin_cos();
+    /// let turned = Ray { origin: [-100.0 * s, 100.0 * c], direction: [s, -c] };
+    /// let (a, b) = (p.line_integral(&ray, &grid, Frame::ImageSquare),
+    ///               moved.line_integral(&turned, &grid, Frame::ImageSquare));
+    /// assert!((a - b).abs() < 1e-9 * a);
+    /// ```
+    pub fn moved(&self, scale: f64, rotation: f64) -> Result<Self> {
+        if !(scale.is_finite() && scale > 0.0 && rotation.is_finite()) {
+            return Err(Error::InvalidOption {
+                option: "similarity",
+                value: format!("scale {scale}, rotation {rotation}"),
+                expected: "a positive finite scale and a finite rotation",
+            });
+        }
+        let (sn, cs) = rotation.sin_cos();
+        let turn = |x: f64, y: f64| (scale * (cs * x - sn * y), scale * (sn * x + cs * y));
+        let shapes = self
+            .shapes
+            .iter()
+            .map(|sh| match *sh {
+                Shape::Ellipse(e) => {
+                    let (x0, y0) = turn(e.x0, e.y0);
+                    Shape::Ellipse(Ellipse {
+                        value: e.value / scale,
+                        a: e.a * scale,
+                        b: e.b * scale,
+                        x0,
+                        y0,
+                        angle: e.angle + rotation,
+                    })
+                }
+                Shape::Gaussian(g) => {
+                    let (x0, y0) = turn(g.x0, g.y0);
+                    Shape::Gaussian(Gaussian {
+                        value: g.value / scale,
+                        sigma: g.sigma * scale,
+                        x0,
+                        y0,
+                    })
+                }
+            })
+            .collect();
+        let mut moved = Phantom::new(shapes)?;
+        moved.clip = self.clip.map(|(lo, hi)| (lo / scale, hi / scale));
+        Ok(moved)
+    }
+
     /// The image on `grid`: the mean of `supersampling^2` point samples per pixel
     /// (`supersampling = 1` samples the pixel centre, as AIR Tools does). Row-major, row 0 on top.
     ///
@@ -328,8 +394,25 @@ impl Phantom {
                 expected: "at most 64 samples per pixel side",
             });
         }
+        self.rasterize_at_scale(grid, frame.scale(grid), supersampling)
+    }
+
+    /// [`Phantom::rasterize`] with the world units per normalized unit given (to rasterize the
+    /// phantom of one grid's frame on a finer grid of the same extent).
+    pub(crate) fn rasterize_at_scale(
+        &self,
+        grid: &ImageGrid,
+        s: f64,
+        supersampling: usize,
+    ) -> Result<Vec<f64>> {
+        if supersampling > MAX_SUPERSAMPLING {
+            return Err(Error::InvalidOption {
+                option: "supersampling",
+                value: supersampling.to_string(),
+                expected: "at most 64 samples per pixel side",
+            });
+        }
         let k = supersampling.max(1);
-        let s = frame.scale(grid);
         let h = grid.pixel_size();
         let mut img = crate::limits::with_capacity(grid.len(), "rasterized phantom")?;
         for row in 0..grid.ny() {

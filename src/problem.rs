@@ -61,8 +61,69 @@ pub enum PhantomChoice {
         /// Seed of the ellipse draw.
         seed: u64,
     },
-    /// A given `n x n` image, row-major (for example the spine image from an `.npy` file).
+    /// A given square image, row-major, of any side `m` (for example the spine image from an
+    /// `.npy` file): used as it is when `m = n`, else resampled to `n x n` (the mean of 4 x 4
+    /// bilinear samples per pixel); with [`DataModel::FineGrid`] it is the fine truth the data
+    /// are projected from.
     Image(Vec<f64>),
+}
+
+/// How a test problem's data are made from its true image.
+///
+/// The paper's data come from the same projector and the same pixel grid as the reconstruction
+/// (the *inverse crime*): the pixel image fits them exactly at the true geometry, and only there,
+/// which identifies even what continuous data cannot (the gauge, `docs/calibration.md`). The
+/// honest models make the data from the continuous object instead.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum DataModel {
+    /// The true `n x n` image projected on its own grid (the paper's; kept for reproduction).
+    #[default]
+    SameGrid,
+    /// Exact line integrals of the analytic phantom (Shepp-Logan, smooth, random ellipses) along
+    /// every ray; the true image is the phantom's pixel average (4 x 4 samples per pixel).
+    ExactLineIntegrals,
+    /// The phantom on a grid `factor` times finer (same extent) projected with the true geometry;
+    /// the true image is that fine image's box average. For [`PhantomChoice::Image`] the given
+    /// image is the fine one when its side is `factor * n`, else it is resampled to that.
+    FineGrid {
+        /// Fine pixels per coarse pixel along each side (at least 2).
+        factor: usize,
+    },
+}
+
+impl DataModel {
+    /// The honest model for a phantom: exact line integrals for the analytic ones, a 4 times
+    /// finer grid for images.
+    pub fn honest_for(phantom: &PhantomChoice) -> Self {
+        match phantom {
+            PhantomChoice::Image(_) => DataModel::FineGrid { factor: 4 },
+            _ => DataModel::ExactLineIntegrals,
+        }
+    }
+}
+
+/// The continuous truth behind a test problem's pixel image, for error measures in another
+/// frame ([`TestProblem::moved_truth`]).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Truth {
+    /// An analytic phantom in the grid's [`Frame::PixelCentres`] frame, rasterized with
+    /// `supersampling^2` samples per pixel.
+    Analytic {
+        /// The phantom.
+        phantom: Phantom,
+        /// Samples per pixel side of the true image.
+        supersampling: usize,
+    },
+    /// A square image of side `side` covering the grid (resampled with `samples^2` bilinear
+    /// samples per pixel).
+    Image {
+        /// Row-major values.
+        pixels: Vec<f64>,
+        /// Its side.
+        side: usize,
+        /// Samples per pixel side of the true image.
+        samples: usize,
+    },
 }
 
 /// Options of [`TestProblem`] (the paper's `PRtomo_var` defaults).
@@ -78,6 +139,7 @@ pub enum PhantomChoice {
 /// | `angle_perturbation_deg` | 0.5 | width of `U(-w/2, w/2)` for angle offsets, degrees |
 /// | `noise_level` | 0.01 | `||eta|| / ||b||`, exact |
 /// | `phantom` | Shepp-Logan | the true image |
+/// | `data` | same grid | how the data are made ([`DataModel`]; the paper's is the inverse crime) |
 /// | `seed` | 0 | seed of all random draws |
 /// | `distance_bound` | 0.5 | bounds `+- distance_bound * R` on distance offsets (`RBounds`) |
 /// | `angle_bound` | 0.5 | bounds `+- angle_bound * step` on angle offsets (`angleBounds`) |
@@ -101,6 +163,8 @@ pub struct TestProblemOptions {
     pub noise_level: f64,
     /// The true image.
     pub phantom: PhantomChoice,
+    /// How the data are made from it.
+    pub data: DataModel,
     /// Seed.
     pub seed: u64,
     /// Half-width of the distance-offset bounds as a fraction of the nominal distance.
@@ -121,6 +185,7 @@ impl Default for TestProblemOptions {
             angle_perturbation_deg: 0.5,
             noise_level: 0.01,
             phantom: PhantomChoice::SheppLogan,
+            data: DataModel::SameGrid,
             seed: 0,
             distance_bound: 0.5,
             angle_bound: 0.5,
@@ -205,8 +270,31 @@ impl TestProblemOptions {
             );
         }
         if let PhantomChoice::Image(img) = &self.phantom {
-            crate::error::ensure_len("phantom image", self.n * self.n, img.len())?;
+            let side = (img.len() as f64).sqrt().round() as usize;
+            if img.is_empty() || side * side != img.len() {
+                return bad(
+                    "phantom image",
+                    format!("{} values", img.len()),
+                    "a square image (m x m values)",
+                );
+            }
             ensure_finite("phantom image", img)?;
+            if self.data == DataModel::ExactLineIntegrals {
+                return bad(
+                    "data",
+                    "ExactLineIntegrals".into(),
+                    "an analytic phantom for exact line integrals (use FineGrid for images)",
+                );
+            }
+        }
+        if let DataModel::FineGrid { factor } = self.data {
+            if !(2..=16).contains(&factor) {
+                return bad(
+                    "data",
+                    format!("FineGrid {{ factor: {factor} }}"),
+                    "a factor from 2 to 16",
+                );
+            }
         }
         Ok(())
     }
@@ -240,6 +328,8 @@ pub struct TestProblem {
     pub grid: ImageGrid,
     /// The true image, row-major.
     pub x_true: Vec<f64>,
+    /// The continuous truth `x_true` was made from (for errors in a moved frame).
+    pub truth_model: Truth,
     /// Noise-free data `A(true geometry) x_true`, view-major.
     pub b_exact: Vec<f64>,
     /// Noisy data.
@@ -293,20 +383,7 @@ impl TestProblem {
         nominal.validate_for(&grid)?;
         truth.validate_for(&grid)?;
 
-        let x_true = match &opts.phantom {
-            PhantomChoice::SheppLogan => {
-                Phantom::modified_shepp_logan().rasterize(&grid, Frame::PixelCentres, 1)?
-            }
-            PhantomChoice::Smooth => Phantom::smooth().rasterize(&grid, Frame::PixelCentres, 1)?,
-            PhantomChoice::RandomEllipses { count, seed } => {
-                Phantom::random_ellipses(*count, *seed)?.rasterize(&grid, Frame::PixelCentres, 1)?
-            }
-            PhantomChoice::Image(img) => img.clone(),
-        };
-        let a_true = MatrixFreeProjector::new(grid, truth.clone())?;
-        let mut b_exact = vec![0.0; a_true.nrows()];
-        a_true.apply(&x_true, &mut b_exact, Par::rayon(0));
-
+        let (x_true, truth_model, b_exact) = true_image_and_data(opts, &grid, &truth)?;
         // Noise with ||eta|| = level * ||b|| exactly (PRnoise, 'gauss').
         let mut eta: Vec<f64> = (0..b_exact.len())
             .map(|_| rng.sample::<f64, _>(StandardNormal))
@@ -349,6 +426,7 @@ impl TestProblem {
             options: opts.clone(),
             grid,
             x_true,
+            truth_model,
             b_exact,
             b,
             nominal,
@@ -401,6 +479,267 @@ impl TestProblem {
             a.iter().map(|v| v.to_degrees()).collect(),
             d.iter().map(|v| v / self.width()).collect(),
         )
+    }
+}
+
+/// The true image, its continuous model and the noise-free data, as `opts.data` says.
+fn true_image_and_data(
+    opts: &TestProblemOptions,
+    grid: &ImageGrid,
+    truth: &FanBeam,
+) -> Result<(Vec<f64>, Truth, Vec<f64>)> {
+    let n = grid.nx();
+    let project = |grid: ImageGrid, x: &[f64]| -> Result<Vec<f64>> {
+        let a = MatrixFreeProjector::new(grid, truth.clone())?;
+        let mut b = crate::limits::zeros(a.nrows(), "test problem data")?;
+        a.apply(x, &mut b, Par::rayon(0));
+        Ok(b)
+    };
+    let analytic = match &opts.phantom {
+        PhantomChoice::SheppLogan => Some(Phantom::modified_shepp_logan()),
+        PhantomChoice::Smooth => Some(Phantom::smooth()),
+        PhantomChoice::RandomEllipses { count, seed } => {
+            Some(Phantom::random_ellipses(*count, *seed)?)
+        }
+        PhantomChoice::Image(_) => None,
+    };
+    match (analytic, &opts.phantom, opts.data) {
+        (Some(phantom), _, DataModel::SameGrid) => {
+            let x = phantom.rasterize(grid, Frame::PixelCentres, 1)?;
+            let b = project(*grid, &x)?;
+            let model = Truth::Analytic {
+                phantom,
+                supersampling: 1,
+            };
+            Ok((x, model, b))
+        }
+        (Some(phantom), _, DataModel::ExactLineIntegrals) => {
+            let x = phantom.rasterize(grid, Frame::PixelCentres, 4)?;
+            let mut b = crate::limits::zeros(truth.data_len(), "test problem data")?;
+            let mut k = 0;
+            for view in 0..truth.n_views() {
+                for ray in truth.rays(view)? {
+                    b[k] = phantom.line_integral(&ray, grid, Frame::PixelCentres);
+                    k += 1;
+                }
+            }
+            let model = Truth::Analytic {
+                phantom,
+                supersampling: 4,
+            };
+            Ok((x, model, b))
+        }
+        (Some(phantom), _, DataModel::FineGrid { factor }) => {
+            let fine = ImageGrid::new(factor * n, factor * n, grid.pixel_size() / factor as f64)?;
+            let scale = Frame::PixelCentres.scale(grid);
+            let xf = phantom.rasterize_at_scale(&fine, scale, 1)?;
+            let b = project(fine, &xf)?;
+            let x = crate::resample::box_average(&xf, factor * n, n)?;
+            let model = Truth::Image {
+                pixels: xf,
+                side: factor * n,
+                samples: factor,
+            };
+            Ok((x, model, b))
+        }
+        (None, PhantomChoice::Image(img), DataModel::FineGrid { factor }) => {
+            let m = (img.len() as f64).sqrt().round() as usize;
+            let side = factor * n;
+            let xf = if m == side {
+                img.clone()
+            } else {
+                crate::resample::resample(img, m, side, 2, None)?
+            };
+            let fine = ImageGrid::new(side, side, grid.pixel_size() / factor as f64)?;
+            let b = project(fine, &xf)?;
+            let x = crate::resample::box_average(&xf, side, n)?;
+            let model = Truth::Image {
+                pixels: xf,
+                side,
+                samples: factor,
+            };
+            Ok((x, model, b))
+        }
+        (None, PhantomChoice::Image(img), _) => {
+            let m = (img.len() as f64).sqrt().round() as usize;
+            let x = if m == n {
+                img.clone()
+            } else {
+                crate::resample::resample(img, m, n, 4, None)?
+            };
+            let b = project(*grid, &x)?;
+            let model = Truth::Image {
+                pixels: img.clone(),
+                side: m,
+                samples: if m == n { 1 } else { 4 },
+            };
+            Ok((x, model, b))
+        }
+        (None, _, _) => unreachable!("only images have no analytic model"),
+    }
+}
+
+/// A test problem's pieces when its data come from elsewhere (another projector, a finer model,
+/// a measurement with a known geometry): see [`TestProblem::from_parts`].
+#[derive(Debug, Clone)]
+pub struct ProblemParts {
+    /// The reconstruction grid.
+    pub grid: ImageGrid,
+    /// The nominal scan (what BCD starts from).
+    pub nominal: FanBeam,
+    /// The true scan (the same detector; its views are the nominal ones plus the offsets of
+    /// their block).
+    pub truth: FanBeam,
+    /// How offsets map to views.
+    pub layout: ParamLayout,
+    /// The data (view-major, noisy or not).
+    pub b: Vec<f64>,
+    /// The true image on `grid`.
+    pub x_true: Vec<f64>,
+    /// The continuous truth behind `x_true` (for gauge-free errors).
+    pub truth_model: Truth,
+    /// Bounds on the offsets.
+    pub bounds: Bounds,
+}
+
+impl TestProblem {
+    /// A test problem from data made elsewhere, so that the protocol
+    /// ([`crate::calibration::run_problem`]) can score data that tomocal's projector did not make.
+    /// The true offsets are read off the two scans (one pair per block); `b_exact` is set to `b`
+    /// (the noise is unknown).
+    ///
+    /// # Errors
+    /// [`Error::DimensionMismatch`] for lengths that do not fit together, [`Error::InvalidGeometry`]
+    /// for scans with different detectors or a true scan whose views in one block do not share
+    /// their offsets, [`Error::NonFinite`] for NaN or infinity in `b` or `x_true`, and the errors
+    /// of [`FanBeam::validate_for`].
+    ///
+    /// # Example
+    /// ```
+    /// use tomocal::problem::{ProblemParts, TestProblem, TestProblemOptions};
+    /// let p = TestProblemOptions { n: 16, ..Default::default() }.build()?;
+    /// // the same problem, taken apart and put back together
+    /// let q = TestProblem::from_parts(ProblemParts {
+    ///     grid: p.grid, nominal: p.nominal.clone(), truth: p.truth.clone(), layout: p.layout,
+    ///     b: p.b.clone(), x_true: p.x_true.clone(), truth_model: p.truth_model.clone(),
+    ///     bounds: p.bounds.clone(),
+    /// })?;
+    /// assert!(q.true_offsets.iter().zip(&p.true_offsets).all(|(a, b)| (a - b).abs() < 1e-9));
+    /// # Ok::<(), tomocal::Error>(())
+    /// ```
+    pub fn from_parts(parts: ProblemParts) -> Result<Self> {
+        let ProblemParts {
+            grid,
+            nominal,
+            truth,
+            layout,
+            b,
+            x_true,
+            truth_model,
+            bounds,
+        } = parts;
+        crate::error::ensure_len("true views", nominal.n_views(), truth.n_views())?;
+        crate::error::ensure_len("layout views", nominal.n_views(), layout.n_views())?;
+        crate::error::ensure_len("data b", nominal.data_len(), b.len())?;
+        crate::error::ensure_len("x_true", grid.len(), x_true.len())?;
+        crate::error::ensure_len("bounds", layout.n_params(), bounds.len())?;
+        ensure_finite("data b", &b)?;
+        ensure_finite("x_true", &x_true)?;
+        if nominal.detector() != truth.detector() {
+            return Err(Error::InvalidGeometry {
+                view: None,
+                reason: "the nominal and the true scan have different detectors".into(),
+            });
+        }
+        nominal.validate_for(&grid)?;
+        truth.validate_for(&grid)?;
+        let mut true_offsets = vec![0.0; layout.n_params()];
+        for k in 0..layout.n_blocks() {
+            let views = layout.views_of(k);
+            let d = |i: usize| {
+                let (n, t) = (nominal.views()[i], truth.views()[i]);
+                (t.angle - n.angle, t.distance - n.distance)
+            };
+            let (da, dr) = d(views.start);
+            if let Some(i) = views.clone().find(|&i| {
+                let (a, r) = d(i);
+                (a - da).abs() > 1e-9 || (r - dr).abs() > 1e-9 * nominal.views()[i].distance
+            }) {
+                return Err(Error::InvalidGeometry {
+                    view: Some(i),
+                    reason: format!("the true views of block {k} do not share one offset pair"),
+                });
+            }
+            true_offsets[2 * k] = da;
+            true_offsets[2 * k + 1] = dr;
+        }
+        let n = grid.nx();
+        let width = grid.width();
+        let options = TestProblemOptions {
+            n,
+            angles_deg: nominal.angles_deg(),
+            distance: nominal.views()[0].distance / width,
+            n_blocks: layout.n_blocks(),
+            noise_level: 0.0,
+            ..Default::default()
+        };
+        Ok(Self {
+            options,
+            grid,
+            x_true,
+            truth_model,
+            b_exact: b.clone(),
+            b,
+            nominal,
+            truth,
+            layout,
+            true_offsets,
+            bounds,
+        })
+    }
+
+    /// The true image moved by the gauge similarity: magnified by `scale` and turned by
+    /// `rotation` about the centre, values divided by `scale` ([`Phantom::moved`]), made the
+    /// same way as `x_true` (so `moved_truth(1, 0) == x_true` up to rounding). It is the image
+    /// the data determine when the geometry is off by that similarity: the reference for
+    /// gauge-free image errors.
+    ///
+    /// # Errors
+    /// [`Error::InvalidOption`] for a scale that is not positive and finite or a rotation that is
+    /// not finite.
+    ///
+    /// # Example
+    /// ```
+    /// use tomocal::problem::{DataModel, TestProblemOptions};
+    /// let p = TestProblemOptions { n: 16, data: DataModel::ExactLineIntegrals, ..Default::default() }
+    ///     .build()?;
+    /// let same = p.moved_truth(1.0, 0.0)?;
+    /// assert!(same.iter().zip(&p.x_true).all(|(a, b)| (a - b).abs() < 1e-12));
+    /// assert_ne!(p.moved_truth(1.05, 0.0)?, p.x_true);
+    /// # Ok::<(), tomocal::Error>(())
+    /// ```
+    pub fn moved_truth(&self, scale: f64, rotation: f64) -> Result<Vec<f64>> {
+        let n = self.grid.nx();
+        match &self.truth_model {
+            Truth::Analytic {
+                phantom,
+                supersampling,
+            } => phantom.moved(scale, rotation)?.rasterize(
+                &self.grid,
+                Frame::PixelCentres,
+                *supersampling,
+            ),
+            Truth::Image {
+                pixels,
+                side,
+                samples,
+            } => {
+                if *side == n && scale == 1.0 && rotation == 0.0 {
+                    return Ok(pixels.clone());
+                }
+                crate::resample::resample(pixels, *side, n, *samples, Some((scale, rotation)))
+            }
+        }
     }
 }
 

@@ -2,7 +2,7 @@
 
 use tomocal::accel::{Anderson, IronsTuck, NoAcceleration};
 use tomocal::bcd::{
-    Bcd, BcdOptions, BcdProblem, BcdRecord, BcdStop, CommonShiftScan, FixedPointOn, GeometryStep,
+    Bcd, BcdOptions, BcdProblem, BcdRecord, BcdStop, CommonShiftScan, FixedPointOn, Gauge, GeometryStep,
     OutlierSearch, VarProOptions,
 };
 use tomocal::calibration::{run_seed, Family};
@@ -44,7 +44,7 @@ fn cold(max_iter: usize) -> BcdOptions {
 fn bcd_recovers_image_and_distances_at_n32() {
     let p = appendix(32, 5);
     let res = driver(cold(10))
-        .run(&BcdProblem::from_test(&p), &mut NoObserver)
+        .run(&BcdProblem::from_test(&p).with_gauge(Gauge::Free), &mut NoObserver)
         .unwrap();
     let first = res.history[0].errors.unwrap();
     let last = res.history.last().unwrap().errors.unwrap();
@@ -77,7 +77,7 @@ fn zero_perturbation_keeps_the_true_geometry() {
     .unwrap();
     for opts in [cold(3), varpro(6, true)] {
         let res = driver(opts)
-            .run(&BcdProblem::from_test(&p), &mut NoObserver)
+            .run(&BcdProblem::from_test(&p).with_gauge(Gauge::Free), &mut NoObserver)
             .unwrap();
         let (lo, hi) = (p.bounds.lower(), p.bounds.upper());
         for (i, o) in res.offsets.iter().enumerate() {
@@ -103,14 +103,14 @@ fn seq_equals_par(opts: BcdOptions) {
         par: Par::Seq,
         ..opts
     })
-    .run(&BcdProblem::from_test(&p), &mut NoObserver)
+    .run(&BcdProblem::from_test(&p).with_gauge(Gauge::Free), &mut NoObserver)
     .unwrap();
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(3)
         .build()
         .unwrap();
     let par = pool
-        .install(|| driver(opts).run(&BcdProblem::from_test(&p), &mut NoObserver))
+        .install(|| driver(opts).run(&BcdProblem::from_test(&p).with_gauge(Gauge::Free), &mut NoObserver))
         .unwrap();
     assert_eq!(seq.offsets.len(), par.offsets.len());
     for (a, b) in seq.x.iter().zip(&par.x) {
@@ -134,7 +134,7 @@ fn observer_cancels_cleanly() {
         }
     });
     let res = driver(cold(10))
-        .run(&BcdProblem::from_test(&p), &mut obs)
+        .run(&BcdProblem::from_test(&p).with_gauge(Gauge::Free), &mut obs)
         .unwrap();
     assert_eq!(res.stop, BcdStop::Cancelled);
     assert_eq!(res.history.len(), 2);
@@ -145,7 +145,7 @@ fn observer_cancels_cleanly() {
 #[test]
 fn every_accelerator_runs_and_irons_tuck_counts_two() {
     let p = appendix(16, 4);
-    let prob = BcdProblem::from_test(&p);
+    let prob = BcdProblem::from_test(&p).with_gauge(Gauge::Free);
     let it = Bcd::new(
         HybridLsqr::default(),
         ImplicitFiltering::default(),
@@ -189,7 +189,7 @@ fn stopping_rule_fires_with_a_loose_tolerance() {
         stop_tol: 0.5,
         ..cold(10)
     })
-    .run(&BcdProblem::from_test(&p), &mut NoObserver)
+    .run(&BcdProblem::from_test(&p).with_gauge(Gauge::Free), &mut NoObserver)
     .unwrap();
     assert_eq!(res.stop, BcdStop::RelChange);
     assert!(res.history.last().unwrap().rel_change.unwrap() < 0.5);
@@ -204,7 +204,7 @@ fn bad_input_gives_clear_errors() {
         .run(
             &BcdProblem {
                 b: short,
-                ..BcdProblem::from_test(&p)
+                ..BcdProblem::from_test(&p).with_gauge(Gauge::Free)
             },
             &mut NoObserver,
         )
@@ -216,7 +216,7 @@ fn bad_input_gives_clear_errors() {
         .run(
             &BcdProblem {
                 b: &nan,
-                ..BcdProblem::from_test(&p)
+                ..BcdProblem::from_test(&p).with_gauge(Gauge::Free)
             },
             &mut NoObserver,
         )
@@ -227,7 +227,7 @@ fn bad_input_gives_clear_errors() {
         .run(
             &BcdProblem {
                 p0: Some(&outside),
-                ..BcdProblem::from_test(&p)
+                ..BcdProblem::from_test(&p).with_gauge(Gauge::Free)
             },
             &mut NoObserver,
         )
@@ -238,7 +238,7 @@ fn bad_input_gives_clear_errors() {
     );
     assert!(e.to_string().contains("p0[0]"), "{e}");
     let e = driver(cold(0))
-        .run(&BcdProblem::from_test(&p), &mut NoObserver)
+        .run(&BcdProblem::from_test(&p).with_gauge(Gauge::Free), &mut NoObserver)
         .unwrap_err();
     assert!(
         matches!(
@@ -262,7 +262,7 @@ fn bad_input_gives_clear_errors() {
         .run(
             &BcdProblem {
                 bounds: &wide,
-                ..BcdProblem::from_test(&p)
+                ..BcdProblem::from_test(&p).with_gauge(Gauge::Free)
             },
             &mut NoObserver,
         )
@@ -321,7 +321,7 @@ fn the_scan_recovers_a_common_distance_offset() {
             NoAcceleration::new(),
         )
         .with_options(varpro(12, scan))
-        .run(&BcdProblem::from_test(&p), &mut NoObserver)
+        .run(&BcdProblem::from_test(&p).with_gauge(Gauge::Free), &mut NoObserver)
         .unwrap()
     };
     let (with, without) = (run(true), run(false));
@@ -355,7 +355,7 @@ fn variable_projection_options_are_checked() {
             geometry_step: GeometryStep::VariableProjection(v),
             ..Default::default()
         };
-        match driver(opts).run(&BcdProblem::from_test(&p), &mut NoObserver) {
+        match driver(opts).run(&BcdProblem::from_test(&p).with_gauge(Gauge::Free), &mut NoObserver) {
             Err(Error::InvalidOption { option, .. }) => option,
             other => panic!("expected an option error, got {other:?}"),
         }
@@ -457,7 +457,7 @@ fn fixed_point_on_the_image_beats_the_stacked_vector_on_a_fixed_seed() {
             safeguard: false,
             ..cold(10)
         })
-        .run(&BcdProblem::from_test(&p), &mut NoObserver)
+        .run(&BcdProblem::from_test(&p).with_gauge(Gauge::Free), &mut NoObserver)
         .unwrap()
         .history
         .last()
@@ -495,7 +495,7 @@ fn variable_projection_steps_from_near_the_truth_close_the_gap() {
         .collect();
     let problem = BcdProblem {
         p0: Some(&start),
-        ..BcdProblem::from_test(&p)
+        ..BcdProblem::from_test(&p).with_gauge(Gauge::Free)
     };
     let res = driver(varpro(4, false))
         .run(&problem, &mut NoObserver)
@@ -540,7 +540,7 @@ fn the_outlier_search_moves_a_view_out_of_the_wrong_valley() {
     start[2 * k + 1] = far(2 * k + 1);
     let problem = BcdProblem {
         p0: Some(&start),
-        ..BcdProblem::from_test(&p)
+        ..BcdProblem::from_test(&p).with_gauge(Gauge::Free)
     };
     let run = |outliers: Option<OutlierSearch>| {
         Bcd::new(

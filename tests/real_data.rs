@@ -732,6 +732,7 @@ fn bcd_recovers_corrupted_source_distances_on_the_solid_disc() {
         p0: None,
         x_true: Some(&x_stated),
         p_true: Some(&p_true),
+        gauge: Default::default(),
     };
     let bcd = Bcd::new(linear, ImplicitFiltering::default(), Anderson::default()).with_options(
         BcdOptions {

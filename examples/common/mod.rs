@@ -267,6 +267,19 @@ pub fn box_plot(path: &Path, groups: &[(String, Vec<f64>)]) -> Result<()> {
     Ok(())
 }
 
+/// One of the shipped natural images (`tests/data/images/<name>_512.pgm`, CC0), values in [0, 1].
+pub fn load_image(name: &str) -> Result<Vec<f64>> {
+    let path = PathBuf::from("tests/data/images").join(format!("{name}_512.pgm"));
+    require_file(
+        &path,
+        "(run from the repository root)",
+        &format!("the image `{name}`"),
+        "camera, grass and retina ship in tests/data/images",
+    )?;
+    let img = tomocal::io::read_pgm(&path)?;
+    Ok(img.data.iter().map(|v| v / 255.0).collect())
+}
+
 /// Reads the spine image and box-averages it to `n x n` (`n` must divide its size).
 pub fn load_spine(path: &Path, n: usize) -> Result<Vec<f64>> {
     require_file(

@@ -31,7 +31,7 @@ pub use varpro::{CommonShiftScan, OutlierSearch, VarProOptions};
 use crate::accel::FixedPointAccelerator;
 use crate::bounds::Bounds;
 use crate::error::{ensure_finite, ensure_len, Error, Result};
-use crate::geometry::{FanBeam, ImageGrid, ParamLayout};
+use crate::geometry::{FanBeam, ImageGrid, ParamLayout, ViewParams};
 use crate::linear::{LinearProblem, LinearSolver};
 use crate::linop::{norm2, AdjointCheck, LinearOperator};
 use crate::nonlinear::{BoundedLeastSquares, Residuals};
@@ -207,6 +207,90 @@ impl BcdOptions {
     }
 }
 
+/// How the gauge of the rigid fan is anchored (`docs/calibration.md`, "The gauge").
+///
+/// A common magnification of every source distance with a common rotation of every source angle
+/// (the image magnified and turned to match) leaves continuous data unchanged, so the data cannot
+/// fix the common part of the offsets: something else must. A real scanner is anchored the same
+/// way, by its nominal geometry or by an object of known size.
+///
+/// With `p` the offsets, `n_k` the views of block `k` and `w_k` the sum of their nominal source
+/// distances, [`Gauge::Nominal`] keeps `sum_k n_k dtheta_k = 0` (no common rotation) and
+/// `sum_k w_k dR_k = 0` (the least-squares common scale of the distances over the nominal ones
+/// stays 1): after every geometry step the offsets are projected onto those two hyperplanes
+/// (alternating with the bounds), so the geometry moves only orthogonally to the two gauge
+/// directions, for blocks and per view alike.
+///
+/// # Example
+/// ```
+/// use tomocal::bcd::Gauge;
+/// use tomocal::geometry::{ParamLayout, ViewParams};
+/// use tomocal::Bounds;
+/// let layout = ParamLayout::blocks(4, 2).unwrap();
+/// let nominal = vec![ViewParams::new(0.0, 10.0); 4];
+/// let bounds = Bounds::around(&[0.0; 4], &[1.0; 4]).unwrap();
+/// let mut p = vec![0.2, 0.5, 0.4, 0.1]; // [dtheta_0, dR_0, dtheta_1, dR_1]
+/// Gauge::Nominal.project(&mut p, &[0.0; 4], &layout, &nominal, &bounds);
+/// assert!((p[0] + p[2]).abs() < 1e-12 && (p[1] + p[3]).abs() < 1e-12);
+/// assert!((p[0] - p[2] + 0.2).abs() < 1e-12); // what the data see is kept
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Gauge {
+    /// No common rotation and the nominal common scale (see the type's docs). The default.
+    #[default]
+    Nominal,
+    /// Nothing anchored: the common offsets move freely (only an inverse-crime pixel signature
+    /// or the bounds stop them). The common-distance scan runs only in this gauge.
+    Free,
+    /// Block `k`'s offsets stay at their start (`p0`, or zero).
+    Reference(usize),
+}
+
+impl Gauge {
+    /// Projects `p` onto the gauge's constraints and the bounds, alternating and ending with the
+    /// bounds so that `p` always respects them. `start` is the run's starting offsets (for
+    /// [`Gauge::Reference`]).
+    pub fn project(
+        &self,
+        p: &mut [f64],
+        start: &[f64],
+        layout: &ParamLayout,
+        nominal: &[ViewParams],
+        bounds: &Bounds,
+    ) {
+        match *self {
+            Gauge::Free => {}
+            Gauge::Reference(k) => {
+                p[2 * k] = start[2 * k];
+                p[2 * k + 1] = start[2 * k + 1];
+            }
+            Gauge::Nominal => {
+                // blocks have equal sizes, so the view-weighted mean angle is the plain mean
+                let nb = layout.n_blocks();
+                let w: Vec<f64> = (0..nb)
+                    .map(|k| layout.views_of(k).map(|i| nominal[i].distance).sum::<f64>())
+                    .collect();
+                let ww: f64 = w.iter().map(|v| v * v).sum();
+                for _ in 0..50 {
+                    let mean = (0..nb).map(|k| p[2 * k]).sum::<f64>() / nb as f64;
+                    let c = (0..nb).map(|k| w[k] * p[2 * k + 1]).sum::<f64>() / ww;
+                    for k in 0..nb {
+                        p[2 * k] -= mean;
+                        p[2 * k + 1] -= c * w[k];
+                    }
+                    bounds.project(p);
+                    let mean = (0..nb).map(|k| p[2 * k]).sum::<f64>() / nb as f64;
+                    let c = (0..nb).map(|k| w[k] * p[2 * k + 1]).sum::<f64>() / ww;
+                    if mean.abs() <= 1e-15 && (c * ww.sqrt()).abs() <= 1e-12 {
+                        break;
+                    }
+                }
+            }
+        }
+        bounds.project(p);
+    }
+}
+
 /// What BCD solves: data, the nominal scan, how offsets map to views, and their bounds.
 ///
 /// `x_true` and `p_true` are optional and only used to record errors per iteration.
@@ -228,6 +312,8 @@ pub struct BcdProblem<'a> {
     pub x_true: Option<&'a [f64]>,
     /// The true offsets, for error records.
     pub p_true: Option<&'a [f64]>,
+    /// How the gauge is anchored (default [`Gauge::Nominal`]).
+    pub gauge: Gauge,
 }
 
 impl<'a> BcdProblem<'a> {
@@ -242,6 +328,7 @@ impl<'a> BcdProblem<'a> {
             p0: None,
             x_true: Some(&p.x_true),
             p_true: Some(&p.true_offsets),
+            gauge: Gauge::default(),
         }
     }
 
@@ -281,6 +368,15 @@ impl<'a> BcdProblem<'a> {
         }
         if let Some(x) = self.x_true {
             ensure_len("x_true", self.grid.len(), x.len())?;
+        }
+        if let Gauge::Reference(k) = self.gauge {
+            if k >= self.layout.n_blocks() {
+                return Err(Error::InvalidOption {
+                    option: "gauge",
+                    value: format!("Reference({k}) (of {} blocks)", self.layout.n_blocks()),
+                    expected: "a reference block that exists",
+                });
+            }
         }
         if let Some(p) = self.p_true {
             ensure_len("p_true", self.layout.n_params(), p.len())?;
@@ -329,10 +425,44 @@ impl<'a> BcdProblem<'a> {
         flat(self.p_true, h).finish()
     }
 
-    fn p_start(&self) -> Vec<f64> {
+    /// The same problem with another gauge anchoring.
+    ///
+    /// # Example
+    /// ```
+    /// use tomocal::bcd::{BcdProblem, Gauge};
+    /// let p = tomocal::problem::TestProblemOptions { n: 8, ..Default::default() }.build().unwrap();
+    /// let free = BcdProblem::from_test(&p).with_gauge(Gauge::Free);
+    /// assert_eq!(free.gauge, Gauge::Free);
+    /// assert_eq!(BcdProblem::from_test(&p).gauge, Gauge::Nominal);
+    /// ```
+    pub fn with_gauge(mut self, gauge: Gauge) -> Self {
+        self.gauge = gauge;
+        self
+    }
+
+    /// The given start (`p0`, or zero), before the gauge.
+    fn p_given(&self) -> Vec<f64> {
         self.p0
             .map(<[f64]>::to_vec)
             .unwrap_or_else(|| vec![0.0; self.layout.n_params()])
+    }
+
+    /// The start of a run: the given one projected onto the gauge.
+    fn p_start(&self) -> Vec<f64> {
+        let mut p = self.p_given();
+        self.anchor(&mut p);
+        p
+    }
+
+    /// Projects offsets onto the gauge and the bounds.
+    fn anchor(&self, p: &mut [f64]) {
+        self.gauge.project(
+            p,
+            &self.p_given(),
+            &self.layout,
+            self.nominal.views(),
+            self.bounds,
+        );
     }
 }
 
@@ -394,13 +524,22 @@ where
     /// The scan's options when the common-distance scan is due after the last record of
     /// `history`: the image has settled, the run has converged, or the record limit of the scan
     /// is reached, and a record is left to use its result.
-    fn scan_due(&self, history: &[BcdRecord], converged: bool) -> Option<CommonShiftScan> {
+    fn scan_due(
+        &self,
+        history: &[BcdRecord],
+        converged: bool,
+        gauge: Gauge,
+    ) -> Option<CommonShiftScan> {
         let GeometryStep::VariableProjection(VarProOptions {
             scan: Some(scan), ..
         }) = self.options.geometry_step
         else {
             return None;
         };
+        // the scan searches along the gauge: with the gauge anchored there is nothing to find
+        if gauge != Gauge::Free {
+            return None;
+        }
         let settled = history
             .last()
             .and_then(|r| r.rel_change)
@@ -577,7 +716,7 @@ where
                     .rel_change
                     .is_some_and(|c| c < self.options.stop_tol);
                 if let Some(scan) = (!scanned)
-                    .then(|| self.scan_due(&history, converged))
+                    .then(|| self.scan_due(&history, converged, problem.gauge))
                     .flatten()
                 {
                     scanned = true;
@@ -622,7 +761,7 @@ where
                         let mut pz = step.x[n..].to_vec();
                         ensure_finite("accelerated offsets", &pz)?;
                         if self.options.fixed_point == FixedPointOn::ImageAndGeometry {
-                            problem.bounds.project(&mut pz);
+                            problem.anchor(&mut pz);
                         }
                         state.p = pz;
                         (step.x[..n].to_vec(), step.g_evals, step.safeguard.is_some())
@@ -872,6 +1011,7 @@ where
             GeometryStep::VariableProjection(v) => self.varpro_step(x, &v)?,
         }
         ensure_finite("geometry step offsets", &self.p)?;
+        self.problem.anchor(&mut self.p);
         self.geometry_time += t.elapsed();
         Ok(())
     }

@@ -112,17 +112,46 @@ fn family(name: &str, spine: &Path) -> Result<Family> {
     })
 }
 
-fn run(method: &str, fam: &Family, seeds: std::ops::Range<u64>, records: usize) -> Result<Vec<SeedOutcome>> {
+fn run(
+    method: &str,
+    fam: &Family,
+    seeds: std::ops::Range<u64>,
+    records: usize,
+) -> Result<Vec<SeedOutcome>> {
     let per_view = fam.options.n_blocks == fam.options.angles_deg.len();
-    let records = if per_view { 2 * records } else { records };
+    let records = if per_view { 3 * records / 2 } else { records };
     let options = |geometry_step| BcdOptions {
         max_iter: records,
         geometry_step,
         ..Default::default()
     };
-    let ours = |o: BcdOptions| Bcd::new(HybridLsqr::default(), ImplicitFiltering::default(), NoAcceleration::new()).with_options(o);
+    let ours = |o: BcdOptions| {
+        Bcd::new(
+            HybridLsqr::default(),
+            ImplicitFiltering::default(),
+            NoAcceleration::new(),
+        )
+        .with_options(o)
+    };
+    let ours_aa = |o: BcdOptions| {
+        Bcd::new(
+            HybridLsqr::default(),
+            ImplicitFiltering::default(),
+            Anderson::default(),
+        )
+        .with_options(o)
+    };
     match method {
-        "tomocal" => run_family(&ours(options(GeometryStep::default())), fam, seeds),
+        "tomocal" => run_family(&ours_aa(options(GeometryStep::default())), fam, seeds),
+        "tomocal-noaa" => run_family(&ours(options(GeometryStep::default())), fam, seeds),
+        "per-block" => run_family(&ours_aa(options(GeometryStep::PerBlock)), fam, seeds),
+        "varpro" => run_family(
+            &ours(options(GeometryStep::VariableProjection(
+                VarProOptions::default(),
+            ))),
+            fam,
+            seeds,
+        ),
         "no-outliers" => run_family(
             &ours(options(GeometryStep::VariableProjection(VarProOptions {
                 outliers: None,
@@ -137,15 +166,19 @@ fn run(method: &str, fam: &Family, seeds: std::ops::Range<u64>, records: usize) 
             seeds,
         ),
         "paper" => run_family(
-            &Bcd::new(HybridLsqr::default(), ImplicitFiltering::default(), Anderson::default())
-                .with_options(BcdOptions::paper()),
+            &Bcd::new(
+                HybridLsqr::default(),
+                ImplicitFiltering::default(),
+                Anderson::default(),
+            )
+            .with_options(BcdOptions::paper()),
             fam,
             seeds,
         ),
         other => Err(Error::InvalidOption {
             option: "--methods",
             value: other.into(),
-            expected: "tomocal, no-outliers, free-gauge, paper",
+            expected: "tomocal, tomocal-noaa, per-block, varpro, no-outliers, free-gauge, paper",
         }),
     }
 }
@@ -237,7 +270,10 @@ fn benchmark() -> Result<()> {
             }
             groups.push((
                 format!("{} / {method}", fam.name),
-                outcomes.iter().map(|o| o.image_gauge_free / o.floor_gauge_free).collect(),
+                outcomes
+                    .iter()
+                    .map(|o| o.image_gauge_free / o.floor_gauge_free)
+                    .collect(),
             ));
         }
     }
@@ -250,6 +286,9 @@ fn benchmark() -> Result<()> {
     write("table.md", &table)?;
     write("outcomes.csv", &csv)?;
     box_plot(&out.join("ratio.png"), &groups)?;
-    println!("\nwrote table.md, outcomes.csv and ratio.png to {}", out.display());
+    println!(
+        "\nwrote table.md, outcomes.csv and ratio.png to {}",
+        out.display()
+    );
     Ok(())
 }

@@ -51,10 +51,10 @@ use crate::bcd::{Bcd, BcdProblem, Gauge};
 use crate::error::{ensure_finite, Error, Result};
 use crate::geometry::ViewParams;
 use crate::linear::{LinearProblem, LinearSolver};
-use crate::projector::MatrixFreeProjector;
 use crate::nonlinear::BoundedLeastSquares;
 use crate::observe::NoObserver;
 use crate::problem::{DataModel, PhantomChoice, TestProblem, TestProblemOptions};
+use crate::projector::MatrixFreeProjector;
 use crate::Par;
 use rayon::prelude::*;
 use std::time::Instant;
@@ -239,7 +239,10 @@ where
     }
     .build()?;
     let run = run_problem(bcd, &p, family.gauge, family.options.distance_perturbation)?;
-    Ok(SeedOutcome { seed, ..run.outcome })
+    Ok(SeedOutcome {
+        seed,
+        ..run.outcome
+    })
 }
 
 /// The protocol on one problem, however its data were made (a test problem, or data from

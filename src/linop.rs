@@ -123,9 +123,30 @@ pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
-/// Euclidean norm.
+/// Euclidean norm. The plain sum of squares is used when it neither underflows nor overflows;
+/// otherwise the norm is computed scaled by the largest entry (so that `[1e-200]` has norm
+/// `1e-200`, not 0, and `[1e200, 1e200]` has `1.41e200`, not infinity).
+///
+/// # Example
+/// ```
+/// use tomocal::linop::norm2;
+/// assert_eq!(norm2(&[3.0, 4.0]), 5.0);
+/// assert!((norm2(&[3e-200, 4e-200]) / 5e-200 - 1.0).abs() < 1e-15);
+/// assert!((norm2(&[3e200, 4e200]) / 5e200 - 1.0).abs() < 1e-15);
+/// ```
 pub fn norm2(a: &[f64]) -> f64 {
-    dot(a, a).sqrt()
+    let s = dot(a, a);
+    if s.is_finite() && s >= 1e-290 {
+        return s.sqrt();
+    }
+    let big = a.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    if big == 0.0 || big.is_nan() || s.is_nan() {
+        return if s.is_nan() { f64::NAN } else { s.sqrt() };
+    }
+    if big.is_infinite() {
+        return f64::INFINITY;
+    }
+    big * a.iter().map(|v| (v / big) * (v / big)).sum::<f64>().sqrt()
 }
 
 /// Scale-free adjointness defect `|<Ax, y> - <x, A^T y>| / (||Ax|| ||y|| + ||x|| ||A^T y||)`.

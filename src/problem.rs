@@ -444,12 +444,8 @@ impl TestProblem {
 
     /// `||b - b_exact||`.
     pub fn noise_norm(&self) -> f64 {
-        self.b
-            .iter()
-            .zip(&self.b_exact)
-            .map(|(a, e)| (a - e).powi(2))
-            .sum::<f64>()
-            .sqrt()
+        let d: Vec<f64> = self.b.iter().zip(&self.b_exact).map(|(a, e)| a - e).collect();
+        norm2(&d)
     }
 
     /// The matrix-free operator with the true geometry.

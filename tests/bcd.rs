@@ -2,8 +2,8 @@
 
 use tomocal::accel::{Anderson, IronsTuck, NoAcceleration};
 use tomocal::bcd::{
-    Bcd, BcdOptions, BcdProblem, BcdRecord, BcdStop, CommonShiftScan, FixedPointOn, Gauge, GeometryStep,
-    OutlierSearch, VarProOptions,
+    Bcd, BcdOptions, BcdProblem, BcdRecord, BcdStop, CommonShiftScan, FixedPointOn, Gauge,
+    GeometryStep, OutlierSearch, VarProOptions,
 };
 use tomocal::calibration::{run_seed, Family};
 use tomocal::linear::HybridLsqr;
@@ -44,7 +44,10 @@ fn cold(max_iter: usize) -> BcdOptions {
 fn bcd_recovers_image_and_distances_at_n32() {
     let p = appendix(32, 5);
     let res = driver(cold(10))
-        .run(&BcdProblem::from_test(&p).with_gauge(Gauge::Free), &mut NoObserver)
+        .run(
+            &BcdProblem::from_test(&p).with_gauge(Gauge::Free),
+            &mut NoObserver,
+        )
         .unwrap();
     let first = res.history[0].errors.unwrap();
     let last = res.history.last().unwrap().errors.unwrap();
@@ -77,7 +80,10 @@ fn zero_perturbation_keeps_the_true_geometry() {
     .unwrap();
     for opts in [cold(3), varpro(6, true)] {
         let res = driver(opts)
-            .run(&BcdProblem::from_test(&p).with_gauge(Gauge::Free), &mut NoObserver)
+            .run(
+                &BcdProblem::from_test(&p).with_gauge(Gauge::Free),
+                &mut NoObserver,
+            )
             .unwrap();
         let (lo, hi) = (p.bounds.lower(), p.bounds.upper());
         for (i, o) in res.offsets.iter().enumerate() {
@@ -103,14 +109,22 @@ fn seq_equals_par(opts: BcdOptions) {
         par: Par::Seq,
         ..opts
     })
-    .run(&BcdProblem::from_test(&p).with_gauge(Gauge::Free), &mut NoObserver)
+    .run(
+        &BcdProblem::from_test(&p).with_gauge(Gauge::Free),
+        &mut NoObserver,
+    )
     .unwrap();
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(3)
         .build()
         .unwrap();
     let par = pool
-        .install(|| driver(opts).run(&BcdProblem::from_test(&p).with_gauge(Gauge::Free), &mut NoObserver))
+        .install(|| {
+            driver(opts).run(
+                &BcdProblem::from_test(&p).with_gauge(Gauge::Free),
+                &mut NoObserver,
+            )
+        })
         .unwrap();
     assert_eq!(seq.offsets.len(), par.offsets.len());
     for (a, b) in seq.x.iter().zip(&par.x) {
@@ -189,7 +203,10 @@ fn stopping_rule_fires_with_a_loose_tolerance() {
         stop_tol: 0.5,
         ..cold(10)
     })
-    .run(&BcdProblem::from_test(&p).with_gauge(Gauge::Free), &mut NoObserver)
+    .run(
+        &BcdProblem::from_test(&p).with_gauge(Gauge::Free),
+        &mut NoObserver,
+    )
     .unwrap();
     assert_eq!(res.stop, BcdStop::RelChange);
     assert!(res.history.last().unwrap().rel_change.unwrap() < 0.5);
@@ -238,7 +255,10 @@ fn bad_input_gives_clear_errors() {
     );
     assert!(e.to_string().contains("p0[0]"), "{e}");
     let e = driver(cold(0))
-        .run(&BcdProblem::from_test(&p).with_gauge(Gauge::Free), &mut NoObserver)
+        .run(
+            &BcdProblem::from_test(&p).with_gauge(Gauge::Free),
+            &mut NoObserver,
+        )
         .unwrap_err();
     assert!(
         matches!(
@@ -283,9 +303,10 @@ fn varpro(max_iter: usize, scan: bool) -> BcdOptions {
 
 #[test]
 fn variable_projection_succeeds_where_the_per_block_step_falls_short() {
-    // Appendix family at N = 32, seed 2: the paper's per-block step (implicit filtering with
-    // Anderson) ends 16% above the floor; variable projection ends within 2% of it.
-    let family = Family::appendix().with_size(32);
+    // Appendix family at N = 32, seed 2, in the paper's setting (same-grid data, the gauge
+    // free): the paper's per-block step (implicit filtering with Anderson) ends 16% above the
+    // floor; variable projection ends within 2% of it.
+    let family = Family::appendix().with_size(32).paper_setting();
     let linear = HybridLsqr::default();
     let paper = Bcd::new(
         linear.clone(),
@@ -299,10 +320,10 @@ fn variable_projection_succeeds_where_the_per_block_step_falls_short() {
     let b = run_seed(&ours, &family, 2).unwrap();
     println!("paper {a:?}\nvarpro {b:?}");
     assert!(
-        !a.success,
+        !a.success_strict,
         "the per-block step was expected to fall short here"
     );
-    assert!(b.success);
+    assert!(b.success_strict);
     assert!(b.image < 1.02 * b.floor, "{} vs floor {}", b.image, b.floor);
     // measured: 0.00070 vs 0.00345 widths (0.20x)
     assert!(b.distance_abs < 0.25 * a.distance_abs.max(1e-3));
@@ -321,7 +342,10 @@ fn the_scan_recovers_a_common_distance_offset() {
             NoAcceleration::new(),
         )
         .with_options(varpro(12, scan))
-        .run(&BcdProblem::from_test(&p).with_gauge(Gauge::Free), &mut NoObserver)
+        .run(
+            &BcdProblem::from_test(&p).with_gauge(Gauge::Free),
+            &mut NoObserver,
+        )
         .unwrap()
     };
     let (with, without) = (run(true), run(false));
@@ -355,7 +379,10 @@ fn variable_projection_options_are_checked() {
             geometry_step: GeometryStep::VariableProjection(v),
             ..Default::default()
         };
-        match driver(opts).run(&BcdProblem::from_test(&p).with_gauge(Gauge::Free), &mut NoObserver) {
+        match driver(opts).run(
+            &BcdProblem::from_test(&p).with_gauge(Gauge::Free),
+            &mut NoObserver,
+        ) {
             Err(Error::InvalidOption { option, .. }) => option,
             other => panic!("expected an option error, got {other:?}"),
         }
@@ -457,7 +484,10 @@ fn fixed_point_on_the_image_beats_the_stacked_vector_on_a_fixed_seed() {
             safeguard: false,
             ..cold(10)
         })
-        .run(&BcdProblem::from_test(&p).with_gauge(Gauge::Free), &mut NoObserver)
+        .run(
+            &BcdProblem::from_test(&p).with_gauge(Gauge::Free),
+            &mut NoObserver,
+        )
         .unwrap()
         .history
         .last()
@@ -522,7 +552,7 @@ fn the_outlier_search_moves_a_view_out_of_the_wrong_valley() {
     // search finds it by its misfit and moves it near the truth.
     let p = TestProblemOptions {
         seed: 3,
-        ..Family::per_view(32, 0.5).options
+        ..Family::per_view(32, 0.5).paper_setting().options
     }
     .build()
     .unwrap();

@@ -393,10 +393,11 @@ fn a_component_failing_mid_run_is_an_error_with_the_last_accepted_state() {
 
 #[test]
 fn a_run_stopped_just_before_the_common_distance_scan_resumes_through_it() {
-    // appendix N = 64, seed 2: the scan shifts every distance offset once (tests/bcd.rs); it
-    // runs after the record the observer stops at, so the resumed run must run it
+    // appendix N = 64, seed 2, the paper's data with the gauge free: the scan shifts every
+    // distance offset once (tests/bcd.rs); it runs after the record the observer stops at, so
+    // the resumed run must run it
     let p = TestProblemOptions::appendix(2).build().unwrap();
-    let bp = BcdProblem::from_test(&p);
+    let bp = BcdProblem::from_test(&p).with_gauge(tomocal::bcd::Gauge::Free);
     let bcd = Bcd::new(
         HybridLsqr::default(),
         ImplicitFiltering::default(),

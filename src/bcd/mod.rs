@@ -70,14 +70,21 @@ pub enum GeometryStep {
     PerBlock,
     /// One Gauss-Newton step of variable projection on `min_p min_x ||A(p) x - b||^2` (the image
     /// re-solved inside, see [`VarProOptions`]), with an optional scan of the common distance
-    /// offset. The default: it converges on draws where the per-block step fails (see
+    /// offset. It converges on block layouts where the per-block step fails (see
     /// `docs/calibration.md`). The bounded nonlinear solver is not used.
     VariableProjection(VarProOptions),
+    /// The default: [`GeometryStep::VariableProjection`] with these options when blocks hold
+    /// several views, [`GeometryStep::PerBlock`] when every view is its own block. Measured on
+    /// honest data with the gauge anchored (`docs/calibration.md`): per view, the joint
+    /// Gauss-Newton step fits the weakly determined per-view offsets to the pixel model's error,
+    /// and the per-view fits (with Anderson acceleration) succeed far more often on natural
+    /// images (N = 64: 29/30 against 23/30).
+    Auto(VarProOptions),
 }
 
 impl Default for GeometryStep {
     fn default() -> Self {
-        GeometryStep::VariableProjection(VarProOptions::default())
+        GeometryStep::Auto(VarProOptions::default())
     }
 }
 
@@ -200,7 +207,7 @@ impl BcdOptions {
                 expected: "a finite number >= 0",
             });
         }
-        if let GeometryStep::VariableProjection(v) = &self.geometry_step {
+        if let GeometryStep::VariableProjection(v) | GeometryStep::Auto(v) = &self.geometry_step {
             v.validate()?;
         }
         Ok(())
@@ -530,9 +537,12 @@ where
         converged: bool,
         gauge: Gauge,
     ) -> Option<CommonShiftScan> {
-        let GeometryStep::VariableProjection(VarProOptions {
+        let (GeometryStep::VariableProjection(VarProOptions {
             scan: Some(scan), ..
-        }) = self.options.geometry_step
+        })
+        | GeometryStep::Auto(VarProOptions {
+            scan: Some(scan), ..
+        })) = self.options.geometry_step
         else {
             return None;
         };
@@ -1009,6 +1019,13 @@ where
         match self.bcd.options.geometry_step {
             GeometryStep::PerBlock => self.fit_blocks(x)?,
             GeometryStep::VariableProjection(v) => self.varpro_step(x, &v)?,
+            GeometryStep::Auto(v) => {
+                if self.problem.layout.block_size() == 1 {
+                    self.fit_blocks(x)?
+                } else {
+                    self.varpro_step(x, &v)?
+                }
+            }
         }
         ensure_finite("geometry step offsets", &self.p)?;
         self.problem.anchor(&mut self.p);

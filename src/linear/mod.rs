@@ -620,7 +620,8 @@ pub(crate) fn check_noise(noise_level: Option<f64>, eta: f64) -> Result<()> {
 /// [`Error::NonFinite`] when the norm of finite values overflows (entries near `f64::MAX`):
 /// no solver can form residuals of such a vector.
 pub(crate) fn ensure_finite_norm(what: &str, v: &[f64]) -> Result<()> {
-    let norm = crate::linop::norm2(v);
+    // the solvers square the data: the sum of squares itself must be finite
+    let norm = crate::linop::dot(v, v).sqrt();
     if norm.is_finite() {
         Ok(())
     } else {

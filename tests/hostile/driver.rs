@@ -100,7 +100,7 @@ pub(crate) fn bcd_problems() {
             Edit::None => true,
             Edit::P0(i, v) => v.is_finite() && in_box(*i, *v),
             Edit::P0Len(n) => *n == 6,
-            Edit::B(..) => tomocal::linop::norm2(&b).is_finite(),
+            Edit::B(..) => tomocal::linop::dot(&b, &b).is_finite(),
             Edit::BLen(n) => *n == p.b.len(),
             // the sources are 16 from the centre, the circumradius 5.66
             Edit::WideBounds(w) => 16.0 - w > 8f64.hypot(8.0) / 2.0,

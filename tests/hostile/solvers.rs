@@ -350,7 +350,7 @@ pub(crate) fn linear_problems_with_bad_vectors() {
             let ok_vec = |v: &[f64], len: usize| {
                 v.len() == len
                     && v.iter().all(|x| x.is_finite())
-                    && tomocal::linop::norm2(v).is_finite()
+                    && tomocal::linop::dot(v, v).is_finite()
             };
             let valid = ok_vec(&b, m)
                 && x0.as_ref().is_none_or(|x| ok_vec(x, n))

@@ -444,7 +444,12 @@ impl TestProblem {
 
     /// `||b - b_exact||`.
     pub fn noise_norm(&self) -> f64 {
-        let d: Vec<f64> = self.b.iter().zip(&self.b_exact).map(|(a, e)| a - e).collect();
+        let d: Vec<f64> = self
+            .b
+            .iter()
+            .zip(&self.b_exact)
+            .map(|(a, e)| a - e)
+            .collect();
         norm2(&d)
     }
 

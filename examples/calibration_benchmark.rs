@@ -37,7 +37,7 @@ use std::time::Instant;
 use tomocal::accel::{Anderson, NoAcceleration};
 use tomocal::bcd::{Bcd, BcdOptions, Gauge, GeometryStep, VarProOptions};
 use tomocal::calibration::{run_family, Family, SeedOutcome, Summary};
-use tomocal::linear::HybridLsqr;
+use tomocal::linear::{GcvWeight, HybridLsqr, HybridLsqrOptions, RegParam};
 use tomocal::nonlinear::ImplicitFiltering;
 use tomocal::problem::{PhantomChoice, TestProblemOptions};
 use tomocal::{Error, Result};
@@ -145,6 +145,16 @@ fn run(
         "tomocal" => run_family(&ours_aa(options(GeometryStep::default())), fam, seeds),
         "tomocal-noaa" => run_family(&ours(options(GeometryStep::default())), fam, seeds),
         "per-block" => run_family(&ours_aa(options(GeometryStep::PerBlock)), fam, seeds),
+        "fixed-lambda" => fixed_lambda(fam, seeds, options(GeometryStep::default())),
+        "consistent" => {
+            let linear = HybridLsqr::new(HybridLsqrOptions {
+                reg_param: RegParam::WeightedGcv(GcvWeight::AdaptiveConsistent),
+                ..Default::default()
+            })?;
+            let bcd = Bcd::new(linear, ImplicitFiltering::default(), Anderson::default())
+                .with_options(options(GeometryStep::default()));
+            run_family(&bcd, fam, seeds)
+        }
         "varpro" => run_family(
             &ours(options(GeometryStep::VariableProjection(
                 VarProOptions::default(),
@@ -178,9 +188,57 @@ fn run(
         other => Err(Error::InvalidOption {
             option: "--methods",
             value: other.into(),
-            expected: "tomocal, tomocal-noaa, per-block, varpro, no-outliers, free-gauge, paper",
+            expected: "tomocal, tomocal-noaa, per-block, consistent, fixed-lambda, varpro, no-outliers, free-gauge, paper",
         }),
     }
+}
+
+/// The ablation "λ held fixed": weighted GCV picks λ once, at the nominal geometry, and every
+/// image step of the run (and the floor) uses that λ.
+fn fixed_lambda(
+    fam: &Family,
+    seeds: std::ops::Range<u64>,
+    options: BcdOptions,
+) -> Result<Vec<SeedOutcome>> {
+    use rayon::prelude::*;
+    use tomocal::linear::{LinearProblem, LinearSolver};
+    use tomocal::observe::NoObserver;
+    let seeds: Vec<u64> = seeds.collect();
+    seeds
+        .par_iter()
+        .map(|&seed| {
+            let p = TestProblemOptions {
+                seed,
+                ..fam.options.clone()
+            }
+            .build()?;
+            let a0 = p.nominal_operator()?;
+            let first = HybridLsqr::default().solve(
+                &LinearProblem::new(&a0, &p.b).with_par(tomocal::Par::Seq),
+                &mut NoObserver,
+            )?;
+            let lambda = first.info.at_stop.reg_param.unwrap_or(0.0);
+            let linear = HybridLsqr::new(HybridLsqrOptions {
+                reg_param: RegParam::Fixed(lambda),
+                ..Default::default()
+            })?;
+            let bcd = Bcd::new(linear, ImplicitFiltering::default(), Anderson::default())
+                .with_options(BcdOptions {
+                    par: tomocal::Par::Seq,
+                    ..options.clone()
+                });
+            let run = tomocal::calibration::run_problem(
+                &bcd,
+                &p,
+                fam.gauge,
+                fam.options.distance_perturbation,
+            )?;
+            Ok(SeedOutcome {
+                seed,
+                ..run.outcome
+            })
+        })
+        .collect()
 }
 
 fn main() {

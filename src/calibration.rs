@@ -352,7 +352,16 @@ where
             .collect::<Vec<_>>(),
     ) / crate::linop::norm2(&moved).max(f64::MIN_POSITIVE);
     let success = image_gauge_free <= 1.1 * floor_gauge_free && gauge_distance_abs < 0.1 * width;
-    let success_strict = last.image <= 1.1 * floor && distance_abs < 0.1 * width;
+    // the strict image error of the returned image (the history's last record describes the
+    // iterate, which an accelerator may have extrapolated)
+    let image_strict = crate::linop::norm2(
+        &res.x
+            .iter()
+            .zip(&p.x_true)
+            .map(|(a, b)| a - b)
+            .collect::<Vec<_>>(),
+    ) / crate::linop::norm2(&p.x_true).max(f64::MIN_POSITIVE);
+    let success_strict = image_strict <= 1.1 * floor && distance_abs < 0.1 * width;
     Ok(SeedRun {
         outcome: SeedOutcome {
             seed: p.options.seed,
@@ -364,7 +373,7 @@ where
             gauge_angle_abs_deg: abs_max(&gauge_fit.angle_residual).to_degrees(),
             gauge_scale: gauge_fit.scale,
             gauge_rotation_deg: gauge_fit.rotation.to_degrees(),
-            image: last.image,
+            image: image_strict,
             angle_rel: last.angle,
             distance_rel: last.distance,
             distance_abs,

@@ -42,6 +42,7 @@ use crate::Par;
 use rayon::prelude::*;
 use record::ErrorTracker;
 use residuals::BlockResiduals;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 /// Which vector the accelerator works on.
@@ -75,10 +76,11 @@ pub enum GeometryStep {
     VariableProjection(VarProOptions),
     /// The default: [`GeometryStep::VariableProjection`] with these options when blocks hold
     /// several views, [`GeometryStep::PerBlock`] when every view is its own block. Measured on
-    /// honest data with the gauge anchored (`docs/calibration.md`): per view, the joint
-    /// Gauss-Newton step fits the weakly determined per-view offsets to the pixel model's error,
-    /// and the per-view fits (with Anderson acceleration) succeed far more often on natural
-    /// images (N = 64: 29/30 against 23/30).
+    /// honest data with the gauge anchored (`docs/calibration.md`, 10 seeds per family, Anderson
+    /// acceleration): per view at N = 64 the per-view fits succeed more often than variable
+    /// projection (35/40 against 31/40 over four images); at N = 128 the two are level with
+    /// Anderson (25/40 against 26/40), and variable projection *without* acceleration does best
+    /// (32/40), so per view on larger images prefer `VariableProjection` with `NoAcceleration`.
     Auto(VarProOptions),
 }
 
@@ -118,7 +120,7 @@ pub enum ImageOperator {
 /// |---|---|---|
 /// | `max_iter` | 10 | history records: the first reconstruction plus at most `max_iter - 1` steps |
 /// | `stop_tol` | 1e-3 | stop when `||x_k - x_{k-1}|| / ||x_{k-1}|| < stop_tol` |
-/// | `geometry_step` | variable projection | how the geometry is updated (the paper: per block) |
+/// | `geometry_step` | auto (variable projection for blocks, per-view fits per view) | how the geometry is updated (the paper: per block) |
 /// | `fixed_point` | image | accelerate the image alone, or (image, geometry) |
 /// | `warm_start` | false | start each image solve from the previous image instead of zero (the paper's code: zero) |
 /// | `safeguard` | true | reject an accelerated image whose data misfit exceeds the last iterate's |
@@ -671,6 +673,9 @@ where
         let start = Instant::now();
 
         let (mut x, mut p, x_initial, mut history, mut scanned, mut stop);
+        // Whether `x` is the plain image step at `p` (an accelerated image is an extrapolation
+        // that need not be the reconstruction for any geometry).
+        let mut x_plain;
         match resume {
             None => {
                 observer.on_start("bcd");
@@ -681,6 +686,7 @@ where
                     state.record(1, &x, None, &p, &tracker, 0, start, (false, false))
                 })?;
                 x_initial = x.clone();
+                x_plain = true;
                 history = vec![first];
                 scanned = false;
                 let control = guarded("observer", 1, || Ok(observer.on_iter(&history[0])))?;
@@ -696,6 +702,7 @@ where
                 state.elapsed_base = saved.history.last().map_or(Duration::ZERO, |r| r.elapsed);
                 state.settled_change = saved.history.last().and_then(|r| r.rel_change);
                 x = saved.x;
+                x_plain = false;
                 p = saved.offsets;
                 x_initial = saved.x_initial;
                 history = saved.history;
@@ -738,6 +745,7 @@ where
                     state.geometry_time += t.elapsed();
                     if let Some((shift, q, xq)) = found {
                         x = xq;
+                        x_plain = true;
                         p = q;
                         accel.reset();
                         converged = false;
@@ -787,21 +795,23 @@ where
             let mut x_next = x_next;
             let mut rejected = false;
             let previous = history.last().map_or(f64::INFINITY, |r| r.rel_residual);
+            let plain = state.last_plain.take();
             if self.options.safeguard {
-                if let Some(plain) = state.last_plain.take() {
+                if let Some((plain_x, _)) = &plain {
                     let b_norm = norm2(problem.b).max(f64::MIN_POSITIVE);
-                    let worse = plain != x_next
+                    let worse = *plain_x != x_next
                         && within("safeguard", k, &last, || state.misfit(&state.p, &x_next))?
                             / b_norm
                             > previous;
                     if worse {
-                        x_next = plain;
+                        x_next = plain_x.clone();
                         accel.reset();
                         rejected = true;
                     }
                 }
             }
             p = state.p.clone();
+            x_plain = plain.is_some_and(|(plain_x, plain_p)| plain_x == x_next && plain_p == p);
             let rec = within("record", k, &last, || {
                 state.record(
                     k,
@@ -829,6 +839,11 @@ where
         }
         let stop = stop.expect("the loop ends with a stop reason");
         self.save_checkpoint(&last, true)?;
+        // The image returned is the reconstruction at the returned geometry.
+        if !x_plain {
+            let k = history.len();
+            x = within("final image step", k, &last, || state.solve_image(&p, None))?;
+        }
         observer.on_finish(&stop);
         let views = problem.layout.apply(problem.nominal.views(), &p)?;
         Ok(BcdResult {
@@ -933,7 +948,8 @@ struct Sweep<'a, 'p, L, N, A> {
     bcd: &'a Bcd<L, N, A>,
     problem: &'a BcdProblem<'p>,
     p: Vec<f64>,
-    last_plain: Option<Vec<f64>>,
+    /// The last plain image step's image and the offsets it was solved at.
+    last_plain: Option<(Vec<f64>, Vec<f64>)>,
     pending_shift: Option<f64>,
     nls_evals: usize,
     /// Blocks moved by the outlier search since the last record.
@@ -948,6 +964,9 @@ struct Sweep<'a, 'p, L, N, A> {
     elapsed_base: Duration,
     /// The record being computed (for error messages).
     record_no: usize,
+    /// The last operator built and the offsets it was built for: the variable-projection step
+    /// at `p_k` needs the operator the image step at `p_k` has just assembled.
+    cached: Option<(Vec<f64>, Arc<dyn LinearOperator>)>,
 }
 
 impl<'a, 'p, L, N, A> Sweep<'a, 'p, L, N, A>
@@ -971,6 +990,7 @@ where
             image_time: Duration::ZERO,
             elapsed_base: Duration::ZERO,
             record_no: 1,
+            cached: None,
         }
     }
 
@@ -982,18 +1002,28 @@ where
         self.image_time = Duration::ZERO;
     }
 
-    fn operator(&self, p: &[f64]) -> Result<Box<dyn LinearOperator>> {
+    /// The image operator `A(p)`, reused when `p` is bit for bit the last one built (only one
+    /// operator is kept, and it is dropped before a new one is assembled).
+    fn operator(&mut self, p: &[f64]) -> Result<Arc<dyn LinearOperator>> {
+        if let Some((q, a)) = &self.cached {
+            if q.iter().zip(p).all(|(x, y)| x.to_bits() == y.to_bits()) && q.len() == p.len() {
+                return Ok(Arc::clone(a));
+            }
+        }
+        self.cached = None;
         let views = self.problem.layout.apply(self.problem.nominal.views(), p)?;
         let scan = self.problem.nominal.with_views(views)?;
-        Ok(match self.bcd.options.operator {
+        let a: Arc<dyn LinearOperator> = match self.bcd.options.operator {
             ImageOperator::MatrixFree => {
-                Box::new(MatrixFreeProjector::new(self.problem.grid, scan)?)
+                Arc::new(MatrixFreeProjector::new(self.problem.grid, scan)?)
             }
-            ImageOperator::Sparse => Box::new(
+            ImageOperator::Sparse => Arc::new(
                 SparseProjector::build(self.problem.grid, &scan, self.bcd.options.par)?
                     .with_transpose(self.bcd.options.par)?,
             ),
-        })
+        };
+        self.cached = Some((p.to_vec(), Arc::clone(&a)));
+        Ok(a)
     }
 
     /// The image step with offsets `p`, warm-started from `x0` when given.
@@ -1053,7 +1083,8 @@ where
         let block_views: Vec<_> = (0..layout.n_blocks()).map(|k| layout.views_of(k)).collect();
         let blocks = varpro::jacobian_blocks(&kernel, &views, &block_views, x, steps, par)?;
         self.nls_evals += 4 * layout.n_blocks();
-        let a = self.operator(&self.p)?;
+        let p_now = self.p.clone();
+        let a = self.operator(&p_now)?;
         let op = varpro::ProjectedOperator {
             a: a.as_ref(),
             blocks: &blocks,
@@ -1242,7 +1273,7 @@ where
         let p = self.p.clone();
         let x_new = guarded("image step", k, || self.solve_image(&p, warm))?;
         out.copy_from_slice(&x_new);
-        self.last_plain = Some(x_new);
+        self.last_plain = Some((x_new, p));
         Ok(())
     }
 
@@ -1259,7 +1290,7 @@ where
         let x_new = guarded("image step", k, || self.solve_image(&p, warm))?;
         out[..n].copy_from_slice(&x_new);
         out[n..].copy_from_slice(&self.p);
-        self.last_plain = Some(x_new);
+        self.last_plain = Some((x_new, p));
         Ok(())
     }
 

@@ -90,7 +90,10 @@ impl fmt::Display for BcdStop {
 /// The result of a BCD run.
 #[derive(Debug, Clone)]
 pub struct BcdResult {
-    /// The final image.
+    /// The final image: the image step at the returned geometry. When the last iterate was an
+    /// accelerated image (an extrapolation, which need not be the reconstruction for any
+    /// geometry), the image is solved once more at the final offsets; the history's last record
+    /// and [`BcdResult::state`] still describe the iterate.
     pub x: Vec<f64>,
     /// The estimated offsets `[dtheta_0, dR_0, ...]` (radians, length), inside the bounds.
     pub offsets: Vec<f64>,

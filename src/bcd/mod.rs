@@ -78,9 +78,9 @@ pub enum GeometryStep {
     /// several views, [`GeometryStep::PerBlock`] when every view is its own block. Measured on
     /// honest data with the gauge anchored (`docs/calibration.md`, 10 seeds per family, Anderson
     /// acceleration): per view at N = 64 the per-view fits succeed more often than variable
-    /// projection (35/40 against 31/40 over four images); at N = 128 the two are level with
-    /// Anderson (25/40 against 26/40), and variable projection *without* acceleration does best
-    /// (32/40), so per view on larger images prefer `VariableProjection` with `NoAcceleration`.
+    /// projection (35/40 against 31/40 over four images); at N = 128 variable projection without
+    /// acceleration does better (32/40 against 26/40), so per view on larger images prefer
+    /// `VariableProjection` with `NoAcceleration`.
     Auto(VarProOptions),
 }
 

@@ -245,6 +245,12 @@ where
     })
 }
 
+/// `||x - reference|| / ||reference||`.
+fn relative_error(x: &[f64], reference: &[f64]) -> f64 {
+    let d: Vec<f64> = x.iter().zip(reference).map(|(a, b)| a - b).collect();
+    crate::linop::norm2(&d) / crate::linop::norm2(reference).max(f64::MIN_POSITIVE)
+}
+
 /// The protocol on one problem, however its data were made (a test problem, or data from
 /// another projector through [`TestProblem::from_parts`]): BCD with `gauge`, the floor, the
 /// gauge-free and strict scores with the criterion's width `width` (image widths), and the final
@@ -344,23 +350,11 @@ where
         .at_stop
         .rel_error
         .unwrap_or(f64::NAN);
-    let image_gauge_free = crate::linop::norm2(
-        &res.x
-            .iter()
-            .zip(&moved)
-            .map(|(a, b)| a - b)
-            .collect::<Vec<_>>(),
-    ) / crate::linop::norm2(&moved).max(f64::MIN_POSITIVE);
+    let image_gauge_free = relative_error(&res.x, &moved);
     let success = image_gauge_free <= 1.1 * floor_gauge_free && gauge_distance_abs < 0.1 * width;
     // the strict image error of the returned image (the history's last record describes the
     // iterate, which an accelerator may have extrapolated)
-    let image_strict = crate::linop::norm2(
-        &res.x
-            .iter()
-            .zip(&p.x_true)
-            .map(|(a, b)| a - b)
-            .collect::<Vec<_>>(),
-    ) / crate::linop::norm2(&p.x_true).max(f64::MIN_POSITIVE);
+    let image_strict = relative_error(&res.x, &p.x_true);
     let success_strict = image_strict <= 1.1 * floor && distance_abs < 0.1 * width;
     Ok(SeedRun {
         outcome: SeedOutcome {

@@ -606,3 +606,42 @@ fn the_outlier_search_moves_a_view_out_of_the_wrong_valley() {
     assert!(err(&with) < 0.02, "{}", err(&with));
     assert!(err(&without) > 2.0 * err(&with).max(0.01));
 }
+
+#[test]
+fn the_returned_image_is_the_reconstruction_at_the_returned_geometry() {
+    use tomocal::linear::{LinearProblem, LinearSolver};
+    use tomocal::linop::norm2;
+    use tomocal::projector::SparseProjector;
+    let bcd = driver(BcdOptions {
+        par: Par::Seq,
+        stop_tol: 0.0,
+        ..cold(5)
+    });
+    let mut extrapolated = 0;
+    for seed in 0..4 {
+        let p = appendix(24, seed);
+        let res = bcd
+            .run(&BcdProblem::from_test(&p), &mut NoObserver)
+            .unwrap();
+        let scan = p.nominal.with_views(res.views.clone()).unwrap();
+        let a = SparseProjector::build(p.grid, &scan, Par::Seq)
+            .unwrap()
+            .with_transpose(Par::Seq)
+            .unwrap();
+        let fresh = HybridLsqr::default()
+            .solve(
+                &LinearProblem::new(&a, &p.b).with_par(Par::Seq),
+                &mut NoObserver,
+            )
+            .unwrap()
+            .x;
+        let diff: Vec<f64> = res.x.iter().zip(&fresh).map(|(u, v)| u - v).collect();
+        assert!(norm2(&diff) <= 1e-12 * norm2(&fresh), "seed {seed}");
+        // the state keeps the iterate, which Anderson may have extrapolated
+        assert_eq!(res.state().offsets, res.offsets);
+        if res.state().x != res.x {
+            extrapolated += 1;
+        }
+    }
+    assert!(extrapolated > 0, "no run ended on an accelerated iterate");
+}

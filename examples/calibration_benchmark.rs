@@ -21,14 +21,15 @@
 //!
 //! `--paper-data` runs the families in the paper's setting instead (data from the same grid, the
 //! gauge free), for the record. Methods: `tomocal` (the default BCD: `GeometryStep::Auto`, i.e.
-//! variable projection for blocks and per-view fits per view, with Anderson; `--records` records,
-//! default 16, per view 1.5x), `varpro` (variable projection, no acceleration), `per-block`
-//! (per-block fits with Anderson), `paper` (`BcdOptions::paper()`: per-block implicit filtering
-//! with Anderson, 10 records), and the ablations `tomocal-noaa`, `no-outliers`, `free-gauge` (the
-//! gauge free, with the common-distance scan), `consistent` (the capped GCV weight), `fixed-lambda`
-//! (lambda from the nominal geometry, held) and `distance-only` (angles frozen). All use hybrid
-//! LSQR for the image. Writes `table.md`, `outcomes.csv` and `ratio.png` (gauge-free image
-//! error over the floor per draw) into `results/calibration/` or `--out DIR`.
+//! variable projection, per-view fits per view below 128 pixels, with Anderson; `--records` records,
+//! default 16, per view 1.5x), `varpro` (variable projection, no acceleration), `varpro-aa` (the
+//! same with Anderson), `per-block` (per-block fits with Anderson), `paper`
+//! (`BcdOptions::paper()`: per-block implicit filtering with Anderson, 10 records), and the
+//! ablations `tomocal-noaa`, `no-outliers`, `free-gauge` (the gauge free, with the
+//! common-distance scan), `consistent` (the capped GCV weight), `fixed-lambda` (lambda from the
+//! nominal geometry, held) and `distance-only` (angles frozen). All use hybrid LSQR for the
+//! image. Writes `table.md`, `outcomes.csv` and `ratio.png` (gauge-free image error over the
+//! floor per draw) into `results/calibration/` or `--out DIR`.
 
 #[path = "common/mod.rs"]
 mod common;
@@ -148,6 +149,13 @@ fn run(
         "tomocal" => run_family(&ours_aa(options(GeometryStep::default())), fam, seeds),
         "tomocal-noaa" => run_family(&ours(options(GeometryStep::default())), fam, seeds),
         "per-block" => run_family(&ours_aa(options(GeometryStep::PerBlock)), fam, seeds),
+        "varpro-aa" => run_family(
+            &ours_aa(options(GeometryStep::VariableProjection(
+                VarProOptions::default(),
+            ))),
+            fam,
+            seeds,
+        ),
         "distance-only" => {
             // the ablation "angles held at the nominal": per-view angle offsets frozen by bounds
             // a millionth of the angular step wide
@@ -198,7 +206,7 @@ fn run(
         other => Err(Error::InvalidOption {
             option: "--methods",
             value: other.into(),
-            expected: "tomocal, tomocal-noaa, per-block, consistent, fixed-lambda, distance-only, varpro, no-outliers, free-gauge, paper",
+            expected: "tomocal, tomocal-noaa, per-block, varpro-aa, consistent, fixed-lambda, distance-only, varpro, no-outliers, free-gauge, paper",
         }),
     }
 }

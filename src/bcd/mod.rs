@@ -74,15 +74,19 @@ pub enum GeometryStep {
     /// offset. It converges on block layouts where the per-block step fails (see
     /// `docs/calibration.md`). The bounded nonlinear solver is not used.
     VariableProjection(VarProOptions),
-    /// The default: [`GeometryStep::VariableProjection`] with these options when blocks hold
-    /// several views, [`GeometryStep::PerBlock`] when every view is its own block. Measured on
-    /// honest data with the gauge anchored (`docs/calibration.md`, 10 seeds per family, Anderson
-    /// acceleration): per view at N = 64 the per-view fits succeed more often than variable
-    /// projection (35/40 against 31/40 over four images); at N = 128 variable projection without
-    /// acceleration does better (32/40 against 26/40), so per view on larger images prefer
-    /// `VariableProjection` with `NoAcceleration`.
+    /// The default: [`GeometryStep::VariableProjection`] with these options, except when every
+    /// view is its own block on an image smaller than [`AUTO_VARPRO_SIDE`] pixels a side: then
+    /// [`GeometryStep::PerBlock`]. Measured on honest data with the gauge anchored
+    /// (`docs/calibration.md`, 10 seeds on each of four images, Anderson acceleration): per view
+    /// at N = 64 the per-view fits succeed more often (35/40 against 31/40), at N = 128 variable
+    /// projection does (30/40 against 26/40, and faster).
     Auto(VarProOptions),
 }
+
+/// The image side (pixels, the longer side) from which [`GeometryStep::Auto`] takes
+/// variable-projection steps per view too: measured at 64 (per-view fits better) and 128
+/// (variable projection better); the sizes between are not measured.
+pub const AUTO_VARPRO_SIDE: usize = 128;
 
 impl Default for GeometryStep {
     fn default() -> Self {
@@ -120,7 +124,7 @@ pub enum ImageOperator {
 /// |---|---|---|
 /// | `max_iter` | 10 | history records: the first reconstruction plus at most `max_iter - 1` steps |
 /// | `stop_tol` | 1e-3 | stop when `||x_k - x_{k-1}|| / ||x_{k-1}|| < stop_tol` |
-/// | `geometry_step` | auto (variable projection for blocks, per-view fits per view) | how the geometry is updated (the paper: per block) |
+/// | `geometry_step` | auto (variable projection; per-view fits per view below 128 pixels a side) | how the geometry is updated (the paper: per block) |
 /// | `fixed_point` | image | accelerate the image alone, or (image, geometry) |
 /// | `warm_start` | false | start each image solve from the previous image instead of zero (the paper's code: zero) |
 /// | `safeguard` | true | reject an accelerated image whose data misfit exceeds the last iterate's |
@@ -1050,7 +1054,8 @@ where
             GeometryStep::PerBlock => self.fit_blocks(x)?,
             GeometryStep::VariableProjection(v) => self.varpro_step(x, &v)?,
             GeometryStep::Auto(v) => {
-                if self.problem.layout.block_size() == 1 {
+                let side = self.problem.grid.nx().max(self.problem.grid.ny());
+                if self.problem.layout.block_size() == 1 && side < AUTO_VARPRO_SIDE {
                     self.fit_blocks(x)?
                 } else {
                     self.varpro_step(x, &v)?

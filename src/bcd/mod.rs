@@ -1010,7 +1010,9 @@ where
     /// operator is kept, and it is dropped before a new one is assembled).
     fn operator(&mut self, p: &[f64]) -> Result<Arc<dyn LinearOperator>> {
         if let Some((q, a)) = &self.cached {
-            if q.iter().zip(p).all(|(x, y)| x.to_bits() == y.to_bits()) && q.len() == p.len() {
+            let same =
+                q.len() == p.len() && q.iter().zip(p).all(|(x, y)| x.to_bits() == y.to_bits());
+            if same {
                 return Ok(Arc::clone(a));
             }
         }

@@ -62,5 +62,45 @@ fn projector(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group! { name = benches; config = config(); targets = projector }
+/// One view's Jacobian in (angle, distance): exact (one pass of the boundary-crossing moments per
+/// ray) against the central differences it replaces (four single-view projections).
+fn jacobian(c: &mut Criterion) {
+    let mut g = c.benchmark_group("view_jacobian");
+    for n in [64usize, 128, 256] {
+        let p = TestProblemOptions {
+            n,
+            ..Default::default()
+        }
+        .build()
+        .unwrap();
+        let a = p.nominal_operator().unwrap();
+        let vp = a.view_projector();
+        let view = ViewParams::from_degrees(33.3, 2.1 * n as f64);
+        let (mut dt, mut dr) = (vec![0.0; vp.n_rays()], vec![0.0; vp.n_rays()]);
+        g.bench_with_input(BenchmarkId::new("exact", n), &n, |b, _| {
+            b.iter(|| {
+                vp.view_jacobian(&view, &p.x_true, &mut dt, &mut dr)
+                    .unwrap()
+            })
+        });
+        let (mut plus, mut minus) = (vec![0.0; vp.n_rays()], vec![0.0; vp.n_rays()]);
+        let (ht, hr) = (1e-3, 0.1);
+        g.bench_with_input(BenchmarkId::new("central_differences", n), &n, |b, _| {
+            b.iter(|| {
+                for (t, r, h, out) in [(ht, 0.0, ht, &mut dt), (0.0, hr, hr, &mut dr)] {
+                    let up = ViewParams::new(view.angle + t, view.distance + r);
+                    let down = ViewParams::new(view.angle - t, view.distance - r);
+                    vp.forward_view(&up, &p.x_true, &mut plus).unwrap();
+                    vp.forward_view(&down, &p.x_true, &mut minus).unwrap();
+                    for j in 0..out.len() {
+                        out[j] = (plus[j] - minus[j]) / (2.0 * h);
+                    }
+                }
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group! { name = benches; config = config(); targets = projector, jacobian }
 criterion_main!(benches);

@@ -147,6 +147,14 @@ fn run(
     };
     match method {
         "tomocal" => run_family(&ours_aa(options(GeometryStep::default())), fam, seeds),
+        "tomocal-exact" => run_family(
+            &ours_aa(options(GeometryStep::Auto(VarProOptions {
+                exact_jacobian: true,
+                ..Default::default()
+            }))),
+            fam,
+            seeds,
+        ),
         "tomocal-noaa" => run_family(&ours(options(GeometryStep::default())), fam, seeds),
         "per-block" => run_family(&ours_aa(options(GeometryStep::PerBlock)), fam, seeds),
         "varpro-aa" => run_family(
@@ -206,7 +214,7 @@ fn run(
         other => Err(Error::InvalidOption {
             option: "--methods",
             value: other.into(),
-            expected: "tomocal, tomocal-noaa, per-block, varpro-aa, consistent, fixed-lambda, distance-only, varpro, no-outliers, free-gauge, paper",
+            expected: "tomocal, tomocal-exact, tomocal-noaa, per-block, varpro-aa, consistent, fixed-lambda, distance-only, varpro, no-outliers, free-gauge, paper",
         }),
     }
 }

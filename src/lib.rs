@@ -13,6 +13,7 @@ pub mod io;
 pub mod limits;
 pub mod linear;
 pub mod linop;
+pub mod model;
 pub mod nonlinear;
 pub mod observe;
 pub mod phantom;

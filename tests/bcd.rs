@@ -645,3 +645,81 @@ fn the_returned_image_is_the_reconstruction_at_the_returned_geometry() {
     }
     assert!(extrapolated > 0, "no run ended on an accelerated iterate");
 }
+
+/// A run started at the true geometry (honest data: exact line integrals) must not return a
+/// geometry that fits the data worse than that start, judged with the same fixed effort; when it
+/// would, it returns the start, image and all.
+#[test]
+fn a_run_started_at_the_truth_never_returns_a_worse_fit() {
+    use tomocal::linear::{Cgls, CglsOptions, LinearProblem, LinearSolver};
+    use tomocal::linop::norm2;
+    use tomocal::problem::DataModel;
+    use tomocal::projector::SparseProjector;
+    use tomocal::LinearOperator;
+    let judged = |p: &TestProblem, views: &[tomocal::geometry::ViewParams]| {
+        let a = SparseProjector::build(
+            p.grid,
+            &p.nominal.with_views(views.to_vec()).unwrap(),
+            Par::Seq,
+        )
+        .unwrap();
+        let cgls = Cgls::new(CglsOptions {
+            max_iter: tomocal::bcd::JUDGE_ITERATIONS,
+            ne_tol: 0.0,
+            ..Default::default()
+        })
+        .unwrap();
+        let z = cgls
+            .solve(
+                &LinearProblem::new(&a, &p.b).with_par(Par::Seq),
+                &mut NoObserver,
+            )
+            .unwrap()
+            .x;
+        let mut r = vec![0.0; a.nrows()];
+        a.apply(&z, &mut r, Par::Seq);
+        r.iter_mut().zip(&p.b).for_each(|(u, v)| *u -= v);
+        norm2(&r) / norm2(&p.b)
+    };
+    // the paper's old stacked acceleration without the misfit safeguard: it moves off the truth
+    let bcd = driver(BcdOptions {
+        par: Par::Seq,
+        fixed_point: tomocal::bcd::FixedPointOn::ImageAndGeometryUnprojected,
+        safeguard: false,
+        ..cold(6)
+    });
+    let mut kept = 0;
+    // honest data, and the projector's own noise-free data (where the truth fits best and any move
+    // away from it fits worse)
+    let cases = (0..4).map(|s| (s, DataModel::ExactLineIntegrals, 0.01));
+    let cases = cases.chain((0..4).map(|s| (s, DataModel::SameGrid, 0.0)));
+    let cases = cases.chain((0..4).map(|s| (s, DataModel::SameGrid, 0.05)));
+    for (seed, data, noise_level) in cases {
+        let p = TestProblemOptions {
+            n: 24,
+            data,
+            noise_level,
+            ..TestProblemOptions::appendix(seed)
+        }
+        .build()
+        .unwrap();
+        let truth = p.true_offsets.clone();
+        // (a free gauge: the start is then the truth itself, not its anchored projection)
+        let problem = BcdProblem {
+            p0: Some(&truth),
+            ..BcdProblem::from_test(&p)
+        }
+        .with_gauge(Gauge::Free);
+        let res = bcd.run(&problem, &mut NoObserver).unwrap();
+        let start_views = p.layout.apply(p.nominal.views(), &truth).unwrap();
+        let (at_start, at_end) = (judged(&p, &start_views), judged(&p, &res.views));
+        assert!(at_end <= at_start, "seed {seed}: {at_end} > {at_start}");
+        if res.kept_start {
+            kept += 1;
+            assert_eq!(res.offsets, truth);
+            assert_eq!(res.x, res.x_initial);
+        }
+    }
+    // the 5%-noise runs leave the truth for worse fits: the start comes back
+    assert!(kept >= 2, "only {kept} runs returned their start");
+}

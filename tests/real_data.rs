@@ -786,3 +786,55 @@ fn bcd_recovers_corrupted_source_distances_on_the_solid_disc() {
     // they only have to stay inside their bounds
     assert!(bounds.contains(&res.offsets));
 }
+
+/// The matrix-free and the sparse operator are the same matrix to rounding, so hybrid LSQR must
+/// take the same stopping decision with either, also where the geometry has an axis offset (a
+/// held-out scan once stopped at 79 and 27 iterations; not reproduced here, kept as a guard).
+#[test]
+fn matrix_free_and_sparse_operators_stop_hybrid_lsqr_alike() {
+    use tomocal::geometry::Detector;
+    use tomocal::projector::SparseProjector;
+    let scan = MeasuredScan::load(data_dir("ta"), "sinogram_small.npy").unwrap();
+    let scan = scan
+        .reduced(&Reduction {
+            view_step: 3,
+            pixel_bin: 1,
+            grid_bin: 2,
+        })
+        .unwrap();
+    let Detector::Flat {
+        n_pixels,
+        pixel_width,
+        source_detector_distance,
+        ..
+    } = *scan.geometry.detector()
+    else {
+        panic!("the HTC scans have flat detectors")
+    };
+    for offset_px in [0.0, 1.35, -1.35] {
+        let det = Detector::Flat {
+            n_pixels,
+            pixel_width,
+            source_detector_distance,
+            offset: offset_px * pixel_width,
+        };
+        let geometry = FanBeam::new(scan.geometry.views().to_vec(), det).unwrap();
+        let mf = MatrixFreeProjector::new(scan.grid, geometry.clone()).unwrap();
+        let sp = SparseProjector::build(scan.grid, &geometry, Par::rayon(0))
+            .unwrap()
+            .with_transpose(Par::rayon(0))
+            .unwrap();
+        let solve = |a: &dyn LinearOperator| {
+            HybridLsqr::default()
+                .solve(&LinearProblem::new(a, &scan.sinogram), &mut NoObserver)
+                .unwrap()
+        };
+        let (r1, r2) = (solve(&mf), solve(&sp));
+        assert_eq!(r1.info.iterations, r2.info.iterations, "offset {offset_px}");
+        assert_eq!(r1.info.stop, r2.info.stop, "offset {offset_px}");
+        // the products agree to rounding; Lanczos amplifies it over ~20 iterations (measured
+        // 7.5e-6 at offset 0), far below the step between iterates
+        let d = rel_diff(&r1.x, &r2.x);
+        assert!(d < 1e-4, "offset {offset_px}: images differ by {d}");
+    }
+}

@@ -17,13 +17,19 @@
 //! Safeguards the paper's code lacked: an accelerated image whose data misfit is larger than the
 //! plain sweep's is replaced by the plain sweep's image (and the accelerator's memory cleared);
 //! every geometry estimate stays inside its bounds; non-finite values stop with an error naming the
-//! stage.
+//! stage; a run whose result fits the data worse than its start (judged at a fixed effort) returns
+//! the start ([`BcdResult::kept_start`]).
 
+mod model;
 mod record;
 mod residuals;
 mod state;
 mod varpro;
 
+pub use model::{
+    calibrate_model, calibrate_model_observed, ModelOptions, ModelProblem, ModelRecord,
+    ModelResult, ModelStop,
+};
 pub use record::{BcdRecord, BcdResult, BcdStop, Progress, TruthErrors};
 pub use state::{BcdState, Checkpointing};
 pub use varpro::{CommonShiftScan, OutlierSearch, VarProOptions};
@@ -848,6 +854,23 @@ where
             let k = history.len();
             x = within("final image step", k, &last, || state.solve_image(&p, None))?;
         }
+        // A scan whose geometry was already right keeps it: when the start fits the data better
+        // than the result (both judged at the same fixed effort), the start is returned.
+        let k = history.len();
+        let start_p = problem.p_start();
+        let mut kept_start = false;
+        if start_p != p {
+            let par = self.options.par;
+            let mut judge = |q: &[f64]| -> Result<f64> {
+                let a = state.operator(q)?;
+                judged_misfit(a.as_ref(), problem.b, JUDGE_ITERATIONS, par)
+            };
+            let at_end = within("final comparison", k, &last, || judge(&p))?;
+            let at_start = within("final comparison", k, &last, || judge(&start_p))?;
+            if at_start < at_end {
+                (p, x, kept_start) = (start_p, x_initial.clone(), true);
+            }
+        }
         observer.on_finish(&stop);
         let views = problem.layout.apply(problem.nominal.views(), &p)?;
         Ok(BcdResult {
@@ -857,6 +880,7 @@ where
             x_initial,
             history,
             stop,
+            kept_start,
             elapsed: state.elapsed_base + start.elapsed(),
             last,
         })
@@ -869,6 +893,36 @@ where
             _ => Ok(()),
         }
     }
+}
+
+/// CGLS iterations of the fixed-effort reconstruction that compares geometries at the end of a
+/// run ([`BcdResult::kept_start`]).
+pub const JUDGE_ITERATIONS: usize = 30;
+
+/// The misfit `||A z - b|| / ||b||` of a fixed-effort reconstruction: `iterations` CGLS iterations
+/// from zero with no stopping rule. Unlike the image step's own misfit (whose regularization
+/// choice moves from one geometry to the next), it compares two geometries: the same effort on
+/// each (see `docs/geometry-models.md`, "Calibrating a model").
+pub(crate) fn judged_misfit(
+    a: &dyn LinearOperator,
+    b: &[f64],
+    iterations: usize,
+    par: Par,
+) -> Result<f64> {
+    use crate::linear::{Cgls, CglsOptions};
+    let cgls = Cgls::new(CglsOptions {
+        max_iter: iterations,
+        ne_tol: 0.0,
+        ..Default::default()
+    })?;
+    let z = cgls
+        .solve(&LinearProblem::new(a, b).with_par(par), &mut NoObserver)?
+        .x;
+    ensure_finite("fixed-effort reconstruction", &z)?;
+    let mut r = vec![0.0; a.nrows()];
+    a.apply(&z, &mut r, par);
+    r.iter_mut().zip(b).for_each(|(u, v)| *u -= v);
+    Ok(norm2(&r) / norm2(b).max(f64::MIN_POSITIVE))
 }
 
 /// Runs one stage of record `record`, turning its error or panic into [`Error::Interrupted`]
@@ -1088,13 +1142,17 @@ where
         let r_mean = views.iter().map(|v| v.distance).sum::<f64>() / views.len() as f64;
         let steps = varpro::fd_steps(&problem.grid, r_mean, options.fd_pixels);
         let block_views: Vec<_> = (0..layout.n_blocks()).map(|k| layout.views_of(k)).collect();
+        let steps = (!options.exact_jacobian).then_some(steps);
         let blocks = varpro::jacobian_blocks(&kernel, &views, &block_views, x, steps, par)?;
-        self.nls_evals += 4 * layout.n_blocks();
+        if steps.is_some() {
+            // four single-view projections per block (the exact Jacobian evaluates no residual)
+            self.nls_evals += 4 * layout.n_blocks();
+        }
         let p_now = self.p.clone();
         let a = self.operator(&p_now)?;
         let op = varpro::ProjectedOperator {
             a: a.as_ref(),
-            blocks: &blocks,
+            p: blocks.as_slice(),
         };
         let mut pb = problem.b.to_vec();
         op.project_out(&mut pb);

@@ -105,6 +105,11 @@ pub struct BcdResult {
     pub history: Vec<BcdRecord>,
     /// Why it stopped.
     pub stop: BcdStop,
+    /// True when the start fitted the data better than the run's result, both reconstructed
+    /// with the same fixed effort ([`super::JUDGE_ITERATIONS`] CGLS iterations from zero), so
+    /// the start is returned: `offsets` are the starting offsets and `x` is `x_initial`. The
+    /// history still shows the run.
+    pub kept_start: bool,
     /// Total time.
     pub elapsed: Duration,
     /// The state after the last record (see [`BcdResult::state`]).

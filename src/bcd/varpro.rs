@@ -49,6 +49,7 @@ use std::ops::Range;
 /// | field | default | meaning |
 /// |---|---|---|
 /// | `fd_pixels` | 0.25 | central-difference step: how far it moves a ray at the image's circumradius, in pixels |
+/// | `exact_jacobian` | `false` | the exact Jacobian instead of central differences |
 /// | `scan` | `Some(default)` | the common-distance scan; `None` turns it off |
 /// | `outliers` | `Some(default)` | the grid search for blocks whose misfit stands out; `None` turns it off |
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -58,6 +59,9 @@ pub struct VarProOptions {
     /// The line-intersection projector is piecewise linear in the geometry; a step of a fraction
     /// of a pixel averages over its kinks.
     pub fd_pixels: f64,
+    /// Use the exact Jacobian ([`crate::projector::ViewProjector::view_jacobian`]) instead of
+    /// central differences (`fd_pixels` is then unused).
+    pub exact_jacobian: bool,
     /// The common-distance scan.
     pub scan: Option<CommonShiftScan>,
     /// The grid search for outlying blocks, before each Gauss-Newton step.
@@ -68,6 +72,7 @@ impl Default for VarProOptions {
     fn default() -> Self {
         Self {
             fd_pixels: 0.25,
+            exact_jacobian: false,
             scan: Some(CommonShiftScan::default()),
             outliers: Some(OutlierSearch::default()),
         }
@@ -369,19 +374,31 @@ impl BlockQr {
     }
 }
 
-/// `P A` with `P = I - J J^+` (block diagonal).
-pub(crate) struct ProjectedOperator<'a> {
-    pub a: &'a dyn LinearOperator,
-    pub blocks: &'a [BlockQr],
+/// A projector `P` applied in place (`y <- P y`): the complement of the geometry's directions.
+pub(crate) trait ProjectOut: Sync {
+    fn project_out(&self, y: &mut [f64]);
 }
 
-impl ProjectedOperator<'_> {
-    pub fn project_out(&self, y: &mut [f64]) {
-        self.blocks.iter().for_each(|b| b.project_out(y));
+/// The block-diagonal `P = I - J J^+` of the (angle, distance) blocks.
+impl ProjectOut for [BlockQr] {
+    fn project_out(&self, y: &mut [f64]) {
+        self.iter().for_each(|b| b.project_out(y));
     }
 }
 
-impl LinearOperator for ProjectedOperator<'_> {
+/// `P A` for a projector `P` ([`ProjectOut`]); its adjoint is `A^T P` (`P` is symmetric).
+pub(crate) struct ProjectedOperator<'a, P: ProjectOut + ?Sized> {
+    pub a: &'a dyn LinearOperator,
+    pub p: &'a P,
+}
+
+impl<P: ProjectOut + ?Sized> ProjectedOperator<'_, P> {
+    pub fn project_out(&self, y: &mut [f64]) {
+        self.p.project_out(y);
+    }
+}
+
+impl<P: ProjectOut + ?Sized> LinearOperator for ProjectedOperator<'_, P> {
     fn nrows(&self) -> usize {
         self.a.nrows()
     }
@@ -406,13 +423,14 @@ pub(crate) fn fd_steps(grid: &ImageGrid, r_mean: f64, fd_pixels: f64) -> (f64, f
     (h / rc, h * r_mean / rc)
 }
 
-/// The Jacobian blocks of `A(p) x` at `views` (the current geometry), one per parameter block.
+/// The Jacobian blocks of `A(p) x` at `views` (the current geometry), one per parameter block:
+/// by central differences with `steps = Some((h_theta, h_R))`, exact with `None`.
 pub(crate) fn jacobian_blocks(
     kernel: &ViewProjector,
     views: &[ViewParams],
     block_views: &[Range<usize>],
     x: &[f64],
-    (h_theta, h_r): (f64, f64),
+    steps: Option<(f64, f64)>,
     par: Par,
 ) -> Result<Vec<BlockQr>> {
     let n_rays = kernel.n_rays();
@@ -422,6 +440,11 @@ pub(crate) fn jacobian_blocks(
         let (mut plus, mut minus) = (vec![0.0; n_rays], vec![0.0; n_rays]);
         for (i, v) in views[range.clone()].iter().enumerate() {
             let out = i * n_rays..(i + 1) * n_rays;
+            let Some((h_theta, h_r)) = steps else {
+                let [c0, c1] = &mut cols;
+                kernel.view_jacobian(v, x, &mut c0[out.clone()], &mut c1[out])?;
+                continue;
+            };
             // column 0: the angle, column 1: the distance
             for (col, (dt, dr), h) in [(0, (h_theta, 0.0), h_theta), (1, (0.0, h_r), h_r)] {
                 kernel.forward_view(
@@ -574,7 +597,7 @@ mod tests {
         ];
         let op = ProjectedOperator {
             a: &a,
-            blocks: &blocks,
+            p: blocks.as_slice(),
         };
         let x = [0.3, -1.2, 0.7];
         let mut want = vec![0.0; 6];

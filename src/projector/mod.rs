@@ -12,13 +12,20 @@
 //! - [`ViewProjector`]: the projection of one view with any [`ViewParams`], no matrix: the call the
 //!   geometry fits make tens of thousands of times per sweep.
 
+mod derivative;
 pub mod siddon;
 
 mod matrix_free;
 mod sparse;
+mod vec_projector;
 
+pub use derivative::line_sensitivity;
+#[cfg(test)]
+pub(crate) use derivative::row_gradients_with;
+pub(crate) use derivative::{ray_moments, rigid_fan_gradient, row_gradients};
 pub use matrix_free::MatrixFreeProjector;
 pub use sparse::SparseProjector;
+pub use vec_projector::VecProjector;
 
 use crate::error::Result;
 use crate::geometry::{check_source_outside, rotate_snap, Detector, ImageGrid, Ray, ViewParams};
@@ -124,6 +131,70 @@ impl ViewProjector {
         }
     }
 
+    /// The exact derivatives of one view's projection of `x` in its angle and its distance:
+    /// `d_theta[j] = ∂(A(view) x)_j / ∂theta`, `d_r[j] = ∂(A(view) x)_j / ∂R` (sequential).
+    /// Exact for the line-intersection model wherever it is differentiable (everywhere but on
+    /// rays through pixel corners); see `docs/geometry-models.md`.
+    ///
+    /// # Errors
+    /// As [`ViewProjector::forward_view`].
+    ///
+    /// # Panics
+    /// If `x.len() != grid.len()` or an output's length is not `n_rays()`.
+    ///
+    /// # Example
+    /// ```
+    /// use tomocal::geometry::{Detector, ImageGrid, ViewParams};
+    /// use tomocal::projector::ViewProjector;
+    /// let grid = ImageGrid::square(8).unwrap();
+    /// let vp = ViewProjector::new(grid, Detector::arc(11, 0.8).unwrap()).unwrap();
+    /// let x: Vec<f64> = (0..64).map(|i| ((i * 29) % 13) as f64).collect();
+    /// let v = ViewParams::new(0.4, 20.0);
+    /// let (mut dt, mut dr) = (vec![0.0; 11], vec![0.0; 11]);
+    /// vp.view_jacobian(&v, &x, &mut dt, &mut dr).unwrap();
+    /// let h = 1e-7;
+    /// let (mut p, mut m) = (vec![0.0; 11], vec![0.0; 11]);
+    /// vp.forward_view(&ViewParams::new(0.4 + h, 20.0), &x, &mut p).unwrap();
+    /// vp.forward_view(&ViewParams::new(0.4 - h, 20.0), &x, &mut m).unwrap();
+    /// for j in 0..11 {
+    ///     let fd = (p[j] - m[j]) / (2.0 * h);
+    ///     assert!((dt[j] - fd).abs() < 1e-5 * fd.abs().max(1.0), "ray {j}");
+    /// }
+    /// ```
+    #[track_caller]
+    pub fn view_jacobian(
+        &self,
+        view: &ViewParams,
+        x: &[f64],
+        d_theta: &mut [f64],
+        d_r: &mut [f64],
+    ) -> Result<()> {
+        check_len("x", self.grid.len(), x.len());
+        check_len("d_theta", self.n_rays(), d_theta.len());
+        check_len("d_r", self.n_rays(), d_r.len());
+        self.check_view(0, view)?;
+        self.view_jacobian_unchecked(view, x, d_theta, d_r);
+        Ok(())
+    }
+
+    pub(crate) fn view_jacobian_unchecked(
+        &self,
+        view: &ViewParams,
+        x: &[f64],
+        d_theta: &mut [f64],
+        d_r: &mut [f64],
+    ) {
+        let (s, c) = view.sin_cos();
+        let origin = view.source();
+        for ((&d, t), r) in self.reference.iter().zip(d_theta).zip(d_r) {
+            let ray = Ray {
+                origin,
+                direction: rotate_snap(d, s, c),
+            };
+            [*t, *r] = rigid_fan_gradient(ray_moments(&self.frame, &ray, x), &ray);
+        }
+    }
+
     /// `out += A(view)^T y` for one view (sequential, accumulating).
     #[inline]
     pub(crate) fn adjoint_view_acc(&self, view: &ViewParams, y: &[f64], out: &mut [f64]) {
@@ -139,46 +210,46 @@ impl ViewProjector {
             }
         }
     }
+}
 
-    /// Number of entries of row `ray` (those [`Self::trace_ray_into`] writes).
-    pub(crate) fn count_ray(&self, ray: &Ray) -> usize {
-        let mut k = 0usize;
-        // branch-free: whether a band has one piece or two is a coin flip
-        siddon::trace_bands(&self.frame, ray, |_, la, _, lb| {
-            k += (la > 0.0) as usize + (lb > 0.0) as usize
-        });
-        k
-    }
+/// Number of entries of row `ray` (those [`trace_ray_into`] writes).
+pub(crate) fn count_ray(frame: &GridFrame, ray: &Ray) -> usize {
+    let mut k = 0usize;
+    // branch-free: whether a band has one piece or two is a coin flip
+    siddon::trace_bands(frame, ray, |_, la, _, lb| {
+        k += (la > 0.0) as usize + (lb > 0.0) as usize
+    });
+    k
+}
 
-    /// Row `ray`'s entries (pixel, world length) in traversal order, written to the front of
-    /// `idx` and `val` (resized as needed); returns their number. The same entries as
-    /// [`siddon::trace`] emits, stored without a branch per piece: every piece is written and
-    /// the position advances only past nonzero ones.
-    pub(crate) fn trace_ray_into(
-        &self,
-        ray: &Ray,
-        idx: &mut Vec<u32>,
-        val: &mut Vec<f64>,
-    ) -> usize {
-        // at most two pieces per band and at most max(nx, ny) bands, plus one spare slot for the
-        // write behind the last piece
-        let cap = 2 * self.frame.nx.max(self.frame.ny) + 1;
-        if idx.len() < cap {
-            idx.resize(cap, 0);
-            val.resize(cap, 0.0);
-        }
-        let h = self.frame.h;
-        let mut pos = 0;
-        siddon::trace_bands(&self.frame, ray, |pa, la, pb, lb| {
-            idx[pos] = pa as u32;
-            val[pos] = la * h;
-            pos += (la > 0.0) as usize;
-            idx[pos] = pb as u32;
-            val[pos] = lb * h;
-            pos += (lb > 0.0) as usize;
-        });
-        pos
+/// Row `ray`'s entries (pixel, world length) in traversal order, written to the front of
+/// `idx` and `val` (resized as needed); returns their number. The same entries as
+/// [`siddon::trace`] emits, stored without a branch per piece: every piece is written and
+/// the position advances only past nonzero ones.
+pub(crate) fn trace_ray_into(
+    frame: &GridFrame,
+    ray: &Ray,
+    idx: &mut Vec<u32>,
+    val: &mut Vec<f64>,
+) -> usize {
+    // at most two pieces per band and at most max(nx, ny) bands, plus one spare slot for the
+    // write behind the last piece
+    let cap = 2 * frame.nx.max(frame.ny) + 1;
+    if idx.len() < cap {
+        idx.resize(cap, 0);
+        val.resize(cap, 0.0);
     }
+    let h = frame.h;
+    let mut pos = 0;
+    siddon::trace_bands(frame, ray, |pa, la, pb, lb| {
+        idx[pos] = pa as u32;
+        val[pos] = la * h;
+        pos += (la > 0.0) as usize;
+        idx[pos] = pb as u32;
+        val[pos] = lb * h;
+        pos += (lb > 0.0) as usize;
+    });
+    pos
 }
 
 /// Number of view chunks for the deterministic adjoint: fixed by the problem (never by the thread
@@ -299,6 +370,20 @@ pub(crate) fn for_each_view(
 /// assert!(ray_weights(&grid, &Ray { origin: [0.0, 5.0], direction: [0.0, 0.0] }).is_err());
 /// ```
 pub fn ray_weights(grid: &ImageGrid, ray: &Ray) -> Result<Vec<(usize, f64)>> {
+    let unit = unit_ray(ray)?;
+    let frame = GridFrame::new(grid);
+    let mut out = Vec::new();
+    siddon::trace(&frame, &unit, |p, l| out.push((p, l * frame.h)));
+    out.sort_by_key(|p| p.0);
+    Ok(out)
+}
+
+/// `ray` with a unit direction.
+///
+/// # Errors
+/// [`crate::Error::InvalidGeometry`] for a ray whose origin or direction is not finite, or whose
+/// direction is zero (it has no line).
+pub(crate) fn unit_ray(ray: &Ray) -> Result<Ray> {
     let n = ray.direction[0].hypot(ray.direction[1]);
     let finite = ray
         .origin
@@ -314,13 +399,8 @@ pub fn ray_weights(grid: &ImageGrid, ray: &Ray) -> Result<Vec<(usize, f64)>> {
             ),
         });
     }
-    let frame = GridFrame::new(grid);
-    let unit = Ray {
+    Ok(Ray {
         origin: ray.origin,
         direction: [ray.direction[0] / n, ray.direction[1] / n],
-    };
-    let mut out = Vec::new();
-    siddon::trace(&frame, &unit, |p, l| out.push((p, l * frame.h)));
-    out.sort_by_key(|p| p.0);
-    Ok(out)
+    })
 }

@@ -27,9 +27,9 @@ pub(crate) struct GridFrame {
     pub nx: usize,
     pub ny: usize,
     pub h: f64,
-    inv_h: f64,
-    x_left: f64,
-    y_bottom: f64,
+    pub inv_h: f64,
+    pub x_left: f64,
+    pub y_bottom: f64,
 }
 
 impl GridFrame {

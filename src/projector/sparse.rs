@@ -1,6 +1,7 @@
-use super::{deterministic_adjoint, ViewProjector};
+use super::siddon::GridFrame;
+use super::{count_ray, deterministic_adjoint, trace_ray_into, ViewProjector};
 use crate::error::{Error, Result};
-use crate::geometry::{FanBeam, ImageGrid};
+use crate::geometry::{FanBeam, ImageGrid, Ray, VecScan};
 use crate::limits::filled;
 use crate::linop::{check_len, LinearOperator};
 use faer::Par;
@@ -132,6 +133,50 @@ impl SparseProjector {
     /// columns.
     pub fn build(grid: ImageGrid, scan: &FanBeam, par: Par) -> Result<Self> {
         scan.validate_for(&grid)?;
+        Self::check_sizes(&grid, scan.data_len())?;
+        let kernel = ViewProjector::new(grid, *scan.detector())?;
+        let views = scan.views();
+        Self::assemble(
+            grid,
+            scan.n_views(),
+            scan.n_rays(),
+            |i| kernel.rays(&views[i]),
+            par,
+        )
+    }
+
+    /// Assembles `A` for a flat-detector scan in vector form (any source and detector per view).
+    ///
+    /// # Errors
+    /// As [`SparseProjector::build`].
+    ///
+    /// # Example
+    /// ```
+    /// use tomocal::geometry::{Detector, FanBeam, ImageGrid, VecScan};
+    /// use tomocal::projector::{MatrixFreeProjector, SparseProjector};
+    /// use tomocal::{LinearOperator, Par};
+    /// let grid = ImageGrid::square(8).unwrap();
+    /// let scan = FanBeam::from_degrees(&[10.0, 100.0], 20.0, Detector::flat(11, 1.0, 30.0).unwrap()).unwrap();
+    /// let a = SparseProjector::from_vec_scan(grid, &VecScan::from_fan_beam(&scan).unwrap(), Par::Seq).unwrap();
+    /// let b = MatrixFreeProjector::new(grid, scan).unwrap();
+    /// let (x, mut ya, mut yb) = (vec![1.0; 64], vec![0.0; 22], vec![0.0; 22]);
+    /// a.apply(&x, &mut ya, Par::Seq);
+    /// b.apply(&x, &mut yb, Par::Seq);
+    /// assert!(ya.iter().zip(&yb).all(|(u, v)| (u - v).abs() < 1e-12));
+    /// ```
+    pub fn from_vec_scan(grid: ImageGrid, scan: &VecScan, par: Par) -> Result<Self> {
+        scan.validate_for(&grid)?;
+        Self::check_sizes(&grid, scan.data_len())?;
+        Self::assemble(
+            grid,
+            scan.n_views(),
+            scan.n_pixels(),
+            |i| scan.view_rays(i),
+            par,
+        )
+    }
+
+    fn check_sizes(grid: &ImageGrid, rows: usize) -> Result<()> {
         if grid.len() > u32::MAX as usize {
             return Err(Error::InvalidOption {
                 option: "grid",
@@ -139,31 +184,36 @@ impl SparseProjector {
                 expected: "at most u32::MAX pixels for a sparse matrix",
             });
         }
-        if scan.data_len() > u32::MAX as usize {
+        if rows > u32::MAX as usize {
             return Err(Error::InvalidOption {
                 option: "scan",
-                value: format!("{} rays", scan.data_len()),
+                value: format!("{rows} rays"),
                 expected: "at most u32::MAX rays for a sparse matrix",
             });
         }
-        let kernel = ViewProjector::new(grid, *scan.detector())?;
-        let n_rays = scan.n_rays();
-        let views = scan.views();
+        Ok(())
+    }
+
+    /// Two passes over the rays of every view: counts, then entries written in place.
+    fn assemble(
+        grid: ImageGrid,
+        n_views: usize,
+        n_rays: usize,
+        rays_of: impl Fn(usize) -> Vec<Ray> + Sync,
+        par: Par,
+    ) -> Result<Self> {
+        let frame = GridFrame::new(&grid);
         // Pass 1: the number of nonzeros of every row (a trace without stores), so that pass 2
         // can write each view's rows straight into the final arrays: no growing, no copying.
         let count_view = |i: usize| -> Vec<u32> {
-            kernel
-                .rays(&views[i])
+            rays_of(i)
                 .iter()
-                .map(|ray| kernel.count_ray(ray) as u32)
+                .map(|ray| count_ray(&frame, ray) as u32)
                 .collect()
         };
         let counts: Vec<Vec<u32>> = match par {
-            Par::Seq => (0..scan.n_views()).map(count_view).collect(),
-            Par::Rayon(_) => (0..scan.n_views())
-                .into_par_iter()
-                .map(count_view)
-                .collect(),
+            Par::Seq => (0..n_views).map(count_view).collect(),
+            Par::Rayon(_) => (0..n_views).into_par_iter().map(count_view).collect(),
         };
         let nnz: usize = counts.iter().flatten().map(|&c| c as usize).sum();
         if nnz > u32::MAX as usize {
@@ -173,7 +223,7 @@ impl SparseProjector {
                 expected: "at most u32::MAX nonzeros for a sparse matrix",
             });
         }
-        let mut indptr = Vec::with_capacity(scan.data_len() + 1);
+        let mut indptr = Vec::with_capacity(n_views * n_rays + 1);
         indptr.push(0u32);
         let mut acc = 0u32;
         for &c in counts.iter().flatten() {
@@ -183,7 +233,7 @@ impl SparseProjector {
         let mut indices = filled(nnz, 0u32, "sparse matrix column indices")?;
         let mut data = filled(nnz, 0.0f64, "sparse matrix values")?;
         // Pass 2: each view fills its own disjoint slice of the arrays.
-        let mut jobs = Vec::with_capacity(scan.n_views());
+        let mut jobs = Vec::with_capacity(n_views);
         let (mut idx_rest, mut val_rest) = (&mut indices[..], &mut data[..]);
         for (i, c) in counts.iter().enumerate() {
             let len: usize = c.iter().map(|&k| k as usize).sum();
@@ -195,10 +245,10 @@ impl SparseProjector {
         let fill_view = |(i, c, idx, val): (usize, &Vec<u32>, &mut [u32], &mut [f64])| {
             let (mut row_idx, mut row_val) = (Vec::new(), Vec::new());
             let mut start = 0;
-            for (ray, &k) in kernel.rays(&views[i]).iter().zip(c) {
+            for (ray, &k) in rays_of(i).iter().zip(c) {
                 let k = k as usize;
                 // the same trace as in pass 1, so the same k entries
-                let written = kernel.trace_ray_into(ray, &mut row_idx, &mut row_val);
+                let written = trace_ray_into(&frame, ray, &mut row_idx, &mut row_val);
                 assert_eq!(written, k, "pass 1 and pass 2 disagree (internal error)");
                 let (ri, rv) = (&mut row_idx[..k], &mut row_val[..k]);
                 sort_row(ri, rv);
@@ -211,7 +261,7 @@ impl SparseProjector {
             Par::Seq => jobs.into_iter().for_each(fill_view),
             Par::Rayon(_) => jobs.into_par_iter().for_each(fill_view),
         }
-        let matrix = CsMatI::try_new((scan.data_len(), grid.len()), indptr, indices, data)
+        let matrix = CsMatI::try_new((n_views * n_rays, grid.len()), indptr, indices, data)
             .map_err(|(_, _, _, e)| Error::InvalidOption {
                 option: "sparse structure",
                 value: e.to_string(),
@@ -220,7 +270,7 @@ impl SparseProjector {
         Ok(Self {
             matrix,
             transpose: None,
-            n_views: scan.n_views(),
+            n_views,
             n_rays,
         })
     }
@@ -393,8 +443,9 @@ mod tests {
             for k in 0..72 {
                 let view = ViewParams::from_degrees(5.0 * k as f64 + 0.3 * (k % 3) as f64, 30.0);
                 for ray in kernel.rays(&view) {
-                    let n = kernel.trace_ray_into(&ray, &mut idx, &mut val);
-                    assert_eq!(n, kernel.count_ray(&ray));
+                    let frame = GridFrame::new(&grid);
+                    let n = trace_ray_into(&frame, &ray, &mut idx, &mut val);
+                    assert_eq!(n, count_ray(&frame, &ray));
                     let (ri, rv) = (&mut idx[..n], &mut val[..n]);
                     order_row(ri, rv);
                     assert!(is_sorted(ri), "order_row left {ri:?} unsorted");

@@ -157,6 +157,8 @@ pub(crate) fn bcd_options() {
         )| {
             let v = VarProOptions {
                 fd_pixels: fd,
+                // both Jacobians, on alternate draws
+                exact_jacobian: cands % 2 == 0,
                 scan: scan.then_some(CommonShiftScan {
                     step_pixels: step,
                     after_record: after,

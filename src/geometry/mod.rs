@@ -9,6 +9,10 @@
 use crate::error::{Error, Result};
 use std::f64::consts::{FRAC_PI_2, PI};
 
+mod vec_scan;
+pub use vec_scan::VecScan;
+pub(crate) use vec_scan::{pixel_coordinate, row_ray};
+
 /// An `nx x ny` grid of square pixels of side `pixel_size`, centred at the origin.
 ///
 /// Image vectors are row-major: index `row * nx + col`, row 0 at the top (largest y), column 0 at

@@ -1,0 +1,374 @@
+//! Geometry models calibrated on data the projector did not make.
+//!
+//! ```text
+//! cargo run --release --example geometry_models -- shift 20    # global detector shift (COR), 20 seeds
+//! cargo run --release --example geometry_models -- tilt 20     # global shift + in-plane tilt
+//! cargo run --release --example geometry_models -- motion 3    # per-view rigid motion
+//! cargo run --release --example geometry_models -- tilt 3 --same-grid   # data from the pixel image (inverse crime)
+//! cargo run --release --example geometry_models -- ranking     # why geometries are ranked at a fixed effort
+//! cargo run --release --example geometry_models -- htc         # HTC 2022 scan, stated offset hidden
+//!                                                               # (writes out/geometry_models/htc_side_by_side.png)
+//! ```
+//!
+//! Synthetic families: the modified Shepp-Logan phantom (scaled 0.9, turned 0.3 rad), data = its
+//! exact line integrals along the true rays (`Phantom::line_integral`, not the pixel projector),
+//! 1% Gaussian noise; 128^2 grid, 180 views over 360 degrees, flat detector of 200 pixels of
+//! width 2 at magnification 2 (source 256 pixels from the centre). The floor is the image
+//! solve at the true geometry. The HTC row uses the measured scan shipped in tests/data.
+
+use rand::{Rng, SeedableRng};
+use rand_distr::StandardNormal;
+use std::time::Instant;
+use tomocal::bcd::{calibrate_model, ModelOptions, ModelProblem};
+use tomocal::data::{MeasuredScan, Reduction};
+use tomocal::geometry::{Detector, FanBeam, ImageGrid, VecScan};
+use tomocal::linear::{Cgls, CglsOptions, HybridLsqr, LinearProblem, LinearSolver};
+use tomocal::linop::norm2;
+use tomocal::model::{DetectorShift, DetectorTilt, GeometryModel, RigidMotion, Sharing};
+use tomocal::phantom::{Frame, Phantom};
+use tomocal::projector::VecProjector;
+use tomocal::Bounds;
+use tomocal::{LinearOperator, Par};
+
+mod common;
+
+fn main() {
+    common::report(run());
+}
+
+fn run() -> tomocal::Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    let which = args.get(1).map(|s| s.as_str()).unwrap_or("shift");
+    let seeds: u64 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(3);
+    let same_grid = args.iter().any(|a| a == "--same-grid");
+    if which == "htc" {
+        return htc();
+    }
+    if which == "ranking" {
+        return ranking();
+    }
+    let n = 128;
+    let grid = ImageGrid::square(n)?;
+    let angles: Vec<f64> = (0..180).map(|i| 2.0 * i as f64).collect();
+    let r = 2.0 * n as f64;
+    let scan = FanBeam::from_degrees(&angles, r, Detector::flat(200, 2.0, 2.0 * r)?)?;
+    let nominal = VecScan::from_fan_beam(&scan)?;
+    let phantom = Phantom::modified_shepp_logan().moved(0.9, 0.3)?;
+    let x_true = phantom.rasterize(&grid, Frame::ImageSquare, 4)?;
+    println!("| seed | parameter errors | bound (image known) | misfit (truth) | image / floor | records | seconds |");
+    println!("|---|---|---|---|---|---|---|");
+    for seed in 0..seeds {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let (model, p_true, half) = family(which, &nominal, &mut rng)?;
+        let truth = model.scan(&p_true)?;
+        let mut b: Vec<f64> = if same_grid {
+            // the inverse crime, for comparison: the projector's own data of the pixel image
+            let a = VecProjector::new(grid, truth)?;
+            let mut y = vec![0.0; a.nrows()];
+            a.apply(&x_true, &mut y, Par::Seq);
+            y
+        } else {
+            (0..truth.n_views())
+                .flat_map(|i| {
+                    truth
+                        .view_rays(i)
+                        .into_iter()
+                        .map(|ray| phantom.line_integral(&ray, &grid, Frame::ImageSquare))
+                        .collect::<Vec<_>>()
+                })
+                .collect()
+        };
+        let e: Vec<f64> = (0..b.len())
+            .map(|_| rng.sample::<f64, _>(StandardNormal))
+            .collect();
+        let k = 0.01 * norm2(&b) / norm2(&e);
+        b.iter_mut().zip(&e).for_each(|(v, w)| *v += k * w);
+        let t = Instant::now();
+        let problem = ModelProblem {
+            grid,
+            model: &model,
+            b: &b,
+            bounds: Bounds::around(&vec![0.0; model.n_params()], &half)?,
+            p0: None,
+        };
+        let res = calibrate_model(&HybridLsqr::default(), &problem, &ModelOptions::default())?;
+        let secs = t.elapsed().as_secs_f64();
+        let at_truth = ModelProblem {
+            bounds: Bounds::around(&p_true, &vec![0.0; model.n_params()])?,
+            p0: Some(p_true.clone()),
+            ..problem.clone()
+        };
+        let floor = calibrate_model(
+            &HybridLsqr::default(),
+            &at_truth,
+            &ModelOptions {
+                records: 1,
+                ..Default::default()
+            },
+        )?;
+        let err = |x: &[f64]| {
+            let d: Vec<f64> = x.iter().zip(&x_true).map(|(a, b)| a - b).collect();
+            norm2(&d) / norm2(&x_true)
+        };
+        let d: Vec<f64> = res.p.iter().zip(&p_true).map(|(a, b)| a - b).collect();
+        let errors = match which {
+            "shift" => format!("shift {:+.4} px", d[0]),
+            "tilt" => format!("shift {:+.4} px, tilt {:+.4} deg", d[0], d[1].to_degrees()),
+            _ => {
+                let rms =
+                    |k: usize| ((0..180).map(|i| d[3 * i + k].powi(2)).sum::<f64>() / 180.0).sqrt();
+                format!(
+                    "rms tx {:.3} px, ty {:.3} px, phi {:.3} deg",
+                    rms(0),
+                    rms(1),
+                    rms(2).to_degrees()
+                )
+            }
+        };
+        let bound = cramer_rao(&model, &grid, &p_true, &x_true, k)?;
+        let bound = match which {
+            "shift" => format!("{:.4} px", bound[0]),
+            "tilt" => format!("{:.4} px, {:.4} deg", bound[0], bound[1].to_degrees()),
+            _ => {
+                let rms = |k: usize| {
+                    ((0..180).map(|i| bound[3 * i + k].powi(2)).sum::<f64>() / 180.0).sqrt()
+                };
+                format!(
+                    "{:.3}, {:.3} px, {:.3} deg",
+                    rms(0),
+                    rms(1),
+                    rms(2).to_degrees()
+                )
+            }
+        };
+        println!(
+            "| {seed} | {errors} | {bound} | {:.5} ({:.5}) | {:.4} | {} | {secs:.1} |",
+            res.misfit,
+            floor.misfit,
+            err(&res.x) / err(&floor.x),
+            res.history.len()
+        );
+    }
+    Ok(())
+}
+
+/// The Cramer-Rao bound of each parameter with the image known (the true image on the grid)
+/// and Gaussian noise of standard deviation `sigma` per datum: `sigma sqrt(diag((J^T J)^-1))`.
+/// Any estimator that also has to find the image does no better on average.
+fn cramer_rao(
+    model: &GeometryModel,
+    grid: &ImageGrid,
+    p: &[f64],
+    x: &[f64],
+    sigma: f64,
+) -> tomocal::Result<Vec<f64>> {
+    use faer::linalg::solvers::Solve;
+    let n = model.n_params();
+    let mut h = faer::Mat::<f64>::zeros(n, n);
+    for view in 0..model.nominal().n_views() {
+        let jac = model.view_jacobian(grid, view, p, x)?;
+        for (a, &i) in jac.params.iter().enumerate() {
+            for (b, &j) in jac.params.iter().enumerate() {
+                h[(i, j)] += jac
+                    .values
+                    .col(a)
+                    .iter()
+                    .zip(jac.values.col(b).iter())
+                    .map(|(u, v)| u * v)
+                    .sum::<f64>();
+            }
+        }
+    }
+    // the gauge of a per-view motion (its mean) has no information: a tiny ridge keeps the
+    // factorization defined and leaves the other directions as they are
+    let scale = (0..n).map(|i| h[(i, i)]).fold(0.0f64, f64::max);
+    (0..n).for_each(|i| h[(i, i)] += 1e-9 * scale);
+    let llt = h
+        .llt(faer::Side::Lower)
+        .map_err(|e| tomocal::Error::InvalidOption {
+            option: "Fisher information",
+            value: format!("{e:?}"),
+            expected: "a positive definite matrix",
+        })?;
+    let mut inv = faer::Mat::<f64>::identity(n, n);
+    llt.solve_in_place(&mut inv);
+    Ok((0..n).map(|i| sigma * inv[(i, i)].sqrt()).collect())
+}
+
+/// A model, its true parameters and the half-widths of the bounds (centred on the nominal).
+fn family(
+    which: &str,
+    nominal: &VecScan,
+    rng: &mut rand_chacha::ChaCha8Rng,
+) -> tomocal::Result<(GeometryModel, Vec<f64>, Vec<f64>)> {
+    let shift = |rng: &mut rand_chacha::ChaCha8Rng| {
+        // about 5 pixels off, either side
+        let s = if rng.random::<bool>() { 5.0 } else { -5.0 };
+        s + rng.random_range(-0.5..0.5)
+    };
+    let base = GeometryModel::new(nominal.clone());
+    Ok(match which {
+        "shift" => (
+            base.with(DetectorShift, Sharing::Global)?,
+            vec![shift(rng)],
+            vec![8.0],
+        ),
+        "tilt" => (
+            base.with(DetectorShift, Sharing::Global)?
+                .with(DetectorTilt, Sharing::Global)?,
+            vec![
+                rng.random_range(-2.0..2.0),
+                rng.random_range(-1.0f64..1.0).to_radians(),
+            ],
+            vec![8.0, 2f64.to_radians()],
+        ),
+        _ => {
+            // zero-mean motion: its mean is the image's own position (a gauge)
+            let nv = nominal.n_views();
+            let mut p: Vec<f64> = (0..nv)
+                .flat_map(|_| {
+                    [
+                        rng.random_range(-1.0..1.0),
+                        rng.random_range(-1.0..1.0),
+                        rng.random_range(-0.5f64..0.5).to_radians(),
+                    ]
+                })
+                .collect();
+            for k in 0..3 {
+                let mean = (0..nv).map(|i| p[3 * i + k]).sum::<f64>() / nv as f64;
+                (0..nv).for_each(|i| p[3 * i + k] -= mean);
+            }
+            let half = (0..nv)
+                .flat_map(|_| [2.0, 2.0, 1f64.to_radians()])
+                .collect();
+            (base.with(RigidMotion, Sharing::PerView)?, p, half)
+        }
+    })
+}
+
+/// HTC 2022 `ta` (small file, every third view: 120 views, 280 pixels, 256^2 grid): the stated
+/// geometry has its axis on the detector centre; start the global shift and tilt off and let
+/// the data find them.
+fn htc() -> tomocal::Result<()> {
+    let s = MeasuredScan::load("tests/data/htc2022/ta", "sinogram_small.npy")?;
+    let s = s.reduced(&Reduction {
+        view_step: 3,
+        ..Default::default()
+    })?;
+    let model = GeometryModel::new(VecScan::from_fan_beam(&s.geometry)?)
+        .with(DetectorShift, Sharing::Global)?
+        .with(DetectorTilt, Sharing::Global)?;
+    println!("| start (px, deg) | found shift (px) | found tilt (deg) | misfit (stated) | records | seconds |");
+    println!("|---|---|---|---|---|---|");
+    let mut pictures = Vec::new();
+    for (shift, tilt) in [(0.0, 0.0), (3.0, 0.0), (-3.0, 0.0), (3.0, 0.5)] {
+        let t = Instant::now();
+        let problem = ModelProblem {
+            grid: s.grid,
+            model: &model,
+            b: &s.sinogram,
+            bounds: Bounds::around(&[0.0, 0.0], &[10.0, 3f64.to_radians()])?,
+            p0: Some(vec![shift, f64::to_radians(tilt)]),
+        };
+        let options = ModelOptions {
+            records: 20,
+            // the start is the point to test: no start scan
+            global_scan: 0,
+            ..Default::default()
+        };
+        let res = calibrate_model(&HybridLsqr::default(), &problem, &options)?;
+        let stated = calibrate_model(
+            &HybridLsqr::default(),
+            &ModelProblem {
+                p0: Some(vec![0.0, 0.0]),
+                ..problem.clone()
+            },
+            &ModelOptions {
+                records: 1,
+                ..options
+            },
+        )?;
+        println!(
+            "| {shift:+}, {tilt:+} | {:+.4} | {:+.4} | {:.5} ({:.5}) | {} | {:.1} |",
+            res.p[0],
+            res.p[1].to_degrees(),
+            res.misfit,
+            stated.misfit,
+            res.history.len(),
+            t.elapsed().as_secs_f64()
+        );
+        if (shift, tilt) == (3.0, 0.5) {
+            let start = calibrate_model(
+                &HybridLsqr::default(),
+                &problem,
+                &ModelOptions {
+                    records: 1,
+                    ..options
+                },
+            )?;
+            pictures = vec![start.x, res.x, stated.x];
+        }
+    }
+    let dir = std::path::PathBuf::from("out/geometry_models");
+    std::fs::create_dir_all(&dir).map_err(|e| tomocal::Error::Io {
+        path: dir.display().to_string(),
+        message: e.to_string(),
+    })?;
+    let path = dir.join("htc_side_by_side.png");
+    let refs: Vec<&[f64]> = pictures.iter().map(|x| x.as_slice()).collect();
+    common::mosaic(&path, s.grid.nx(), &refs, (0.0, 0.04))?;
+    println!(
+        "\nwrote {} (start 3 px and 0.5 deg off | recovered | stated; 0 .. 0.04 / mm)",
+        path.display()
+    );
+    Ok(())
+}
+
+/// The misfit after the image step against the detector shift, with hybrid LSQR's own stopping
+/// rule and with a fixed effort (CGLS, 200 iterations): 32^2, 60 views, exact line integrals of
+/// the Shepp-Logan phantom, no noise (the setting of the test
+/// `calibration_keeps_a_geometry_that_is_already_right`).
+fn ranking() -> tomocal::Result<()> {
+    let grid = ImageGrid::square(32)?;
+    let angles: Vec<f64> = (0..60).map(|i| 6.0 * i as f64 + 0.37).collect();
+    let scan = FanBeam::from_degrees(&angles, 80.0, Detector::flat(60, 1.7, 144.0)?)?;
+    let model =
+        GeometryModel::new(VecScan::from_fan_beam(&scan)?).with(DetectorShift, Sharing::Global)?;
+    let phantom = Phantom::modified_shepp_logan();
+    let b: Vec<f64> = (0..60)
+        .flat_map(|i| {
+            model
+                .nominal()
+                .view_rays(i)
+                .into_iter()
+                .map(|ray| phantom.line_integral(&ray, &grid, Frame::ImageSquare))
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    println!("| shift (px) | hybrid LSQR misfit | its iterations | CGLS (200) misfit |");
+    println!("|---|---|---|---|");
+    for k in -3..=3 {
+        let shift = k as f64 * 4.0 / 34.0;
+        let a = VecProjector::new(grid, model.scan(&[shift])?)?;
+        let misfit = |x: &[f64]| {
+            let mut y = vec![0.0; b.len()];
+            a.apply(x, &mut y, Par::Seq);
+            let r: Vec<f64> = y.iter().zip(&b).map(|(u, v)| u - v).collect();
+            norm2(&r) / norm2(&b)
+        };
+        let lp = LinearProblem::new(&a, &b);
+        let hybrid = HybridLsqr::default().solve(&lp, &mut tomocal::observe::NoObserver)?;
+        let cgls = Cgls::new(CglsOptions {
+            max_iter: 200,
+            ..Default::default()
+        })?
+        .solve(&lp, &mut tomocal::observe::NoObserver)?;
+        println!(
+            "| {shift:+.3} | {:.4} | {} | {:.4} |",
+            misfit(&hybrid.x),
+            hybrid.info.iterations,
+            misfit(&cgls.x)
+        );
+    }
+    Ok(())
+}

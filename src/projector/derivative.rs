@@ -1,0 +1,345 @@
+//! Exact derivatives of line integrals of a pixel image with respect to the ray's geometry.
+//!
+//! A pixel image `f` is piecewise constant, so its gradient is a sum of line masses on the pixel
+//! edges: across a vertical edge `x = x_k` it jumps by `Δ = f(right) - f(left)`, and
+//! `∂f/∂x = Δ δ(x - x_k)`. Move a line `P(t) = o + t u` (unit `u`, `t` the arc length from
+//! the origin `o`) sideways by `δ(t) = δ0 + t δ1` along its left normal `n = (-u_y, u_x)`
+//! (a shift plus a turn about `o`); then
+//!
+//! ```text
+//! dI = ∫ ∇f(P(t)) · n δ(t) dt = Σ_crossings Δ_k (n · e_k) / |u · e_k| (δ0 + t_k δ1) = m0 δ0 + m1 δ1
+//! ```
+//!
+//! with `e_k` the normal of the edge crossed at `t_k`. The two **moments** `m0 = Σ w_k` and
+//! `m1 = Σ w_k t_k` (`w_k = Δ_k (n·e_k)/|u·e_k|`) are the whole first-order sensitivity of the ray;
+//! every geometry parameter reaches the data through them and the chain rule. The image's border
+//! is an edge like the others (outside is zero). The formula is the derivative of the exact
+//! line-intersection projector wherever that is differentiable: everywhere except for lines
+//! through a pixel corner or along a grid line (where the projection has a kink).
+
+use super::siddon::GridFrame;
+use crate::geometry::{FanFlatVec, ImageGrid, Ray};
+
+/// The moments `[m0, m1]` of `ray` in image `x` (see the module docs); `ray.direction` must be a
+/// unit vector. Lengths are world units.
+pub(crate) fn ray_moments(frame: &GridFrame, ray: &Ray, x: &[f64]) -> [f64; 2] {
+    let (nx, ny) = (frame.nx, frame.ny);
+    assert!(x.len() >= nx * ny, "image shorter than the grid");
+    let [ux, uy] = ray.direction;
+    // origin in pixel units from the bottom-left corner
+    let qx = (ray.origin[0] - frame.x_left) * frame.inv_h;
+    let qy = (ray.origin[1] - frame.y_bottom) * frame.inv_h;
+    let mut m = [0.0, 0.0];
+    if ux != 0.0 {
+        // vertical edges x = k, met at y = qy + (k - qx) uy/ux; n·e_x = -u_y, |u·e_x| = |u_x|
+        edge_family(
+            [qx, qy],
+            [ux, uy],
+            [nx, ny],
+            frame.h,
+            -uy / ux.abs(),
+            |minor, k| {
+                // SAFETY: minor < ny and k <= nx (edge_family's contract), so every index
+                // read lies in the grid, which `x` covers (asserted above)
+                let row = ny - 1 - minor;
+                let left = if k > 0 {
+                    unsafe { *x.get_unchecked(row * nx + k - 1) }
+                } else {
+                    0.0
+                };
+                let right = if k < nx {
+                    unsafe { *x.get_unchecked(row * nx + k) }
+                } else {
+                    0.0
+                };
+                right - left
+            },
+            &mut m,
+        );
+    }
+    if uy != 0.0 {
+        // horizontal edges y = k, met at x = qx + (k - qy) ux/uy; n·e_y = u_x, |u·e_y| = |u_y|;
+        // the pixel above the edge has its bottom at y = k (row ny - 1 - k)
+        edge_family(
+            [qy, qx],
+            [uy, ux],
+            [ny, nx],
+            frame.h,
+            ux / uy.abs(),
+            |col, k| {
+                // SAFETY: col < nx and k <= ny (edge_family's contract), as above
+                let above = if k < ny {
+                    unsafe { *x.get_unchecked((ny - 1 - k) * nx + col) }
+                } else {
+                    0.0
+                };
+                let below = if k > 0 {
+                    unsafe { *x.get_unchecked((ny - k) * nx + col) }
+                } else {
+                    0.0
+                };
+                above - below
+            },
+            &mut m,
+        );
+    }
+    m
+}
+
+/// Adds the crossings of one family of grid lines (`major = k`, `k = 0..=n_major`) to the
+/// moments: the line meets `major = k` at `minor = q_minor + (k - q_major) u_minor / u_major`,
+/// which must lie inside `[0, n_minor)`; `jump(minor cell, k)` is the image's jump across it,
+/// called only with `minor cell < n_minor` and `k <= n_major`.
+#[inline(always)]
+fn edge_family(
+    [q_major, q_minor]: [f64; 2],
+    [u_major, u_minor]: [f64; 2],
+    [n_major, n_minor]: [usize; 2],
+    h: f64,
+    scale: f64,
+    jump: impl Fn(usize, usize) -> f64,
+    m: &mut [f64; 2],
+) {
+    let slope = u_minor / u_major;
+    let t_per_k = h / u_major;
+    let at = |k: f64| q_minor + (k - q_major) * slope;
+    // the k whose crossing lies inside the minor range (widened by one, checked exactly below)
+    let (mut lo, mut hi) = (0.0f64, n_major as f64);
+    if slope != 0.0 {
+        let (a, b) = ((0.0 - at(0.0)) / slope, (n_minor as f64 - at(0.0)) / slope);
+        lo = lo.max(a.min(b).floor() - 1.0);
+        hi = hi.min(a.max(b).ceil() + 1.0);
+    }
+    if lo.is_nan() || hi.is_nan() || lo > hi {
+        return;
+    }
+    let (k_lo, k_hi) = (lo as usize, (hi as usize).min(n_major));
+    let crossing = |k: usize| -> [f64; 2] {
+        let kf = k as f64;
+        let minor = at(kf);
+        if !(minor >= 0.0 && minor < n_minor as f64) {
+            return [0.0, 0.0];
+        }
+        // SAFETY: 0 <= minor < n_minor (checked just above), so the conversion is exact and
+        // in range for usize
+        let cell = unsafe { minor.to_int_unchecked::<usize>() }.min(n_minor - 1);
+        let w = jump(cell, k) * scale;
+        [w, w * (kf - q_major) * t_per_k]
+    };
+    // two independent sums halve the chain of dependent additions
+    let (mut m0, mut m1) = ([0.0; 2], [0.0; 2]);
+    let mut k = k_lo;
+    while k < k_hi {
+        let (c0, c1) = (crossing(k), crossing(k + 1));
+        m0[0] += c0[0];
+        m1[0] += c0[1];
+        m0[1] += c1[0];
+        m1[1] += c1[1];
+        k += 2;
+    }
+    if k == k_hi {
+        let c = crossing(k);
+        m0[0] += c[0];
+        m1[0] += c[1];
+    }
+    let (m0, m1) = (m0[0] + m0[1], m1[0] + m1[1]);
+    m[0] += m0;
+    m[1] += m1;
+}
+
+/// The derivative of every ray of `row` (detector pixel `j` at `c_j` steps from the centre) with
+/// respect to the row's six numbers `[srcX, srcY, dX, dY, uX, uY]`, written to `out[j]`.
+pub(crate) fn row_gradients(frame: &GridFrame, row: &FanFlatVec, x: &[f64], out: &mut [[f64; 6]]) {
+    row_gradients_with(row, |ray| ray_moments(frame, ray, x), out);
+}
+
+/// [`row_gradients`] for any object whose rays' moments `moments(ray)` gives (a pixel image, or
+/// an analytic phantom in the tests).
+pub(crate) fn row_gradients_with(
+    row: &FanFlatVec,
+    moments: impl Fn(&Ray) -> [f64; 2],
+    out: &mut [[f64; 6]],
+) {
+    let n = out.len();
+    for (j, g) in out.iter_mut().enumerate() {
+        let c = crate::geometry::pixel_coordinate(j, n);
+        let ray = crate::geometry::row_ray(row, c);
+        let d = [
+            row.detector_centre[0] + c * row.detector_step[0] - row.source[0],
+            row.detector_centre[1] + c * row.detector_step[1] - row.source[1],
+        ];
+        let len = d[0].hypot(d[1]);
+        let [m0, m1] = moments(&ray);
+        let normal = [-ray.direction[1], ray.direction[0]];
+        // the line moves by n·dS at the source (t = 0) and by n·dD at the pixel (t = len)
+        let (gs, gd) = (m0 - m1 / len, m1 / len);
+        *g = [
+            gs * normal[0],
+            gs * normal[1],
+            gd * normal[0],
+            gd * normal[1],
+            c * gd * normal[0],
+            c * gd * normal[1],
+        ];
+    }
+}
+
+/// `[∂I/∂theta, ∂I/∂R]` of a ray of a fan that is rigid with its source `source` (distance
+/// `R` from the origin): turning the view by `dtheta` rotates the whole fan about the origin,
+/// changing `R` slides it along the line through the origin and the source.
+pub(crate) fn rigid_fan_gradient(moments: [f64; 2], ray: &Ray) -> [f64; 2] {
+    let [m0, m1] = moments;
+    let s = ray.origin;
+    let normal = [-ray.direction[1], ray.direction[0]];
+    let r = s[0].hypot(s[1]);
+    // a turn about the origin moves the point P by J P (J: +90 degrees); along the ray
+    // n·J(S + t u) = n·J S + t, since J u = n
+    let js = [-s[1], s[0]];
+    let d_theta = m0 * (normal[0] * js[0] + normal[1] * js[1]) + m1;
+    let d_r = m0 * (normal[0] * s[0] + normal[1] * s[1]) / r;
+    [d_theta, d_r]
+}
+
+/// The exact first-order sensitivity of a line integral through a pixel image to moving the line.
+///
+/// Returns `[m0, m1]`: moving the point at arc length `t` from `ray.origin` sideways by
+/// `δ0 + t δ1` along the line's left normal `(-u_y, u_x)` changes the line integral by
+/// `m0 δ0 + m1 δ1` to first order (see `docs/geometry-models.md`). The direction need not be a
+/// unit vector (it is normalized here; `t` is then arc length).
+///
+/// # Errors
+/// As [`super::ray_weights`] for a ray that is not a line, and
+/// [`crate::Error::DimensionMismatch`] when `x` does not cover the grid.
+///
+/// # Example
+/// ```
+/// use tomocal::geometry::{ImageGrid, Ray};
+/// use tomocal::projector::line_sensitivity;
+/// // a 2 x 2 image whose right column is 1: a steep ray crossing the middle edge
+/// let grid = ImageGrid::square(2).unwrap();
+/// let x = [0.0, 1.0, 0.0, 1.0];
+/// let d = [0.1f64, -1.0];
+/// let n = d[0].hypot(d[1]);
+/// let ray = Ray { origin: [0.0, 5.0], direction: [d[0] / n, d[1] / n] };
+/// let [m0, _] = line_sensitivity(&grid, &ray, &x).unwrap();
+/// // against central differences of the exact projector under a sideways shift of the line
+/// let h = 1e-6;
+/// let shifted = |s: f64| {
+///     let r = Ray { origin: [ray.origin[0] - s * ray.direction[1], ray.origin[1] + s * ray.direction[0]], ..ray };
+///     tomocal::projector::ray_weights(&grid, &r).unwrap().iter().map(|&(p, l)| x[p] * l).sum::<f64>()
+/// };
+/// let fd = (shifted(h) - shifted(-h)) / (2.0 * h);
+/// assert!((m0 - fd).abs() < 1e-6 * fd.abs().max(1.0));
+/// ```
+pub fn line_sensitivity(grid: &ImageGrid, ray: &Ray, x: &[f64]) -> crate::Result<[f64; 2]> {
+    crate::error::ensure_len("x", grid.len(), x.len())?;
+    let unit = super::unit_ray(ray)?;
+    Ok(ray_moments(&GridFrame::new(grid), &unit, x))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::projector::siddon::ray_sum;
+    use rand::{Rng, SeedableRng};
+
+    fn unit(a: f64) -> [f64; 2] {
+        [a.cos(), a.sin()]
+    }
+
+    /// Central differences of the exact projector in the shift and the turn of the line.
+    fn fd_moments(frame: &GridFrame, ray: &Ray, x: &[f64], h: f64) -> [f64; 2] {
+        let n = [-ray.direction[1], ray.direction[0]];
+        let moved = |d0: f64, d1: f64| {
+            // shift by d0 along n, then turn by d1 about the (shifted) origin
+            let o = [ray.origin[0] + d0 * n[0], ray.origin[1] + d0 * n[1]];
+            let (s, c) = d1.sin_cos();
+            let u = ray.direction;
+            ray_sum(
+                frame,
+                &Ray {
+                    origin: o,
+                    direction: [c * u[0] - s * u[1], s * u[0] + c * u[1]],
+                },
+                x,
+            )
+        };
+        [
+            (moved(h, 0.0) - moved(-h, 0.0)) / (2.0 * h),
+            (moved(0.0, h) - moved(0.0, -h)) / (2.0 * h),
+        ]
+    }
+
+    #[test]
+    fn moments_match_central_differences_on_generic_rays() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        for (nx, ny, px) in [(1, 1, 1.0), (7, 5, 0.3), (32, 32, 1.0), (16, 40, 2.5)] {
+            let grid = ImageGrid::new(nx, ny, px).unwrap();
+            let frame = GridFrame::new(&grid);
+            let x: Vec<f64> = (0..grid.len())
+                .map(|_| rng.random_range(-1.0..2.0))
+                .collect();
+            let r = grid.circumradius();
+            let (mut checked, mut kinks) = (0, 0);
+            for _ in 0..400 {
+                let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+                let dist = r * rng.random_range(1.1..3.0);
+                let origin = [dist * a.cos(), dist * a.sin()];
+                // aim at a random point of the image
+                let target = [
+                    rng.random_range(-0.5..0.5) * grid.width(),
+                    rng.random_range(-0.5..0.5) * grid.height(),
+                ];
+                let d = [target[0] - origin[0], target[1] - origin[1]];
+                let ray = Ray {
+                    origin,
+                    direction: unit(d[1].atan2(d[0])),
+                };
+                let exact = ray_moments(&frame, &ray, &x);
+                // a step far below a pixel; where the rays' difference quotients at two steps
+                // disagree, a pixel corner lies within the step (a kink): counted, not compared
+                let step = 1e-7 * px;
+                let (fd, fd_half) = (
+                    fd_moments(&frame, &ray, &x, step),
+                    fd_moments(&frame, &ray, &x, step / 4.0),
+                );
+                let tol = |k: usize| 1e-6 * exact[k].abs().max(if k == 0 { 1.0 } else { r });
+                let close =
+                    |a: [f64; 2], b: [f64; 2]| (0..2).all(|k| (a[k] - b[k]).abs() <= tol(k));
+                if close(exact, fd) {
+                    checked += 1;
+                } else {
+                    assert!(
+                        !close(fd, fd_half),
+                        "grid {nx}x{ny}: exact {exact:?} against differences {fd:?} and \
+                         {fd_half:?} (ray {ray:?})"
+                    );
+                    kinks += 1;
+                }
+            }
+            assert!(kinks <= 4 && checked + kinks == 400, "{kinks} kinks");
+        }
+    }
+
+    #[test]
+    fn a_constant_image_has_the_chord_derivative_of_its_box() {
+        // f = 1 on a square of side 2 (one pixel of size 2): a vertical-ish ray at x = a has
+        // chord 2 / |u_y|, independent of a while inside; turning it about the origin far above
+        // changes the chord and the crossing point: compare with differences of the exact chord
+        let grid = ImageGrid::new(1, 1, 2.0).unwrap();
+        let frame = GridFrame::new(&grid);
+        let x = [1.0];
+        let ray = Ray {
+            origin: [0.2, 10.0],
+            direction: unit(-std::f64::consts::FRAC_PI_2 + 0.01),
+        };
+        let m = ray_moments(&frame, &ray, &x);
+        let fd = fd_moments(&frame, &ray, &x, 1e-7);
+        assert!(
+            (m[0] - fd[0]).abs() < 1e-7 && (m[1] - fd[1]).abs() < 1e-6,
+            "{m:?} {fd:?}"
+        );
+        // a small tilt of a steep line through a box: pure shifts keep the chord (m0 = 0)
+        assert!(m[0].abs() < 1e-12, "{m:?}");
+    }
+}

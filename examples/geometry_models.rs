@@ -4,7 +4,11 @@
 //! cargo run --release --example geometry_models -- shift 20    # global detector shift (COR), 20 seeds
 //! cargo run --release --example geometry_models -- tilt 20     # global shift + in-plane tilt
 //! cargo run --release --example geometry_models -- motion 3    # per-view rigid motion
+//! cargo run --release --example geometry_models -- motion-translation 3   # per-view translations only
 //! cargo run --release --example geometry_models -- tilt 3 --same-grid   # data from the pixel image (inverse crime)
+//! cargo run --release --example geometry_models -- tilt 3 --fine 2      # reconstruct on a 2x finer grid
+//! cargo run --release --example geometry_models -- tilt 3 --fista       # image step FISTA, x >= 0
+//! (and `--records R` for longer runs, `--history` for each record on stderr)
 //! cargo run --release --example geometry_models -- ranking     # why geometries are ranked at a fixed effort
 //! cargo run --release --example geometry_models -- htc         # HTC 2022 scan, stated offset hidden
 //!                                                               # (writes out/geometry_models/htc_side_by_side.png)
@@ -22,7 +26,9 @@ use std::time::Instant;
 use tomocal::bcd::{calibrate_model, ModelOptions, ModelProblem};
 use tomocal::data::{MeasuredScan, Reduction};
 use tomocal::geometry::{Detector, FanBeam, ImageGrid, VecScan};
-use tomocal::linear::{Cgls, CglsOptions, HybridLsqr, LinearProblem, LinearSolver};
+use tomocal::linear::{
+    Cgls, CglsOptions, Fista, FistaOptions, HybridLsqr, LinearMethod, LinearProblem, LinearSolver,
+};
 use tomocal::linop::norm2;
 use tomocal::model::{DetectorShift, DetectorTilt, GeometryModel, RigidMotion, Sharing};
 use tomocal::phantom::{Frame, Phantom};
@@ -48,7 +54,27 @@ fn run() -> tomocal::Result<()> {
         return ranking();
     }
     let n = 128;
-    let grid = ImageGrid::square(n)?;
+    // `--fine K`: reconstruct on a K times finer grid of the same extent (pixel 1/K)
+    let fine: usize = args
+        .iter()
+        .position(|a| a == "--fine")
+        .and_then(|i| args.get(i + 1))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1);
+    let grid = ImageGrid::new(fine * n, fine * n, 1.0 / fine as f64)?;
+    // `--records R`: the records of each run (default: ModelOptions' default)
+    let records: usize = args
+        .iter()
+        .position(|a| a == "--records")
+        .and_then(|i| args.get(i + 1))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(ModelOptions::default().records);
+    // `--fista`: the image step is FISTA with x >= 0 (100 iterations) instead of hybrid LSQR
+    let image_step = if args.iter().any(|a| a == "--fista") {
+        LinearMethod::Fista(Fista::new(FistaOptions::default())?)
+    } else {
+        LinearMethod::default()
+    };
     let angles: Vec<f64> = (0..180).map(|i| 2.0 * i as f64).collect();
     let r = 2.0 * n as f64;
     let scan = FanBeam::from_degrees(&angles, r, Detector::flat(200, 2.0, 2.0 * r)?)?;
@@ -91,15 +117,27 @@ fn run() -> tomocal::Result<()> {
             bounds: Bounds::around(&vec![0.0; model.n_params()], &half)?,
             p0: None,
         };
-        let res = calibrate_model(&HybridLsqr::default(), &problem, &ModelOptions::default())?;
+        let options = ModelOptions {
+            records,
+            ..Default::default()
+        };
+        let res = calibrate_model(&image_step, &problem, &options)?;
         let secs = t.elapsed().as_secs_f64();
+        if args.iter().any(|a| a == "--history") {
+            for h in &res.history {
+                eprintln!(
+                    "record {}: misfit {:.5}, judged {:.5}, best {}, LM iterations {}",
+                    h.record, h.misfit, h.judged, h.kept, h.lm_iterations
+                );
+            }
+        }
         let at_truth = ModelProblem {
             bounds: Bounds::around(&p_true, &vec![0.0; model.n_params()])?,
             p0: Some(p_true.clone()),
             ..problem.clone()
         };
         let floor = calibrate_model(
-            &HybridLsqr::default(),
+            &image_step,
             &at_truth,
             &ModelOptions {
                 records: 1,
@@ -115,13 +153,35 @@ fn run() -> tomocal::Result<()> {
             "shift" => format!("shift {:+.4} px", d[0]),
             "tilt" => format!("shift {:+.4} px, tilt {:+.4} deg", d[0], d[1].to_degrees()),
             _ => {
-                let rms =
-                    |k: usize| ((0..180).map(|i| d[3 * i + k].powi(2)).sum::<f64>() / 180.0).sqrt();
+                // also with the common motion removed: a common rigid motion of the object is
+                // the image's own position (the gauge)
+                let mean = |k: usize| (0..180).map(|i| d[3 * i + k]).sum::<f64>() / 180.0;
+                let rms = |k: usize, m: f64| {
+                    ((0..180).map(|i| (d[3 * i + k] - m).powi(2)).sum::<f64>() / 180.0).sqrt()
+                };
+                // the translation error along each view's central ray and across it
+                let (mut along, mut across) = (0.0, 0.0);
+                for (i, row) in nominal.rows().iter().enumerate() {
+                    let c = [
+                        row.detector_centre[0] - row.source[0],
+                        row.detector_centre[1] - row.source[1],
+                    ];
+                    let l = c[0].hypot(c[1]);
+                    let (a, b) = (d[3 * i], d[3 * i + 1]);
+                    along += ((a * c[0] + b * c[1]) / l).powi(2);
+                    across += ((b * c[0] - a * c[1]) / l).powi(2);
+                }
                 format!(
-                    "rms tx {:.3} px, ty {:.3} px, phi {:.3} deg",
-                    rms(0),
-                    rms(1),
-                    rms(2).to_degrees()
+                    "rms tx {:.3} px, ty {:.3} px, phi {:.3} deg (common part removed: {:.3}, \
+                     {:.3} px, {:.3} deg; along / across the central ray {:.3} / {:.3} px)",
+                    rms(0, 0.0),
+                    rms(1, 0.0),
+                    rms(2, 0.0).to_degrees(),
+                    rms(0, mean(0)),
+                    rms(1, mean(1)),
+                    rms(2, mean(2)).to_degrees(),
+                    (along / 180.0).sqrt(),
+                    (across / 180.0).sqrt()
                 )
             }
         };
@@ -238,9 +298,13 @@ fn family(
                 let mean = (0..nv).map(|i| p[3 * i + k]).sum::<f64>() / nv as f64;
                 (0..nv).for_each(|i| p[3 * i + k] -= mean);
             }
-            let half = (0..nv)
-                .flat_map(|_| [2.0, 2.0, 1f64.to_radians()])
-                .collect();
+            // `motion-translation`: the object only moves (no turn), the turn held at zero
+            let turn = which != "motion-translation";
+            if !turn {
+                (0..nv).for_each(|i| p[3 * i + 2] = 0.0);
+            }
+            let half_turn = if turn { 1f64.to_radians() } else { 0.0 };
+            let half = (0..nv).flat_map(|_| [2.0, 2.0, half_turn]).collect();
             (base.with(RigidMotion, Sharing::PerView)?, p, half)
         }
     })

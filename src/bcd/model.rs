@@ -313,9 +313,11 @@ pub fn calibrate_model_observed<L: LinearSolver>(
         for k in 0..options.global_scan {
             let mut q = p.clone();
             q[i] = lo + (k as f64 + 0.5) * (hi - lo) / options.global_scan as f64;
-            let j = run.judge(&q)?;
-            if j < judged {
-                (p, judged) = (q, j);
+            // (a point whose geometry has no rays, far out in wide bounds, is skipped)
+            if let Some(j) = run.judge_valid(&q)? {
+                if j < judged {
+                    (p, judged) = (q, j);
+                }
             }
         }
     }
@@ -346,9 +348,10 @@ pub fn calibrate_model_observed<L: LinearSolver>(
         let mut tried = None;
         if options.variable_projection {
             if let Some(p_vp) = run.varpro_step(&p, &x)? {
-                let j = run.judge(&p_vp)?;
-                if j < judged {
-                    tried = Some((p_vp, j, 1));
+                if let Some(j) = run.judge_valid(&p_vp)? {
+                    if j < judged {
+                        tried = Some((p_vp, j, 1));
+                    }
                 }
             }
         }
@@ -445,6 +448,15 @@ impl<L: LinearSolver> Run<'_, L> {
             self.options.judge_iterations,
             self.options.par,
         )
+    }
+
+    /// [`Self::judge`], or `None` when `p` gives no valid geometry (a candidate to skip).
+    fn judge_valid(&self, p: &[f64]) -> Result<Option<f64>> {
+        match self.judge(p) {
+            Ok(j) => Ok(Some(j)),
+            Err(Error::InvalidGeometry { .. }) => Ok(None),
+            Err(e) => Err(e),
+        }
     }
 
     /// `||A(p) x - b||^2`, or `None` when `p` gives no valid geometry.

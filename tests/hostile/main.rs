@@ -16,6 +16,7 @@
 mod driver;
 mod files;
 mod geometry;
+mod models;
 mod runner;
 mod solvers;
 
@@ -24,7 +25,7 @@ mod solvers;
 #[ignore = "the long run: 40 times every count, about five minutes on 2 cores"]
 fn long_run() {
     runner::LONG.store(true, std::sync::atomic::Ordering::SeqCst);
-    let properties: [(&str, fn()); 29] = [
+    let properties: [(&str, fn()); 32] = [
         ("image_grids", geometry::image_grids),
         ("detectors", geometry::detectors),
         ("scans", geometry::scans),
@@ -78,6 +79,9 @@ fn long_run() {
         ("bcd_problems", driver::bcd_problems),
         ("bcd_options", driver::bcd_options),
         ("observers", driver::observers_that_cancel_or_panic),
+        ("vector_scans", models::vector_scans),
+        ("geometry_models", models::geometry_models),
+        ("model_calibrations", models::model_calibrations),
     ];
     let start = std::time::Instant::now();
     for (name, property) in properties {

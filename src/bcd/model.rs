@@ -310,9 +310,11 @@ pub fn calibrate_model_observed<L: LinearSolver>(
     let mut judged = run.judge(&p)?;
     for i in problem.model.global_params() {
         let (lo, hi) = (problem.bounds.lower()[i], problem.bounds.upper()[i]);
-        for k in 0..options.global_scan {
+        // (a parameter fixed by its bounds has nothing to scan)
+        let points = if hi > lo { options.global_scan } else { 0 };
+        for k in 0..points {
             let mut q = p.clone();
-            q[i] = lo + (k as f64 + 0.5) * (hi - lo) / options.global_scan as f64;
+            q[i] = lo + (k as f64 + 0.5) * (hi - lo) / points as f64;
             // (a point whose geometry has no rays, far out in wide bounds, is skipped)
             if let Some(j) = run.judge_valid(&q)? {
                 if j < judged {
@@ -481,28 +483,26 @@ impl<L: LinearSolver> Run<'_, L> {
         Ok(c.sqrt() / norm2(self.problem.b).max(f64::MIN_POSITIVE))
     }
 
-    /// Every view's Jacobian at `(p, x)` and the residual `A(p) x - b`.
-    fn jacobians(&self, p: &[f64], x: &[f64]) -> Result<(Vec<ViewJacobian>, Vec<f64>)> {
+    /// Every view's Jacobian at `(p, x)`.
+    fn jacobians(&self, p: &[f64], x: &[f64]) -> Vec<ViewJacobian> {
         let model = self.problem.model;
-        let grid = self.problem.grid;
-        let frame = GridFrame::new(&grid);
-        let a = VecProjector::new(grid, model.scan(p)?)?;
-        let mut r = vec![0.0; a.nrows()];
-        a.apply(x, &mut r, self.options.par);
-        r.iter_mut().zip(self.problem.b).for_each(|(u, v)| *u -= v);
+        let frame = GridFrame::new(&self.problem.grid);
         let per_view = |i: usize| model.view_jacobian_unchecked(&frame, i, p, x);
         let n_views = model.nominal().n_views();
-        let jac = match self.options.par {
+        match self.options.par {
             Par::Seq => (0..n_views).map(per_view).collect(),
             Par::Rayon(_) => (0..n_views).into_par_iter().map(per_view).collect(),
-        };
-        Ok((jac, r))
+        }
     }
 
     /// The Gauss-Newton matrix `J^T J` and gradient `J^T r` at `(p, x)`, summed view by view in
     /// view order (so the result does not depend on the thread count).
     fn normal_equations(&self, p: &[f64], x: &[f64]) -> Result<(Mat<f64>, Vec<f64>)> {
-        let (jac, r) = self.jacobians(p, x)?;
+        let a = VecProjector::new(self.problem.grid, self.problem.model.scan(p)?)?;
+        let mut r = vec![0.0; a.nrows()];
+        a.apply(x, &mut r, self.options.par);
+        r.iter_mut().zip(self.problem.b).for_each(|(u, v)| *u -= v);
+        let jac = self.jacobians(p, x);
         let h = gauss_newton_matrix(&jac, self.problem.model.n_params());
         Ok((h, jt_times(&jac, &r, self.problem.model.n_params())))
     }
@@ -510,7 +510,11 @@ impl<L: LinearSolver> Run<'_, L> {
     /// One variable-projection step (Kaufman's): the image and the geometry step from the
     /// joint linearization `A(p) z + J delta ~ b`; returns `p + delta` on the box.
     fn varpro_step(&self, p: &[f64], x: &[f64]) -> Result<Option<Vec<f64>>> {
-        let (jac, _) = self.jacobians(p, x)?;
+        self.problem
+            .model
+            .scan(p)?
+            .validate_for(&self.problem.grid)?;
+        let jac = self.jacobians(p, x);
         let n = p.len();
         let mut h = gauss_newton_matrix(&jac, n);
         let scale = (0..n).map(|i| h[(i, i)]).fold(0.0f64, f64::max);

@@ -11,7 +11,7 @@ use std::f64::consts::{FRAC_PI_2, PI};
 
 mod vec_scan;
 pub use vec_scan::VecScan;
-pub(crate) use vec_scan::{pixel_coordinate, row_ray};
+pub(crate) use vec_scan::{pixel_coordinate, row_ray, row_segment};
 
 /// An `nx x ny` grid of square pixels of side `pixel_size`, centred at the origin.
 ///
@@ -366,7 +366,7 @@ impl Detector {
             } => (0..n_pixels)
                 .map(|j| {
                     // At theta = 0: central direction (0, -1), detector axis u = (-1, 0).
-                    let t = (j as f64 - (n_pixels as f64 - 1.0) / 2.0) * pixel_width + offset;
+                    let t = pixel_coordinate(j, n_pixels) * pixel_width + offset;
                     // scaled first, so that subnormal widths and distances normalize exactly
                     let s = t.abs().max(source_detector_distance);
                     let v = [-t / s, -source_detector_distance / s];

@@ -147,15 +147,22 @@ pub(crate) fn pixel_coordinate(j: usize, n_pixels: usize) -> f64 {
 /// The ray from the row's source through the detector point `c` steps from its centre.
 #[inline]
 pub(crate) fn row_ray(row: &FanFlatVec, c: f64) -> Ray {
+    row_segment(row, c).0
+}
+
+/// [`row_ray`] and the distance from the source to that detector point.
+#[inline]
+pub(crate) fn row_segment(row: &FanFlatVec, c: f64) -> (Ray, f64) {
     let d = [
         row.detector_centre[0] + c * row.detector_step[0] - row.source[0],
         row.detector_centre[1] + c * row.detector_step[1] - row.source[1],
     ];
     let n = d[0].hypot(d[1]);
-    Ray {
+    let ray = Ray {
         origin: row.source,
         direction: [d[0] / n, d[1] / n],
-    }
+    };
+    (ray, n)
 }
 
 /// `Err(reason)` for a row without well-defined rays.

@@ -307,14 +307,16 @@ impl GeometryModel {
 
     /// The indices of the parameters that move view `view`, ascending.
     pub fn view_params(&self, view: usize) -> Vec<usize> {
-        let n = self.nominal.n_views();
         self.terms
             .iter()
-            .flat_map(|t| {
-                let start = t.offset + t.group_of(view, n) * t.group_len();
-                start..start + t.group_len()
-            })
+            .flat_map(|t| self.group_params(t, view))
             .collect()
+    }
+
+    /// The indices of term `t`'s parameters that move view `view`.
+    fn group_params(&self, t: &Term, view: usize) -> Range<usize> {
+        let start = t.offset + t.group_of(view, self.nominal.n_views()) * t.group_len();
+        start..start + t.group_len()
     }
 
     fn check(&self, p: &[f64]) -> Result<()> {
@@ -323,8 +325,7 @@ impl GeometryModel {
     }
 
     fn local<'p>(&self, t: &Term, view: usize, p: &'p [f64]) -> &'p [f64] {
-        let start = t.offset + t.group_of(view, self.nominal.n_views()) * t.group_len();
-        &p[start..start + t.group_len()]
+        &p[self.group_params(t, view)]
     }
 
     /// View `view`'s row at parameters `p` (unchecked lengths: internal).

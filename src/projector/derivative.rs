@@ -163,12 +163,7 @@ pub(crate) fn row_gradients_with(
     let n = out.len();
     for (j, g) in out.iter_mut().enumerate() {
         let c = crate::geometry::pixel_coordinate(j, n);
-        let ray = crate::geometry::row_ray(row, c);
-        let d = [
-            row.detector_centre[0] + c * row.detector_step[0] - row.source[0],
-            row.detector_centre[1] + c * row.detector_step[1] - row.source[1],
-        ];
-        let len = d[0].hypot(d[1]);
+        let (ray, len) = crate::geometry::row_segment(row, c);
         let [m0, m1] = moments(&ray);
         let normal = [-ray.direction[1], ray.direction[0]];
         // the line moves by n·dS at the source (t = 0) and by n·dD at the pixel (t = len)

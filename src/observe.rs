@@ -40,6 +40,80 @@ pub trait Observer<R> {
     }
     /// Called once at the end with the stop reason.
     fn on_finish(&mut self, _stop: &dyn Display) {}
+
+    /// Called inside an iteration, as its parts finish (see [`ProgressEvent`]), so that a long
+    /// iteration shows movement. Does nothing by default; cannot cancel (cancel in
+    /// [`Observer::on_iter`]).
+    fn on_progress(&mut self, _event: &ProgressEvent) {}
+}
+
+/// Movement inside one iteration of a driver, reported by [`Observer::on_progress`].
+///
+/// The BCD driver reports each iteration of its linear solves and each geometry block fitted;
+/// the events change nothing in the run (a run with an observer is bit for bit the run without).
+///
+/// # Example
+/// ```
+/// use tomocal::observe::{Observer, ProgressEvent, Stage};
+/// struct Count(usize);
+/// impl<R> Observer<R> for Count {
+///     fn on_progress(&mut self, p: &ProgressEvent) {
+///         if let ProgressEvent::LinearIteration { stage: Stage::Image, .. } = p {
+///             self.0 += 1;
+///         }
+///     }
+/// }
+/// let mut c = Count(0);
+/// Observer::<()>::on_progress(&mut c, &ProgressEvent::LinearIteration { record: 1, stage: Stage::Image, iteration: 1 });
+/// assert_eq!(c.0, 1);
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum ProgressEvent {
+    /// Iteration `iteration` (from 1) of a linear solve of record `record`'s `stage`.
+    LinearIteration {
+        /// The record being computed (from 1).
+        record: usize,
+        /// Which solve.
+        stage: Stage,
+        /// The solver's iteration number.
+        iteration: usize,
+    },
+    /// `done` of the `total` blocks of record `record`'s geometry step are fitted (per-block
+    /// fits; in parallel runs reported in groups).
+    BlocksFitted {
+        /// The record being computed (from 1).
+        record: usize,
+        /// Blocks fitted so far.
+        done: usize,
+        /// Blocks in the step.
+        total: usize,
+    },
+}
+
+/// The part of an iteration a [`ProgressEvent`] comes from.
+///
+/// # Example
+/// ```
+/// use tomocal::observe::Stage;
+/// assert_eq!(Stage::Geometry.to_string(), "geometry step");
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum Stage {
+    /// The image step: the regularized reconstruction for the current geometry.
+    Image,
+    /// The geometry step (its projected linear solve, for variable projection).
+    Geometry,
+}
+
+impl Display for Stage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Stage::Image => "image step",
+            Stage::Geometry => "geometry step",
+        })
+    }
 }
 
 /// The observer that does nothing.

@@ -8,7 +8,7 @@ use tomocal::bcd::{
 use tomocal::calibration::{run_seed, Family};
 use tomocal::linear::HybridLsqr;
 use tomocal::nonlinear::ImplicitFiltering;
-use tomocal::observe::{from_fn, Control, NoObserver};
+use tomocal::observe::{from_fn, Control, NoObserver, Observer, ProgressEvent, Stage};
 use tomocal::problem::{TestProblem, TestProblemOptions};
 use tomocal::{Bounds, Error, Par};
 
@@ -154,6 +154,71 @@ fn observer_cancels_cleanly() {
     assert_eq!(res.history.len(), 2);
     assert_eq!(seen, 2);
     assert!(p.bounds.contains(&res.offsets));
+}
+
+/// Counts the progress events of a run, per record and stage.
+#[derive(Default)]
+struct Events {
+    image_iterations: Vec<(usize, usize)>,
+    geometry_iterations: usize,
+    blocks: Vec<(usize, usize, usize)>,
+}
+
+impl Observer<BcdRecord> for Events {
+    fn on_progress(&mut self, event: &ProgressEvent) {
+        match *event {
+            ProgressEvent::LinearIteration {
+                record,
+                stage: Stage::Image,
+                iteration,
+            } => self.image_iterations.push((record, iteration)),
+            ProgressEvent::LinearIteration { .. } => self.geometry_iterations += 1,
+            ProgressEvent::BlocksFitted {
+                record,
+                done,
+                total,
+            } => self.blocks.push((record, done, total)),
+            _ => {}
+        }
+    }
+}
+
+#[test]
+fn progress_inside_records_is_reported_and_changes_nothing() {
+    let p = appendix(16, 1);
+    let problem = BcdProblem::from_test(&p).with_gauge(Gauge::Free);
+    for (opts, per_block) in [(cold(3), true), (varpro(3, false), false)] {
+        let quiet = driver(opts).run(&problem, &mut NoObserver).unwrap();
+        let mut events = Events::default();
+        let loud = driver(opts).run(&problem, &mut events).unwrap();
+        assert_eq!(quiet.x, loud.x);
+        assert_eq!(quiet.offsets, loud.offsets);
+        // every image iteration of every record is reported, numbered from 1 within a solve
+        let total: usize = quiet.history.iter().map(|r| r.linear_iterations).sum();
+        let reported = events.image_iterations.len() + events.geometry_iterations;
+        assert!(
+            reported >= total,
+            "{reported} events for {total} iterations"
+        );
+        assert_eq!(events.image_iterations[0], (1, 1));
+        assert!(events
+            .image_iterations
+            .iter()
+            .all(|&(k, _)| (1..=3).contains(&k)));
+        if per_block {
+            // each geometry step ends with all blocks fitted, in increasing counts
+            let ends: Vec<_> = events.blocks.iter().filter(|b| b.1 == b.2).collect();
+            assert_eq!(ends.len(), quiet.history.len() - 1);
+            assert!(events
+                .blocks
+                .windows(2)
+                .all(|w| w[0].0 < w[1].0 || w[0].1 < w[1].1));
+            assert_eq!(events.geometry_iterations, 0);
+        } else {
+            assert!(events.blocks.is_empty());
+            assert!(events.geometry_iterations > 0);
+        }
+    }
 }
 
 #[test]

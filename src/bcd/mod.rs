@@ -38,10 +38,11 @@ use crate::accel::FixedPointAccelerator;
 use crate::bounds::Bounds;
 use crate::error::{ensure_finite, ensure_len, Error, Result};
 use crate::geometry::{FanBeam, ImageGrid, ParamLayout, ViewParams};
+use crate::linear::LinearRecord;
 use crate::linear::{LinearProblem, LinearSolver};
 use crate::linop::{norm2, AdjointCheck, LinearOperator};
 use crate::nonlinear::{BoundedLeastSquares, Residuals};
-use crate::observe::{Control, NoObserver, Observer};
+use crate::observe::{Control, NoObserver, Observer, ProgressEvent, Stage};
 use crate::problem::TestProblem;
 use crate::projector::{MatrixFreeProjector, SparseProjector, ViewProjector};
 use crate::Par;
@@ -676,7 +677,7 @@ where
             }
         }
         let fingerprint = [problem.fingerprint(), self.method_fingerprint()];
-        let mut state = Sweep::new(self, problem);
+        let mut state = Sweep::new(self, problem, observer);
         let tracker = ErrorTracker::new(problem);
         let mut accel = self.accel.clone();
         accel.reset();
@@ -688,7 +689,7 @@ where
         let mut x_plain;
         match resume {
             None => {
-                observer.on_start("bcd");
+                state.observer.on_start("bcd");
                 // Record 1: the reconstruction with the starting geometry.
                 p = problem.p_start();
                 x = guarded("image step", 1, || state.solve_image(&p, None))?;
@@ -699,7 +700,7 @@ where
                 x_plain = true;
                 history = vec![first];
                 scanned = false;
-                let control = guarded("observer", 1, || Ok(observer.on_iter(&history[0])))?;
+                let control = guarded("observer", 1, || Ok(state.observer.on_iter(&history[0])))?;
                 stop = (control == Control::Stop).then_some(BcdStop::Cancelled);
             }
             Some(saved) => {
@@ -708,7 +709,7 @@ where
                     Some(memory) => accel.restore(memory)?,
                     None => accel.reset(),
                 }
-                observer.on_start("bcd (resumed)");
+                state.observer.on_start("bcd (resumed)");
                 state.elapsed_base = saved.history.last().map_or(Duration::ZERO, |r| r.elapsed);
                 state.settled_change = saved.history.last().and_then(|r| r.rel_change);
                 x = saved.x;
@@ -838,7 +839,7 @@ where
             state.settled_change = rec.rel_change;
             history.push(rec);
             let control = within("observer", k, &last, || {
-                Ok(observer.on_iter(history.last().expect("just pushed")))
+                Ok(state.observer.on_iter(history.last().expect("just pushed")))
             })?;
             last = snapshot(&x, &p, &history, scanned, &accel);
             if control == Control::Stop {
@@ -871,7 +872,7 @@ where
                 (p, x, kept_start) = (start_p, x_initial.clone(), true);
             }
         }
-        observer.on_finish(&stop);
+        state.observer.on_finish(&stop);
         let views = problem.layout.apply(problem.nominal.views(), &p)?;
         Ok(BcdResult {
             x,
@@ -892,6 +893,30 @@ where
             Some(c) if at_end || state.records() % c.every == 0 => state.save(&c.dir),
             _ => Ok(()),
         }
+    }
+}
+
+/// Forwards a linear solve's iterations to the run's observer as [`ProgressEvent`]s.
+struct LinearProgress<'s> {
+    to: &'s mut dyn Observer<BcdRecord>,
+    record: usize,
+    stage: Stage,
+}
+
+impl<'s> LinearProgress<'s> {
+    fn new(to: &'s mut dyn Observer<BcdRecord>, record: usize, stage: Stage) -> Self {
+        Self { to, record, stage }
+    }
+}
+
+impl Observer<LinearRecord> for LinearProgress<'_> {
+    fn on_iter(&mut self, r: &LinearRecord) -> Control {
+        self.to.on_progress(&ProgressEvent::LinearIteration {
+            record: self.record,
+            stage: self.stage,
+            iteration: r.iter,
+        });
+        Control::Continue
     }
 }
 
@@ -1002,8 +1027,10 @@ fn block_residuals<'s>(
 type ShiftFound = (f64, Vec<f64>, Vec<f64>);
 
 /// The mutable state of one run: current offsets, the last plain sweep, counters and timers.
-struct Sweep<'a, 'p, L, N, A> {
+struct Sweep<'a, 'p, 'o, L, N, A> {
     bcd: &'a Bcd<L, N, A>,
+    /// The run's observer: records go to it from the driver, progress from the steps.
+    observer: &'o mut dyn Observer<BcdRecord>,
     problem: &'a BcdProblem<'p>,
     p: Vec<f64>,
     /// The last plain image step's image and the offsets it was solved at.
@@ -1027,14 +1054,19 @@ struct Sweep<'a, 'p, L, N, A> {
     cached: Option<(Vec<f64>, Arc<dyn LinearOperator>)>,
 }
 
-impl<'a, 'p, L, N, A> Sweep<'a, 'p, L, N, A>
+impl<'a, 'p, 'o, L, N, A> Sweep<'a, 'p, 'o, L, N, A>
 where
     L: LinearSolver,
     N: BoundedLeastSquares,
 {
-    fn new(bcd: &'a Bcd<L, N, A>, problem: &'a BcdProblem<'p>) -> Self {
+    fn new(
+        bcd: &'a Bcd<L, N, A>,
+        problem: &'a BcdProblem<'p>,
+        observer: &'o mut dyn Observer<BcdRecord>,
+    ) -> Self {
         Self {
             bcd,
+            observer,
             problem,
             p: problem.p_start(),
             last_plain: None,
@@ -1095,7 +1127,8 @@ where
         if let Some(x0) = x0 {
             lp = lp.with_x0(x0);
         }
-        let res = self.bcd.linear.solve(&lp, &mut NoObserver)?;
+        let mut progress = LinearProgress::new(self.observer, self.record_no, Stage::Image);
+        let res = self.bcd.linear.solve(&lp, &mut progress)?;
         ensure_finite("image step result", &res.x)?;
         self.linear_iterations += res.info.iterations;
         self.reg_param = res.info.at_stop.reg_param;
@@ -1161,7 +1194,8 @@ where
         if self.bcd.options.warm_start {
             lp = lp.with_x0(x);
         }
-        let z = self.bcd.linear.solve(&lp, &mut NoObserver)?;
+        let mut progress = LinearProgress::new(self.observer, self.record_no, Stage::Geometry);
+        let z = self.bcd.linear.solve(&lp, &mut progress)?;
         self.linear_iterations += z.info.iterations;
         let mut r = vec![0.0; a.nrows()];
         a.apply(&z.x, &mut r, par);
@@ -1314,10 +1348,26 @@ where
             let res = nonlinear.minimize(&residuals, &p_old[2 * k..2 * k + 2], &bounds)?;
             Ok((res.p, res.evaluations))
         };
-        let fits: Vec<Result<(Vec<f64>, usize)>> = match self.bcd.options.par {
-            Par::Seq => (0..layout.n_blocks()).map(fit).collect(),
-            Par::Rayon(_) => (0..layout.n_blocks()).into_par_iter().map(fit).collect(),
+        // Fitted in groups (one block, or a few per thread) so that progress is reported as the
+        // step goes; the blocks are independent, so the grouping changes no result.
+        let total = layout.n_blocks();
+        let group = match self.bcd.options.par {
+            Par::Seq => 1,
+            Par::Rayon(_) => 4 * rayon::current_num_threads().max(1),
         };
+        let mut fits: Vec<Result<(Vec<f64>, usize)>> = Vec::with_capacity(total);
+        for first in (0..total).step_by(group) {
+            let blocks = first..(first + group).min(total);
+            match self.bcd.options.par {
+                Par::Seq => fits.extend(blocks.map(fit)),
+                Par::Rayon(_) => fits.extend(blocks.into_par_iter().map(fit).collect::<Vec<_>>()),
+            }
+            self.observer.on_progress(&ProgressEvent::BlocksFitted {
+                record: self.record_no,
+                done: fits.len(),
+                total,
+            });
+        }
         let mut p_new = Vec::with_capacity(layout.n_params());
         for f in fits {
             let (pk, evals) = f?;

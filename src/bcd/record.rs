@@ -3,6 +3,7 @@
 use super::BcdProblem;
 use crate::geometry::ViewParams;
 use std::fmt;
+use std::io::IsTerminal;
 use std::time::Duration;
 
 /// Errors against the truth, defined exactly as the paper's code does (relative errors of the
@@ -230,7 +231,9 @@ impl ErrorTracker {
     }
 }
 
-/// An observer that prints one progress line per BCD record to standard error.
+/// An observer that prints one progress line per BCD record to standard error and, when standard
+/// error is a terminal, a status line inside each record (the image solve's iteration, the
+/// geometry blocks fitted) that the next line overwrites.
 ///
 /// # Example
 /// ```
@@ -247,7 +250,37 @@ impl crate::observe::Observer<BcdRecord> for Progress {
         eprintln!("[{solver}] started");
     }
 
+    fn on_progress(&mut self, event: &crate::observe::ProgressEvent) {
+        use crate::observe::ProgressEvent::*;
+        if !std::io::stderr().is_terminal() {
+            return;
+        }
+        let status = match *event {
+            LinearIteration {
+                record,
+                stage,
+                iteration,
+            } => format!("record {record}: {stage}, iteration {iteration}"),
+            BlocksFitted {
+                record,
+                done,
+                total,
+            } => {
+                let filled = (20 * done).checked_div(total).unwrap_or(20);
+                format!(
+                    "record {record}: geometry step [{}{}] {done}/{total} blocks",
+                    "#".repeat(filled),
+                    ".".repeat(20 - filled)
+                )
+            }
+        };
+        eprint!("\r\x1b[2K[bcd]      {status}");
+    }
+
     fn on_iter(&mut self, r: &BcdRecord) -> crate::observe::Control {
+        if std::io::stderr().is_terminal() {
+            eprint!("\r\x1b[2K");
+        }
         let change = r.rel_change.map_or("-".into(), |c| format!("{c:.2e}"));
         let errs = r.errors.map_or(String::new(), |e| {
             format!(

@@ -1,6 +1,7 @@
 //! Box constraints `lower <= p <= upper`, shared by the nonlinear solvers and the BCD driver.
 
 use crate::error::{Error, Result};
+use crate::geometry::ParamLayout;
 
 /// A finite, non-empty box `lower[i] <= p[i] <= upper[i]` whose widths `upper[i] - lower[i]`
 /// are finite too (the solvers work in coordinates scaled by the width).
@@ -64,6 +65,48 @@ impl Bounds {
         let lower = centre.iter().zip(half_width).map(|(c, h)| c - h).collect();
         let upper = centre.iter().zip(half_width).map(|(c, h)| c + h).collect();
         Self::new(lower, upper)
+    }
+
+    /// The same box for every block of `layout`: `|dtheta_k| <= angle_half_width` (radians) and
+    /// `|dR_k| <= distance_half_width` (the scan's length unit) around the nominal, in the
+    /// offsets' order `[dtheta_0, dR_0, dtheta_1, dR_1, ...]`.
+    ///
+    /// # Errors
+    /// [`Error::InvalidBounds`] for a negative or non-finite half width (index 0 for the angle,
+    /// 1 for the distance).
+    ///
+    /// # Example
+    /// ```
+    /// use tomocal::geometry::ParamLayout;
+    /// use tomocal::Bounds;
+    /// let layout = ParamLayout::blocks(360, 12).unwrap();
+    /// let b = Bounds::per_block(&layout, 1f64.to_radians(), 8.0).unwrap();
+    /// assert_eq!(b.len(), 24);
+    /// assert_eq!((b.lower()[1], b.upper()[1]), (-8.0, 8.0));
+    /// assert!(b.contains(&vec![0.0; 24]));
+    /// assert!(Bounds::per_block(&layout, -1.0, 8.0).is_err());
+    /// ```
+    pub fn per_block(
+        layout: &ParamLayout,
+        angle_half_width: f64,
+        distance_half_width: f64,
+    ) -> Result<Self> {
+        for (index, h) in [angle_half_width, distance_half_width]
+            .into_iter()
+            .enumerate()
+        {
+            if !(h.is_finite() && h >= 0.0) {
+                return Err(Error::InvalidBounds {
+                    index,
+                    lower: -h,
+                    upper: h,
+                });
+            }
+        }
+        let half: Vec<f64> = (0..layout.n_blocks())
+            .flat_map(|_| [angle_half_width, distance_half_width])
+            .collect();
+        Self::around(&vec![0.0; half.len()], &half)
     }
 
     /// Number of components.

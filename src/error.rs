@@ -9,8 +9,21 @@ use std::fmt;
 /// Errors returned by tomocal's public entry points.
 ///
 /// Non-convergence is never an error: solvers report it as a stop reason inside `Ok`.
+///
+/// `Debug` prints the variant's name and the message (what `fn main() -> tomocal::Result<()>`
+/// shows when it fails); match on the variant for its fields.
+///
+/// # Example
+/// ```
+/// let e = tomocal::Bounds::new(vec![1.0], vec![0.0]).unwrap_err();
+/// assert_eq!(
+///     format!("{e:?}"),
+///     "InvalidBounds: invalid bounds at index 0: lower 1, upper 0 (need finite lower <= upper \
+///      with a finite width)"
+/// );
+/// ```
 #[non_exhaustive]
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[derive(Clone, PartialEq, thiserror::Error)]
 pub enum Error {
     /// An option or scalar argument is out of its allowed range.
     #[error("invalid option `{option}` = {value}: expected {expected}")]
@@ -141,6 +154,26 @@ impl fmt::Display for ViewSuffix {
             Some(v) => write!(f, " at view {v}"),
             None => Ok(()),
         }
+    }
+}
+
+impl fmt::Debug for Error {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let name = match self {
+            Error::InvalidOption { .. } => "InvalidOption",
+            Error::DimensionMismatch { .. } => "DimensionMismatch",
+            Error::InvalidGeometry { .. } => "InvalidGeometry",
+            Error::InvalidBounds { .. } => "InvalidBounds",
+            Error::NonFinite { .. } => "NonFinite",
+            Error::Io { .. } => "Io",
+            Error::Format { .. } => "Format",
+            Error::SizeLimit { .. } => "SizeLimit",
+            Error::Allocation { .. } => "Allocation",
+            Error::AdjointMismatch { .. } => "AdjointMismatch",
+            Error::Interrupted { .. } => "Interrupted",
+            Error::Panicked { .. } => "Panicked",
+        };
+        write!(f, "{name}: {self}")
     }
 }
 

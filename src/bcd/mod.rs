@@ -30,12 +30,13 @@ pub use model::{
     calibrate_model, calibrate_model_observed, ModelOptions, ModelProblem, ModelRecord,
     ModelResult, ModelStop,
 };
-pub use record::{BcdRecord, BcdResult, BcdStop, Progress, TruthErrors};
+pub use record::{BcdRecord, BcdResult, BcdStop, BlockOffset, Progress, TruthErrors};
 pub use state::{BcdState, Checkpointing};
 pub use varpro::{CommonShiftScan, OutlierSearch, VarProOptions};
 
 use crate::accel::FixedPointAccelerator;
 use crate::bounds::Bounds;
+use crate::data::MeasuredScan;
 use crate::error::{ensure_finite, ensure_len, Error, Result};
 use crate::geometry::{FanBeam, ImageGrid, ParamLayout, ViewParams};
 use crate::linear::LinearRecord;
@@ -352,6 +353,68 @@ impl<'a> BcdProblem<'a> {
         }
     }
 
+    /// The BCD problem of a measured scan: its sinogram, its stated geometry as the nominal,
+    /// its suggested grid, `layout` for the unknowns and `bounds` on them (no truth; the default
+    /// gauge, so the offsets come out anchored: no common rotation, the stated common scale).
+    ///
+    /// # Errors
+    /// As [`BcdProblem::validate`]: a layout or bounds of the wrong size, non-finite data, bounds
+    /// that allow a source inside the image.
+    ///
+    /// # Example
+    /// ```
+    /// use tomocal::bcd::{Bcd, BcdOptions, BcdProblem};
+    /// use tomocal::data::{MeasuredScan, Reduction};
+    /// use tomocal::geometry::ParamLayout;
+    /// use tomocal::Bounds;
+    /// let scan = MeasuredScan::load("tests/data/htc2022/ta", "sinogram_small.npy")?
+    ///     .reduced(&Reduction { view_step: 4, pixel_bin: 4, grid_bin: 8 })?;
+    /// let layout = ParamLayout::blocks(scan.n_views(), 6)?;
+    /// let bounds = Bounds::per_block(&layout, 0.5f64.to_radians(), 4.0)?; // degrees, mm
+    /// let problem = BcdProblem::measured(&scan, layout, &bounds)?;
+    /// let res = Bcd::default().with_options(BcdOptions { max_iter: 2, ..Default::default() })
+    ///     .run(&problem, &mut tomocal::observe::NoObserver)?;
+    /// let blocks = res.block_offsets(&layout)?;
+    /// assert_eq!(blocks.len(), 6);
+    /// assert!(blocks.iter().all(|b| b.angle_deg.abs() <= 0.5 + 1e-12 && b.distance.abs() <= 4.0 + 1e-12));
+    /// assert!(BcdProblem::measured(&scan, ParamLayout::blocks(scan.n_views(), 3)?, &bounds).is_err());
+    /// # Ok::<(), tomocal::Error>(())
+    /// ```
+    pub fn measured(
+        scan: &'a MeasuredScan,
+        layout: ParamLayout,
+        bounds: &'a Bounds,
+    ) -> Result<Self> {
+        let problem = Self {
+            grid: scan.grid,
+            nominal: &scan.geometry,
+            layout,
+            b: &scan.sinogram,
+            bounds,
+            p0: None,
+            x_true: None,
+            p_true: None,
+            gauge: Gauge::default(),
+        };
+        problem.validate()?;
+        Ok(problem)
+    }
+
+    /// The same problem started from offsets `p0` (checked by [`BcdProblem::validate`] when
+    /// the run starts).
+    ///
+    /// # Example
+    /// ```
+    /// use tomocal::bcd::BcdProblem;
+    /// let p = tomocal::problem::TestProblemOptions { n: 8, ..Default::default() }.build().unwrap();
+    /// let start = vec![0.0; p.layout.n_params()];
+    /// assert_eq!(BcdProblem::from_test(&p).with_start(&start).p0, Some(&start[..]));
+    /// ```
+    pub fn with_start(mut self, p0: &'a [f64]) -> Self {
+        self.p0 = Some(p0);
+        self
+    }
+
     /// Checks lengths, finiteness, that the start lies in the bounds and that no point of the
     /// bounds puts a source inside the image's circumscribed circle.
     ///
@@ -516,6 +579,30 @@ pub struct Bcd<L, N, A> {
     pub options: BcdOptions,
     /// Where to save checkpoints, if anywhere ([`Bcd::with_checkpoints`]).
     pub checkpoints: Option<Checkpointing>,
+}
+
+/// tomocal's default method: hybrid LSQR for the image, [`BcdOptions::default`]'s geometry step
+/// (variable projection where it pays), no acceleration.
+///
+/// # Example
+/// ```
+/// let bcd = tomocal::Bcd::default();
+/// assert_eq!(bcd.options, tomocal::BcdOptions::default());
+/// ```
+impl Default
+    for Bcd<
+        crate::linear::HybridLsqr,
+        crate::nonlinear::ImplicitFiltering,
+        crate::accel::NoAcceleration,
+    >
+{
+    fn default() -> Self {
+        Self::new(
+            crate::linear::HybridLsqr::default(),
+            crate::nonlinear::ImplicitFiltering::default(),
+            crate::accel::NoAcceleration::new(),
+        )
+    }
 }
 
 impl<L, N, A> Bcd<L, N, A>

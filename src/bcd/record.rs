@@ -1,7 +1,8 @@
 //! Per-iteration records, results and stop reasons of the BCD driver.
 
 use super::BcdProblem;
-use crate::geometry::ViewParams;
+use crate::error::{ensure_len, Result};
+use crate::geometry::{ParamLayout, ViewParams};
 use std::fmt;
 use std::io::IsTerminal;
 use std::time::Duration;
@@ -123,6 +124,69 @@ impl BcdResult {
     /// [`super::BcdState::save`].
     pub fn state(&self) -> super::BcdState {
         self.last.clone()
+    }
+
+    /// The estimated offsets per block of `layout` (the problem's), in degrees and the scan's
+    /// length unit. In the default gauge ([`super::Gauge::Nominal`]) they are anchored: their
+    /// view-weighted mean angle is zero and their common distance scale is the nominal one,
+    /// since the data cannot see either (`docs/calibration.md`).
+    ///
+    /// # Errors
+    /// [`Error::DimensionMismatch`] when `layout` has another number of unknowns.
+    ///
+    /// # Example
+    /// ```
+    /// use tomocal::bcd::{Bcd, BcdOptions, BcdProblem};
+    /// let p = tomocal::problem::TestProblemOptions { n: 16, ..Default::default() }.build()?;
+    /// let res = Bcd::default().with_options(BcdOptions { max_iter: 2, ..Default::default() })
+    ///     .run(&BcdProblem::from_test(&p), &mut tomocal::observe::NoObserver)?;
+    /// let blocks = res.block_offsets(&p.layout)?;
+    /// assert_eq!(blocks[1].views, p.layout.views_of(1));
+    /// assert_eq!(blocks[1].angle_deg, res.offsets[2].to_degrees());
+    /// assert_eq!(blocks[1].distance, res.offsets[3]);
+    /// # Ok::<(), tomocal::Error>(())
+    /// ```
+    pub fn block_offsets(&self, layout: &ParamLayout) -> Result<Vec<BlockOffset>> {
+        ensure_len(
+            "offsets of the layout",
+            layout.n_params(),
+            self.offsets.len(),
+        )?;
+        Ok((0..layout.n_blocks())
+            .map(|k| BlockOffset {
+                views: layout.views_of(k),
+                angle_deg: self.offsets[2 * k].to_degrees(),
+                distance: self.offsets[2 * k + 1],
+            })
+            .collect())
+    }
+}
+
+/// One block's estimated offsets from the nominal geometry ([`BcdResult::block_offsets`]).
+///
+/// # Example
+/// ```
+/// use tomocal::bcd::BlockOffset;
+/// let b = BlockOffset { views: 0..30, angle_deg: 0.1, distance: -2.0 };
+/// assert_eq!(b.to_string(), "views 0..30: angle +0.1000 deg, distance -2.0000");
+/// ```
+#[derive(Debug, Clone, PartialEq)]
+pub struct BlockOffset {
+    /// The block's views.
+    pub views: std::ops::Range<usize>,
+    /// Source-angle offset, degrees.
+    pub angle_deg: f64,
+    /// Source-distance offset, in the scan's length unit.
+    pub distance: f64,
+}
+
+impl fmt::Display for BlockOffset {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "views {}..{}: angle {:+.4} deg, distance {:+.4}",
+            self.views.start, self.views.end, self.angle_deg, self.distance
+        )
     }
 }
 

@@ -201,6 +201,25 @@ impl Default for Reduction {
     }
 }
 
+impl Reduction {
+    /// The same factor `k` for views, detector pixels and grid (`uniform(2)`: every second view,
+    /// pairs of pixels averaged, a grid of half the side with twice the pixel size).
+    ///
+    /// # Example
+    /// ```
+    /// use tomocal::data::Reduction;
+    /// assert_eq!(Reduction::uniform(2), Reduction { view_step: 2, pixel_bin: 2, grid_bin: 2 });
+    /// assert_eq!(Reduction::uniform(1), Reduction::default());
+    /// ```
+    pub fn uniform(k: usize) -> Self {
+        Self {
+            view_step: k,
+            pixel_bin: k,
+            grid_bin: k,
+        }
+    }
+}
+
 impl MeasuredScan {
     /// Loads `dir/file_name` and its entry in `dir/geometry.json`.
     ///
@@ -405,6 +424,36 @@ impl MeasuredScan {
             &self.file,
             &self.file,
         )
+    }
+
+    /// The same scan with its stated geometry moved by `offsets` (`[dtheta_0, dR_0, ...]` per
+    /// block of `layout`, radians and mm): to apply a calibration's result
+    /// ([`crate::bcd::BcdResult::offsets`]), or to simulate a drift.
+    ///
+    /// # Errors
+    /// [`Error::DimensionMismatch`] when `layout` does not fit the scan's views or `offsets`
+    /// the layout; [`Error::InvalidGeometry`] for a moved distance that is not positive.
+    ///
+    /// # Example
+    /// ```
+    /// use tomocal::data::MeasuredScan;
+    /// use tomocal::geometry::ParamLayout;
+    /// let scan = MeasuredScan::load("tests/data/htc2022/ta", "sinogram_small.npy")?;
+    /// let layout = ParamLayout::blocks(scan.n_views(), 2)?;
+    /// let moved = scan.with_offsets(&layout, &[0.0, 5.0, 0.01, 0.0])?;
+    /// let (v0, v359) = (moved.geometry.views()[0], moved.geometry.views()[359]);
+    /// assert_eq!(v0.distance, scan.geometry.views()[0].distance + 5.0);
+    /// assert_eq!(v359.angle, scan.geometry.views()[359].angle + 0.01);
+    /// assert!(scan.with_offsets(&layout, &[0.0; 3]).is_err());
+    /// # Ok::<(), tomocal::Error>(())
+    /// ```
+    pub fn with_offsets(&self, layout: &ParamLayout, offsets: &[f64]) -> Result<Self> {
+        crate::error::ensure_len("views of the layout", self.n_views(), layout.n_views())?;
+        let views = layout.apply(self.geometry.views(), offsets)?;
+        Ok(Self {
+            geometry: self.geometry.with_views(views)?,
+            ..self.clone()
+        })
     }
 }
 

@@ -838,3 +838,45 @@ fn matrix_free_and_sparse_operators_stop_hybrid_lsqr_alike() {
         assert!(d < 1e-4, "offset {offset_px}: images differ by {d}");
     }
 }
+
+/// The measured-data path end to end (`BcdProblem::measured`, `Bounds::per_block`,
+/// `MeasuredScan::with_offsets`, `BcdResult::block_offsets`): a known distance drift of 2% on
+/// 6 of 12 blocks of the real scan is undone to within a sixth of its size, and the calibrated
+/// geometry fits the data better than the drifted one.
+#[test]
+fn a_measured_scan_with_a_known_distance_drift_is_calibrated() {
+    let scan = MeasuredScan::load(data_dir("ta"), "sinogram_small.npy")
+        .unwrap()
+        .reduced(&Reduction::uniform(2))
+        .unwrap();
+    let layout = ParamLayout::blocks(scan.n_views(), 12).unwrap();
+    let drift = Corruption {
+        distance_fraction: 0.02,
+        distance_blocks: 6,
+        angle_max: 0.0,
+        seed: 1,
+    }
+    .offsets(&layout, scan.description.source_origin_mm)
+    .unwrap();
+    let drifted = scan.with_offsets(&layout, &drift).unwrap();
+    let bounds = Bounds::per_block(&layout, 0.0, 12.0).unwrap();
+    let problem = BcdProblem::measured(&drifted, layout, &bounds).unwrap();
+    let res = Bcd::default().run(&problem, &mut NoObserver).unwrap();
+    let blocks = res.block_offsets(&layout).unwrap();
+    let size = scan.description.source_origin_mm * 0.02;
+    for (k, b) in blocks.iter().enumerate() {
+        assert_eq!(b.angle_deg, 0.0);
+        let error = (b.distance + drift[2 * k + 1]).abs();
+        assert!(
+            error < size / 6.0,
+            "block {k}: {b}, drift {}",
+            drift[2 * k + 1]
+        );
+    }
+    let calibrated = drifted.with_offsets(&layout, &res.offsets).unwrap();
+    let (before, after) = (
+        misfit(scan.grid, &drifted.geometry, &res.x_initial, &scan.sinogram),
+        misfit(scan.grid, &calibrated.geometry, &res.x, &scan.sinogram),
+    );
+    assert!(after < 0.9 * before, "misfit {before} -> {after}");
+}

@@ -6,20 +6,78 @@
 //! [`Error::Allocation`] instead of aborting the process when the memory is not there. The limits
 //! are far above any scanner's (a side of 16.7 million pixels), so they only ever refuse input
 //! that is a mistake; they exist so that index arithmetic can never wrap.
+//!
+//! # Example
+//! ```
+//! use tomocal::{geometry::ImageGrid, limits};
+//! // a grid side above the limit is refused with an error, not a wrapped index
+//! let e = ImageGrid::new(limits::MAX_GRID_SIDE * 2, 4, 1.0).unwrap_err();
+//! assert!(e.to_string().contains("limit"));
+//! // buffers sized by input are allocated fallibly
+//! assert!(limits::zeros(usize::MAX / 8, "sinogram").is_err());
+//! assert_eq!(limits::checked_product("sinogram", &[3, 5])?, 15);
+//! # Ok::<(), tomocal::Error>(())
+//! ```
 
 use crate::error::{Error, Result};
 
 /// Largest number of pixels along one side of an [`crate::geometry::ImageGrid`] (2^24).
+///
+/// # Example
+/// ```
+/// use tomocal::{geometry::ImageGrid, limits::MAX_GRID_SIDE};
+/// assert_eq!(MAX_GRID_SIDE, 1 << 24);
+/// // the largest grid's pixel count, MAX_GRID_SIDE^2, still fits a usize
+/// assert!(MAX_GRID_SIDE.checked_mul(MAX_GRID_SIDE).is_some());
+/// assert!(ImageGrid::new(MAX_GRID_SIDE + 1, 1, 1.0).is_err());
+/// ```
 pub const MAX_GRID_SIDE: usize = 1 << 24;
 
 /// Largest number of rays (detector pixels) per view (2^24).
+///
+/// # Example
+/// ```
+/// use tomocal::{geometry::Detector, limits::{MAX_RAYS, MAX_VIEWS}};
+/// // a sinogram of the most views and rays, MAX_VIEWS * MAX_RAYS = 2^48, cannot overflow
+/// assert!(MAX_VIEWS.checked_mul(MAX_RAYS).is_some());
+/// assert!(Detector::arc(MAX_RAYS, 0.5).is_ok());
+/// assert!(Detector::arc(MAX_RAYS + 1, 0.5).is_err());
+/// ```
 pub const MAX_RAYS: usize = 1 << 24;
 
 /// Largest number of views of a scan (2^24).
+///
+/// # Example
+/// ```
+/// use tomocal::geometry::{Detector, FanBeam, ViewParams};
+/// use tomocal::limits::MAX_VIEWS;
+/// assert_eq!(MAX_VIEWS, 1 << 24);
+/// let det = Detector::arc(4, 0.5)?;
+/// assert!(FanBeam::new(vec![ViewParams::new(0.0, 10.0)], det).is_ok());
+/// // a scan needs 1 to MAX_VIEWS views, and the error says so
+/// let e = FanBeam::new(vec![], det).unwrap_err();
+/// assert!(e.to_string().contains(&format!("need 1 to {MAX_VIEWS}")));
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 pub const MAX_VIEWS: usize = 1 << 24;
 
 /// Largest source distance, in radii of the circle through the image's corners. Beyond it the
 /// source's own rounding (`eps * R`) moves rays by more than `1e-10` of the image.
+///
+/// # Example
+/// ```
+/// use tomocal::geometry::{Detector, FanBeam, ImageGrid, ViewParams};
+/// use tomocal::limits::MAX_DISTANCE_RATIO;
+/// let grid = ImageGrid::square(8)?;
+/// let r = grid.circumradius();
+/// let det = Detector::arc(8, 0.5)?;
+/// let at = |d: f64| FanBeam::new(vec![ViewParams::new(0.0, d)], det).unwrap();
+/// assert!(at(MAX_DISTANCE_RATIO * r).validate_for(&grid).is_ok());
+/// assert!(at(2.0 * MAX_DISTANCE_RATIO * r).validate_for(&grid).is_err());
+/// // the source's rounding there, eps * R, is about 2e-10 of the image's radius
+/// assert!(f64::EPSILON * MAX_DISTANCE_RATIO < 3e-10);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 pub const MAX_DISTANCE_RATIO: f64 = 1e6;
 
 /// A zeroed `Vec<f64>` of length `len`, or [`Error::Allocation`] naming `what` and the bytes

@@ -61,11 +61,71 @@ use std::f64::consts::PI;
 use std::path::Path;
 
 /// The source-position formula of the supported convention, as written in the files.
+///
+/// # Example
+/// ```
+/// use tomocal::data::{ScanDescription, CONVENTION_SOURCE};
+/// let file = |text: &str| {
+///     format!(r#"{{"convention": {{"source_position": "{text}"}},
+///       "source_to_origin_mm": 400, "source_to_detector_mm": 550,
+///       "files": {{"s.npy": {{"views": 1, "detector_pixels": 3, "detector_pixel_size_mm": 0.5,
+///         "axis_offset_px": 0, "angles_deg": {{"values": [0]}},
+///         "suggested_grid": {{"size": [4, 4], "pixel_size_mm": 0.3}}}}}}}}"#)
+/// };
+/// // the formula as written (spacing may differ) is accepted ...
+/// assert!(ScanDescription::from_json_str(&file(CONVENTION_SOURCE), "s.npy").is_ok());
+/// let spaced = CONVENTION_SOURCE.replace(' ', "  ");
+/// assert!(ScanDescription::from_json_str(&file(&spaced), "s.npy").is_ok());
+/// // ... any other is refused
+/// let other = "S(theta) = SOD * (-sin(theta), cos(theta))";
+/// let e = ScanDescription::from_json_str(&file(other), "s.npy").unwrap_err();
+/// assert!(e.to_string().contains("unsupported convention"));
+/// ```
 pub const CONVENTION_SOURCE: &str = "S(theta) = SOD * (sin(theta), -cos(theta))";
 /// The detector formula of the supported convention, as written in the files.
+///
+/// # Example
+/// ```
+/// use tomocal::data::{ScanDescription, CONVENTION_DETECTOR};
+/// let file = |text: &str| {
+///     format!(r#"{{"convention": {{"detector": "{text}"}},
+///       "source_to_origin_mm": 400, "source_to_detector_mm": 550,
+///       "files": {{"s.npy": {{"views": 1, "detector_pixels": 3, "detector_pixel_size_mm": 0.5,
+///         "axis_offset_px": 0, "angles_deg": {{"values": [0]}},
+///         "suggested_grid": {{"size": [4, 4], "pixel_size_mm": 0.3}}}}}}}}"#)
+/// };
+/// // the formula as written (spacing may differ) is accepted ...
+/// assert!(ScanDescription::from_json_str(&file(CONVENTION_DETECTOR), "s.npy").is_ok());
+/// let spaced = CONVENTION_DETECTOR.replace(' ', "  ");
+/// assert!(ScanDescription::from_json_str(&file(&spaced), "s.npy").is_ok());
+/// // ... any other is refused
+/// let other = "an arc of radius SDD centred on the source";
+/// let e = ScanDescription::from_json_str(&file(other), "s.npy").unwrap_err();
+/// assert!(e.to_string().contains("unsupported convention"));
+/// ```
 pub const CONVENTION_DETECTOR: &str = "flat line perpendicular to the source-origin line, through \
      D0(theta) = (SDD - SOD) * (-sin(theta), cos(theta)); unit axis e_u(theta) = (cos(theta), sin(theta))";
 /// The detector-pixel formula of the supported convention, as written in the files.
+///
+/// # Example
+/// ```
+/// use tomocal::data::{ScanDescription, CONVENTION_PIXEL};
+/// let file = |text: &str| {
+///     format!(r#"{{"convention": {{"detector_pixel_centre": "{text}"}},
+///       "source_to_origin_mm": 400, "source_to_detector_mm": 550,
+///       "files": {{"s.npy": {{"views": 1, "detector_pixels": 3, "detector_pixel_size_mm": 0.5,
+///         "axis_offset_px": 0, "angles_deg": {{"values": [0]}},
+///         "suggested_grid": {{"size": [4, 4], "pixel_size_mm": 0.3}}}}}}}}"#)
+/// };
+/// // the formula as written (spacing may differ) is accepted ...
+/// assert!(ScanDescription::from_json_str(&file(CONVENTION_PIXEL), "s.npy").is_ok());
+/// let spaced = CONVENTION_PIXEL.replace(' ', "  ");
+/// assert!(ScanDescription::from_json_str(&file(&spaced), "s.npy").is_ok());
+/// // ... any other is refused
+/// let other = CONVENTION_PIXEL.replace("- axis_offset_px", "+ axis_offset_px");
+/// let e = ScanDescription::from_json_str(&file(&other), "s.npy").unwrap_err();
+/// assert!(e.to_string().contains("unsupported convention"));
+/// ```
 pub const CONVENTION_PIXEL: &str = "P_j(theta) = D0(theta) + (j - (N-1)/2 - axis_offset_px) * \
      pixel_size * e_u(theta), j = 0..N-1 (column j of the sinogram)";
 
@@ -73,6 +133,26 @@ pub const CONVENTION_PIXEL: &str = "P_j(theta) = D0(theta) + (j - (N-1)/2 - axis
 const CONSISTENCY_TOL: f64 = 1e-6;
 
 /// The geometry of one sinogram file, as the file states it (its own convention, degrees, mm).
+///
+/// # Example
+/// ```
+/// use tomocal::data::ScanDescription;
+/// use tomocal::geometry::Detector;
+/// let json = r#"{"source_to_origin_mm": 400, "source_to_detector_mm": 550,
+///   "files": {"s.npy": {"views": 2, "detector_pixels": 3, "detector_pixel_size_mm": 0.5,
+///     "axis_offset_px": 1.5, "angles_deg": {"values": [0, 90]},
+///     "suggested_grid": {"size": [4, 6], "pixel_size_mm": 0.3}}}}"#;
+/// let d = ScanDescription::from_json_str(json, "s.npy")?;
+/// assert_eq!(d.views(), 2);
+/// // size is (rows, cols): the grid is 6 columns wide
+/// assert_eq!((d.grid()?.nx(), d.grid()?.ny()), (6, 4));
+/// // the axis offset in pixels becomes a detector shift in mm, with the opposite sign
+/// let Detector::Flat { offset, .. } = d.detector()? else { unreachable!() };
+/// assert_eq!(offset, -0.75);
+/// // tomocal's angle is the file's plus 180 degrees
+/// assert_eq!(d.fan_beam()?.angles_deg(), [180.0, 270.0]);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, PartialEq)]
 pub struct ScanDescription {
     /// Source to rotation axis (SOD), mm.
@@ -164,6 +244,25 @@ impl ScanDescription {
 }
 
 /// A measured scan ready to reconstruct: grid, geometry (tomocal's convention, mm) and data.
+///
+/// # Example
+/// ```
+/// use tomocal::data::MeasuredScan;
+/// use tomocal::io::NpyArray;
+/// let json = r#"{"source_to_origin_mm": 400, "source_to_detector_mm": 550,
+///   "files": {"s.npy": {"views": 2, "detector_pixels": 3, "detector_pixel_size_mm": 0.5,
+///     "axis_offset_px": 0, "angles_deg": {"values": [0, 90]},
+///     "suggested_grid": {"size": [4, 4], "pixel_size_mm": 0.3}}}}"#;
+/// let sino = NpyArray { shape: vec![2, 3], data: vec![0.5; 6] };
+/// let scan = MeasuredScan::from_json_str(json, "s.npy", sino)?;
+/// assert_eq!(scan.file, "s.npy");
+/// assert_eq!((scan.n_views(), scan.n_pixels()), (2, 3));
+/// assert_eq!(scan.sinogram.len(), scan.geometry.data_len());
+/// assert_eq!((scan.grid.nx(), scan.grid.pixel_size()), (4, 0.3));
+/// // lengths stay in mm: the source is SOD = 400 mm from the axis
+/// assert_eq!(scan.geometry.views()[1].distance, scan.description.source_origin_mm);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, PartialEq)]
 pub struct MeasuredScan {
     /// The sinogram file's name (for reports).
@@ -181,6 +280,27 @@ pub struct MeasuredScan {
 /// How to shrink a scan for quick runs: keep every `view_step`-th view, average groups of
 /// `pixel_bin` neighbouring detector pixels, and use a grid with `grid_bin` times larger pixels
 /// (same field of view). `1` leaves that part as it is.
+///
+/// # Example
+/// ```
+/// use tomocal::data::{MeasuredScan, Reduction};
+/// use tomocal::io::NpyArray;
+/// let json = r#"{"source_to_origin_mm": 400, "source_to_detector_mm": 550,
+///   "files": {"s.npy": {"views": 2, "detector_pixels": 3, "detector_pixel_size_mm": 0.5,
+///     "axis_offset_px": 0, "angles_deg": {"values": [0, 90]},
+///     "suggested_grid": {"size": [4, 4], "pixel_size_mm": 0.3}}}}"#;
+/// let sino = NpyArray { shape: vec![2, 3], data: vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0] };
+/// let scan = MeasuredScan::from_json_str(json, "s.npy", sino)?;
+/// // the default changes nothing
+/// assert_eq!(Reduction::default(), Reduction { view_step: 1, pixel_bin: 1, grid_bin: 1 });
+/// assert_eq!(scan.reduced(&Reduction::default())?, scan);
+/// // every second view: view 0 stays
+/// let r = scan.reduced(&Reduction { view_step: 2, ..Default::default() })?;
+/// assert_eq!(r.sinogram, [1.0, 2.0, 3.0]);
+/// // 3 pixels cannot be binned in pairs
+/// assert!(scan.reduced(&Reduction { pixel_bin: 2, ..Default::default() }).is_err());
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Reduction {
     /// Keep views `0, k, 2k, ...`.

@@ -2,6 +2,24 @@
 //!
 //! Images are row-major with row 0 at the top, the crate's pixel order. PNG and NPY use the `png`
 //! and `npyz` crates; PGM (a few lines of header) is parsed here.
+//!
+//! # Example
+//! ```
+//! use tomocal::io::{read_image, write_npy, write_png};
+//! let dir = std::env::temp_dir().join("tomocal_doc_io_module");
+//! std::fs::create_dir_all(&dir).unwrap();
+//! let img = [0.0, 0.25, 0.5, 1.0]; // 2 x 2
+//! // an array round-trips exactly through .npy ...
+//! write_npy(dir.join("img.npy"), &[2, 2], &img)?;
+//! assert_eq!(read_image(dir.join("img.npy"))?.data, img);
+//! // ... a PNG holds 8-bit gray levels (the data's range mapped to 0..255)
+//! write_png(dir.join("img.png"), 2, 2, &img, None)?;
+//! let png = read_image(dir.join("img.png"))?;
+//! assert_eq!((png.rows, png.cols, png.data[3]), (2, 2, 255.0));
+//! // the extension picks the format
+//! assert!(read_image(dir.join("img.tiff")).is_err());
+//! # Ok::<(), tomocal::Error>(())
+//! ```
 
 use crate::error::{Error, Result};
 use std::fs::File;
@@ -9,6 +27,16 @@ use std::io::{BufWriter, Read};
 use std::path::Path;
 
 /// A grayscale image or 2D array: `rows x cols`, row-major, row 0 at the top.
+///
+/// # Example
+/// ```
+/// use tomocal::io::GrayImage;
+/// // 3 columns, 2 rows: the first row of the file is row 0, the top of the image
+/// let img = GrayImage::from_pgm(b"P2\n3 2\n255\n0 1 2\n3 4 5\n", "inline")?;
+/// assert_eq!((img.rows, img.cols), (2, 3));
+/// assert_eq!(img.data[img.cols], 3.0); // row 1, column 0
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, PartialEq)]
 pub struct GrayImage {
     /// Number of rows (image height).
@@ -90,6 +118,19 @@ pub fn read_image(path: impl AsRef<Path>) -> Result<GrayImage> {
 ///
 /// # Errors
 /// As [`read_image`].
+///
+/// # Example
+/// ```
+/// let p = std::env::temp_dir().join("tomocal_doc_read_pgm.pgm");
+/// // binary P5: a header, then one byte per pixel
+/// std::fs::write(&p, b"P5\n2 2\n255\n\x00\x40\x80\xff").unwrap();
+/// let img = tomocal::io::read_pgm(&p)?;
+/// assert_eq!(img.data, [0.0, 64.0, 128.0, 255.0]);
+/// // a missing file is an I/O error naming it
+/// let e = tomocal::io::read_pgm("/nonexistent/a.pgm").unwrap_err();
+/// assert!(matches!(e, tomocal::Error::Io { .. }) && e.to_string().contains("a.pgm"));
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 pub fn read_pgm(path: impl AsRef<Path>) -> Result<GrayImage> {
     let (bytes, label) = read_bytes(path.as_ref())?;
     GrayImage::from_pgm(&bytes, &label)
@@ -217,6 +258,19 @@ fn parse_pgm(bytes: &[u8]) -> std::result::Result<GrayImage, String> {
 ///
 /// # Errors
 /// As [`read_image`].
+///
+/// # Example
+/// ```
+/// let p = std::env::temp_dir().join("tomocal_doc_read_png.png");
+/// // written with a window of 0 to 10: 5 maps to mid-gray
+/// tomocal::io::write_png(&p, 1, 3, &[0.0, 5.0, 10.0], Some((0.0, 10.0)))?;
+/// let img = tomocal::io::read_png(&p)?;
+/// assert_eq!((img.rows, img.cols), (1, 3));
+/// assert_eq!(img.data[0], 0.0);
+/// assert!((img.data[1] - 127.5).abs() <= 0.5);
+/// assert_eq!(img.data[2], 255.0);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 pub fn read_png(path: impl AsRef<Path>) -> Result<GrayImage> {
     let (bytes, label) = read_bytes(path.as_ref())?;
     decode_png(&bytes, &label)
@@ -338,6 +392,18 @@ pub fn write_png(
 }
 
 /// An n-dimensional array of `f64` in C (row-major) order.
+///
+/// # Example
+/// ```
+/// use tomocal::io::{read_npy, write_npy, NpyArray};
+/// let a = NpyArray { shape: vec![2, 3], data: (0..6).map(f64::from).collect() };
+/// // element (i, j) is data[i * 3 + j]: C order
+/// assert_eq!(a.data[a.shape[1] + 2], 5.0);
+/// let p = std::env::temp_dir().join("tomocal_doc_npy_array.npy");
+/// write_npy(&p, &a.shape, &a.data)?;
+/// assert_eq!(read_npy(&p)?, a);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, PartialEq)]
 pub struct NpyArray {
     /// Shape, slowest index first.
@@ -493,6 +559,18 @@ fn finish(label: &str, shape: Vec<usize>, fortran: bool, data: Vec<f64>) -> Resu
 /// # Errors
 /// [`Error::SizeLimit`] for a shape whose product overflows, [`Error::DimensionMismatch`] if the
 /// shape does not match the data length, [`Error::Io`].
+///
+/// # Example
+/// ```
+/// let p = std::env::temp_dir().join("tomocal_doc_write_npy.npy");
+/// tomocal::io::write_npy(&p, &[3], &[0.5, -1.0, 2.0])?;
+/// let bytes = std::fs::read(&p).unwrap();
+/// assert_eq!(&bytes[..6], b"\x93NUMPY"); // the .npy magic
+/// assert_eq!(tomocal::io::read_npy(&p)?.data, [0.5, -1.0, 2.0]);
+/// // the shape must match the data
+/// assert!(tomocal::io::write_npy(&p, &[2, 2], &[1.0]).is_err());
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 pub fn write_npy(path: impl AsRef<Path>, shape: &[usize], data: &[f64]) -> Result<()> {
     use npyz::WriterBuilder;
     let path = path.as_ref();

@@ -4,6 +4,23 @@
 //! (for [`Frame::ImageSquare`]). Because each shape is an ellipse or a Gaussian, the line integral
 //! of the continuous phantom along any ray has a closed form: that is the oracle the projector is
 //! tested against.
+//!
+//! # Example
+//! ```
+//! use tomocal::geometry::{Detector, FanBeam, ImageGrid};
+//! use tomocal::phantom::{Frame, Phantom};
+//! let grid = ImageGrid::square(16)?;
+//! let p = Phantom::smooth();
+//! let img = p.rasterize(&grid, Frame::ImageSquare, 2)?;
+//! assert_eq!(img.len(), 256);
+//! // exact data of the continuous object, ray by ray
+//! let scan = FanBeam::from_degrees(&[0.0, 90.0], 40.0, Detector::arc(16, 0.5)?)?;
+//! let rays = scan.rays(0)?;
+//! let data: Vec<f64> =
+//!     rays.iter().map(|r| p.line_integral(r, &grid, Frame::ImageSquare)).collect();
+//! assert!(data.iter().all(|&d| d > 0.0)); // Gaussians are positive everywhere
+//! # Ok::<(), tomocal::Error>(())
+//! ```
 
 use crate::error::{Error, Result};
 use crate::geometry::{ImageGrid, Ray};
@@ -11,13 +28,45 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 /// Largest number of samples per pixel side in [`Phantom::rasterize`].
+///
+/// # Example
+/// ```
+/// use tomocal::geometry::ImageGrid;
+/// use tomocal::phantom::{Frame, Phantom, MAX_SUPERSAMPLING};
+/// let grid = ImageGrid::square(2)?;
+/// let p = Phantom::smooth();
+/// assert!(p.rasterize(&grid, Frame::ImageSquare, MAX_SUPERSAMPLING).is_ok());
+/// assert!(p.rasterize(&grid, Frame::ImageSquare, MAX_SUPERSAMPLING + 1).is_err());
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 pub const MAX_SUPERSAMPLING: usize = 64;
 
 /// Largest number of shapes of [`Phantom::random_ellipses`].
+///
+/// # Example
+/// ```
+/// use tomocal::phantom::{Phantom, MAX_SHAPES};
+/// assert_eq!(Phantom::random_ellipses(3, 7)?.shapes().len(), 3);
+/// assert!(Phantom::random_ellipses(MAX_SHAPES + 1, 7).is_err());
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 pub const MAX_SHAPES: usize = 100_000;
 
 /// How normalized phantom coordinates map onto an image grid (one uniform scale `s`:
 /// `x = s u`, `y = s v`).
+///
+/// # Example
+/// ```
+/// use tomocal::geometry::ImageGrid;
+/// use tomocal::phantom::Frame;
+/// let grid = ImageGrid::new(8, 8, 0.5)?; // 4 x 4 length units
+/// assert_eq!(Frame::default(), Frame::ImageSquare);
+/// // [-1, 1] spans the whole width ...
+/// assert_eq!(Frame::ImageSquare.scale(&grid), 2.0);
+/// // ... or reaches the outer pixel centres, half a pixel inside
+/// assert_eq!(Frame::PixelCentres.scale(&grid), 1.75);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Frame {
     /// `[-1, 1]^2` is the image square (for non-square grids, the smaller side): `s = min(W, H)/2`.
@@ -43,6 +92,24 @@ impl Frame {
 }
 
 /// A filled ellipse of constant value (normalized coordinates; `angle` in radians, counter-clockwise).
+///
+/// # Example
+/// ```
+/// use tomocal::geometry::{ImageGrid, Ray};
+/// use tomocal::phantom::{Ellipse, Frame, Phantom, Shape};
+/// // a disc of radius 0.5 and value 2, turned (which changes nothing for a disc)
+/// let e = Ellipse { value: 2.0, a: 0.5, b: 0.5, x0: 0.0, y0: 0.0, angle: 0.3 };
+/// let p = Phantom::new(vec![Shape::Ellipse(e)])?;
+/// assert_eq!(p.value(0.4, 0.0), 2.0);
+/// assert_eq!(p.value(0.6, 0.0), 0.0);
+/// // on a grid 2 wide (scale 1), a line through the centre crosses 1 of disc: integral 2
+/// let grid = ImageGrid::new(2, 2, 1.0)?;
+/// let ray = Ray { origin: [-5.0, 0.0], direction: [1.0, 0.0] };
+/// assert!((p.line_integral(&ray, &grid, Frame::ImageSquare) - 2.0).abs() < 1e-12);
+/// // a semi-axis of zero is refused
+/// assert!(Phantom::new(vec![Shape::Ellipse(Ellipse { a: 0.0, ..e })]).is_err());
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Ellipse {
     /// Added value inside the ellipse.
@@ -60,6 +127,22 @@ pub struct Ellipse {
 }
 
 /// An isotropic Gaussian blob `value * exp(-|p - c|^2 / (2 sigma^2))` (normalized coordinates).
+///
+/// # Example
+/// ```
+/// use tomocal::geometry::{ImageGrid, Ray};
+/// use tomocal::phantom::{Frame, Gaussian, Phantom, Shape};
+/// let g = Gaussian { value: 1.0, sigma: 0.1, x0: 0.0, y0: 0.0 };
+/// let p = Phantom::new(vec![Shape::Gaussian(g)])?;
+/// assert_eq!(p.value(0.0, 0.0), 1.0);
+/// assert!((p.value(0.1, 0.0) - (-0.5f64).exp()).abs() < 1e-15); // one sigma out
+/// // through the centre the line integral is value * sigma * sqrt(2 pi) (scale 1 here)
+/// let grid = ImageGrid::new(2, 2, 1.0)?;
+/// let ray = Ray { origin: [0.0, -5.0], direction: [0.0, 1.0] };
+/// let exact = 0.1 * (2.0 * std::f64::consts::PI).sqrt();
+/// assert!((p.line_integral(&ray, &grid, Frame::ImageSquare) - exact).abs() < 1e-12);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Gaussian {
     /// Peak value.
@@ -73,6 +156,16 @@ pub struct Gaussian {
 }
 
 /// One analytic shape.
+///
+/// # Example
+/// ```
+/// use tomocal::phantom::{Phantom, Shape};
+/// // the smooth phantom is made of Gaussians, Shepp-Logan of ellipses
+/// assert!(Phantom::smooth().shapes().iter().all(|s| matches!(s, Shape::Gaussian(_))));
+/// let sl = Phantom::modified_shepp_logan();
+/// assert_eq!(sl.shapes().len(), 10);
+/// assert!(sl.shapes().iter().all(|s| matches!(s, Shape::Ellipse(_))));
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Shape {
     /// A filled ellipse.

@@ -5,6 +5,23 @@
 //! Coordinates are normalized: the image square is `[-1, 1]^2`, `x` to the right, `y` up; pixel
 //! `(row, col)` of an `m x m` image has its centre at `((2 col + 1)/m - 1, 1 - (2 row + 1)/m)`.
 //! Sampling is bilinear between pixel centres and zero outside the square.
+//!
+//! # Example
+//! ```
+//! use tomocal::resample::{box_average, resample};
+//! // an 8 x 8 image with a bright 2 x 2 block in the middle
+//! let mut img = vec![0.0; 64];
+//! for (r, c) in [(3, 3), (3, 4), (4, 3), (4, 4)] {
+//!     img[r * 8 + c] = 1.0;
+//! }
+//! // onto 4 x 4 pixels two ways: the box average keeps the total mass per area ...
+//! let coarse = box_average(&img, 8, 4)?;
+//! assert_eq!(coarse.iter().sum::<f64>() * 4.0, 4.0);
+//! // ... and resampling with 2 x 2 samples per pixel gives the same image here
+//! let sampled = resample(&img, 8, 4, 2, None)?;
+//! assert!(sampled.iter().zip(&coarse).all(|(a, b)| (a - b).abs() < 1e-12));
+//! # Ok::<(), tomocal::Error>(())
+//! ```
 
 use crate::error::{Error, Result};
 
@@ -43,6 +60,20 @@ pub fn box_average(img: &[f64], m: usize, n: usize) -> Result<Vec<f64>> {
 
 /// The value of an `m x m` image at normalized `(x, y)`: bilinear between pixel centres, the
 /// edge pixels' values out to the square's edge, zero outside it.
+///
+/// # Panics
+/// When `m` is zero or `img` is shorter than `m * m` (the length is not checked: this is the
+/// inner loop of [`resample`], which checks it).
+///
+/// # Example
+/// ```
+/// use tomocal::resample::sample;
+/// let img = [1.0, 3.0, 5.0, 7.0]; // 2 x 2: top row 1 3, bottom row 5 7
+/// assert_eq!(sample(&img, 2, -0.5, 0.5), 1.0); // the centre of pixel (0, 0)
+/// assert_eq!(sample(&img, 2, 0.0, 0.0), 4.0); // between all four centres
+/// assert_eq!(sample(&img, 2, 1.0, -1.0), 7.0); // the corner keeps the edge pixel's value
+/// assert_eq!(sample(&img, 2, 1.5, 0.0), 0.0); // outside the square
+/// ```
 pub fn sample(img: &[f64], m: usize, x: f64, y: f64) -> f64 {
     if !(x.abs() <= 1.0 && y.abs() <= 1.0) {
         return 0.0;

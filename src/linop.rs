@@ -3,6 +3,23 @@
 //! Operators work on plain `f64` slices (faer's `ColRef::from_slice` / `ColMut` views convert
 //! without copying), overwrite a caller-provided output, and take faer's [`Par`] as the one
 //! parallelism knob.
+//!
+//! # Example
+//! ```
+//! use tomocal::linop::{dot, norm_estimate, LinearOperator};
+//! use tomocal::Par;
+//! // a dense matrix is an operator; its adjoint passes the dot test <A x, y> = <x, A^T y>
+//! let a = faer::mat![[1.0, 2.0], [0.0, 1.0], [1.0, 0.0]];
+//! let (x, y) = ([0.5, -1.0], [1.0, 2.0, 3.0]);
+//! let (mut ax, mut aty) = ([0.0; 3], [0.0; 2]);
+//! a.apply(&x, &mut ax, Par::Seq);
+//! a.apply_adjoint(&y, &mut aty, Par::Seq);
+//! assert_eq!(dot(&ax, &y), dot(&x, &aty));
+//! // and its largest singular value (A^T A has eigenvalues 6 and 1) by power iteration
+//! let est = norm_estimate(&a, 100, 1e-12, Par::Seq)?;
+//! assert!((est.norm - 6f64.sqrt()).abs() < 1e-6);
+//! # Ok::<(), tomocal::Error>(())
+//! ```
 
 use crate::error::{Error, Result};
 use faer::{Mat, Par};
@@ -119,6 +136,18 @@ pub fn to_dense(op: &dyn LinearOperator, par: Par) -> Result<Mat<f64>> {
 }
 
 /// Euclidean inner product.
+///
+/// The slices should have the same length; the sum runs over the shorter one (the extra entries
+/// of the longer one are ignored, without a length check).
+///
+/// # Example
+/// ```
+/// use tomocal::linop::{dot, norm2};
+/// assert_eq!(dot(&[1.0, 2.0, 3.0], &[4.0, -5.0, 6.0]), 12.0);
+/// let x = [3.0, 4.0];
+/// assert_eq!(dot(&x, &x), norm2(&x).powi(2));
+/// assert_eq!(dot(&[1.0, 1.0, 1.0], &[2.0]), 2.0); // only the common length counts
+/// ```
 pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
@@ -261,6 +290,22 @@ impl AdjointCheck {
 }
 
 /// Result of [`norm_estimate`].
+///
+/// # Example
+/// ```
+/// use tomocal::linop::norm_estimate;
+/// use tomocal::Par;
+/// let a = faer::mat![[3.0, 0.0], [0.0, 1.0]];
+/// // one power iteration from (1, 1)/sqrt(2): ||A v|| = sqrt(5), below ||A|| = 3
+/// let one = norm_estimate(&a, 1, 1e-12, Par::Seq)?;
+/// assert!((one.norm - 5f64.sqrt()).abs() < 1e-15);
+/// assert_eq!((one.iterations, one.rel_change), (1, 1.0));
+/// // more iterations approach ||A|| from below and stop on the tolerance
+/// let many = norm_estimate(&a, 200, 1e-10, Par::Seq)?;
+/// assert!(many.norm <= 3.0 && 3.0 - many.norm < 1e-9);
+/// assert!(many.iterations < 200 && many.rel_change < 1e-10);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct NormEstimate {
     /// Estimate of the largest singular value `||A||_2` (a lower bound that converges to it).
@@ -278,8 +323,8 @@ pub struct NormEstimate {
 /// should add a small safety margin.
 ///
 /// # Errors
-/// [`Error::InvalidOption`] for `max_iter == 0` or a `tol` that is not positive and finite, and
-/// [`Error::InvalidGeometry`]-free: an operator with zero columns gives an `InvalidOption` too.
+/// [`Error::InvalidOption`] for `max_iter == 0`, a `tol` that is not positive and finite, or an
+/// operator with no rows or columns.
 ///
 /// # Example
 /// ```

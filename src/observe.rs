@@ -3,10 +3,50 @@
 //! Solvers record their full history whether or not an observer is attached; an observer only does
 //! live work (printing, plotting, early cancellation). The record an observer sees is the same value
 //! that ends up in the history.
+//!
+//! # Example
+//! ```
+//! use tomocal::linear::{LinearProblem, LinearRecord, LinearSolver, Lsqr};
+//! use tomocal::observe::{Control, Observer};
+//! /// Keeps the residuals and the stop reason.
+//! #[derive(Default)]
+//! struct Log { residuals: Vec<f64>, stop: String }
+//! impl Observer<LinearRecord> for Log {
+//!     fn on_iter(&mut self, r: &LinearRecord) -> Control {
+//!         self.residuals.push(r.rel_residual);
+//!         Control::Continue
+//!     }
+//!     fn on_finish(&mut self, stop: &dyn std::fmt::Display) { self.stop = stop.to_string() }
+//! }
+//! let a = faer::mat![[1.0, 1.0], [1.0, 2.0], [1.0, 3.0]];
+//! let b = [1.0, 2.0, 2.0];
+//! let mut log = Log::default();
+//! let res = Lsqr::default().solve(&LinearProblem::new(&a, &b), &mut log)?;
+//! // the observer saw the same values the history keeps
+//! let history: Vec<f64> = res.info.history.iter().map(|r| r.rel_residual).collect();
+//! assert_eq!(log.residuals, history);
+//! assert_eq!(log.stop, res.info.stop.to_string());
+//! # Ok::<(), tomocal::Error>(())
+//! ```
 
 use std::fmt::{Debug, Display};
 
 /// What an observer asks the solver to do after seeing a record.
+///
+/// # Example
+/// ```
+/// use tomocal::linear::{LinearProblem, LinearRecord, LinearSolver, LinearStop, Lsqr};
+/// use tomocal::observe::{from_fn, Control};
+/// let a = faer::Mat::<f64>::from_fn(30, 10, |i, j| 1.0 / (1.0 + i as f64 + j as f64));
+/// let b = vec![1.0; 30];
+/// // stop after the second iteration
+/// let mut obs = from_fn(|r: &LinearRecord| {
+///     if r.iter == 2 { Control::Stop } else { Control::Continue }
+/// });
+/// let res = Lsqr::default().solve(&LinearProblem::new(&a, &b), &mut obs)?;
+/// assert_eq!((res.info.stop, res.info.iterations), (LinearStop::Cancelled, 2));
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Control {
     /// Keep iterating.
@@ -117,6 +157,19 @@ impl Display for Stage {
 }
 
 /// The observer that does nothing.
+///
+/// # Example
+/// ```
+/// use tomocal::linear::{LinearProblem, LinearSolver, Lsqr};
+/// use tomocal::observe::{Control, NoObserver, Observer};
+/// assert_eq!(Observer::<u32>::on_iter(&mut NoObserver, &7), Control::Continue);
+/// // the history is recorded all the same
+/// let a = faer::mat![[1.0, 1.0], [1.0, 2.0], [1.0, 3.0]];
+/// let b = [1.0, 2.0, 2.0];
+/// let res = Lsqr::default().solve(&LinearProblem::new(&a, &b), &mut NoObserver)?;
+/// assert_eq!(res.info.history.len(), res.info.iterations);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, Default)]
 pub struct NoObserver;
 
@@ -139,6 +192,17 @@ pub fn from_fn<R, F: FnMut(&R) -> Control>(f: F) -> FnObserver<F> {
 }
 
 /// See [`from_fn`].
+///
+/// # Example
+/// ```
+/// use tomocal::observe::{from_fn, Control, FnObserver, Observer};
+/// let mut count = 0;
+/// let mut obs: FnObserver<_> = from_fn(|_: &f64| { count += 1; Control::Continue });
+/// obs.on_start("solver"); // the other methods do nothing
+/// assert_eq!(obs.on_iter(&1.0), Control::Continue);
+/// drop(obs);
+/// assert_eq!(count, 1);
+/// ```
 pub struct FnObserver<F>(F);
 
 impl<R, F: FnMut(&R) -> Control> Observer<R> for FnObserver<F> {
@@ -148,6 +212,18 @@ impl<R, F: FnMut(&R) -> Control> Observer<R> for FnObserver<F> {
 }
 
 /// Prints one line per iteration (the record's `Debug` form) to standard error.
+///
+/// # Example
+/// ```
+/// use tomocal::linear::{LinearProblem, LinearSolver, Lsqr};
+/// use tomocal::observe::Printer;
+/// let a = faer::mat![[1.0, 1.0], [1.0, 2.0], [1.0, 3.0]];
+/// let b = [1.0, 2.0, 2.0];
+/// // prints "[LSQR] start", one line per record, and the stop reason; never cancels
+/// let res = Lsqr::default().solve(&LinearProblem::new(&a, &b), &mut Printer)?;
+/// assert!(res.info.stop.is_success());
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Printer;
 

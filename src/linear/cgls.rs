@@ -23,6 +23,23 @@ use crate::observe::{Control, Observer};
 /// IR Tools turns reorthogonalization on by default; for the image step of BCD (a few tens of
 /// iterations, semi-convergence) the loss of orthogonality is harmless and the extra memory is
 /// not, so the default here is off.
+///
+/// # Example
+/// ```
+/// use tomocal::linear::{Cgls, CglsOptions, LinearProblem, LinearSolver, LinearStop};
+/// use tomocal::observe::NoObserver;
+/// let o = CglsOptions::default();
+/// assert!(!o.reorth && o.max_iter == 100);
+/// // stop as soon as the residual is within 10% of ||b||: a consistent 3 x 3 system
+/// let a = faer::mat![[4.0, 1.0, 0.0], [1.0, 3.0, 1.0], [0.0, 1.0, 2.0]];
+/// let b = [1.0, 2.0, 3.0];
+/// let cgls = Cgls::new(CglsOptions { res_tol: 0.1, ..o.clone() })?;
+/// let res = cgls.solve(&LinearProblem::new(&a, &b), &mut NoObserver)?;
+/// assert_eq!(res.info.stop, LinearStop::ResidualTol);
+/// assert!(res.info.history.last().unwrap().rel_residual <= 0.1);
+/// assert!(Cgls::new(CglsOptions { max_iter: 0, ..o }).is_err());
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, PartialEq)]
 pub struct CglsOptions {
     /// Maximum number of iterations.

@@ -10,6 +10,22 @@ use crate::linop::{dot, norm2, norm_estimate};
 use crate::observe::{Control, Observer};
 
 /// The penalty added to `½||A x − b||²` by [`Fista`].
+///
+/// # Example
+/// ```
+/// use tomocal::linear::{Fista, FistaOptions, LinearProblem, LinearSolver, Penalty};
+/// use tomocal::observe::NoObserver;
+/// // min ½||x − b||² + μ||x||₁ is soft thresholding of b by μ (here with x >= 0)
+/// let a = faer::Mat::<f64>::identity(3, 3);
+/// let b = [2.0, 0.5, 1.0];
+/// let o = FistaOptions { penalty: Penalty::L1(0.75), max_iter: 200, ..Default::default() };
+/// let x = Fista::new(o)?.solve(&LinearProblem::new(&a, &b), &mut NoObserver)?.x;
+/// assert!((x[0] - 1.25).abs() < 1e-6 && x[1] == 0.0 && (x[2] - 0.25).abs() < 1e-6);
+/// // a negative weight is refused
+/// let bad = FistaOptions { penalty: Penalty::Tikhonov(-1.0), ..Default::default() };
+/// assert!(Fista::new(bad).is_err());
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Penalty {
     /// No penalty (IR Tools' default `RegParam 0`): the box constraint regularizes.
@@ -32,6 +48,23 @@ pub enum Penalty {
 /// | `norm_max_iter` | 30 | power iterations of [`norm_estimate`] for `||A||` | ≥ 1 |
 /// | `norm_tol` | 1e-4 | relative tolerance of the power iteration | > 0 |
 /// | `step_margin` | 1.05 | safety factor on the estimate `||A||²` (the power iteration approaches `||A||` from below) | ≥ 1 |
+///
+/// # Example
+/// ```
+/// use tomocal::linear::{Fista, FistaOptions, LinearProblem, LinearSolver, Penalty};
+/// use tomocal::observe::NoObserver;
+/// let o = FistaOptions::default();
+/// assert_eq!((o.penalty, o.x_min, o.x_max), (Penalty::None, 0.0, f64::INFINITY)); // x >= 0
+/// // a box [0, 1]: the least-squares solution (2, -1) is clipped onto it
+/// let a = faer::Mat::<f64>::identity(2, 2);
+/// let b = [2.0, -1.0];
+/// let boxed = Fista::new(FistaOptions { x_max: 1.0, ..o.clone() })?;
+/// let x = boxed.solve(&LinearProblem::new(&a, &b), &mut NoObserver)?.x;
+/// assert_eq!(x, [1.0, 0.0]);
+/// // an empty box is refused
+/// assert!(Fista::new(FistaOptions { x_min: 2.0, x_max: 1.0, ..o }).is_err());
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, PartialEq)]
 pub struct FistaOptions {
     /// Maximum number of iterations.

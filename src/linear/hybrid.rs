@@ -14,6 +14,26 @@ use crate::observe::{Control, Observer};
 use faer::Par;
 
 /// The stopping rule used with the GCV-based parameter choices.
+///
+/// # Example
+/// ```
+/// use tomocal::linear::{GcvStop, HybridLsqr, HybridLsqrOptions, LinearProblem, LinearSolver};
+/// use tomocal::linear::LinearStop;
+/// use tomocal::observe::NoObserver;
+/// let a = faer::Mat::<f64>::from_fn(30, 10, |i, j| 1.0 / (1.0 + i as f64 + j as f64));
+/// let b: Vec<f64> = (0..30).map(|i| 1.0 + (i as f64 * 0.2).sin()).collect();
+/// let run = |gcv_stop| {
+///     let o = HybridLsqrOptions { gcv_stop, max_iter: 5, ..Default::default() };
+///     HybridLsqr::new(o)?.solve(&LinearProblem::new(&a, &b), &mut NoObserver)
+/// };
+/// assert_eq!(HybridLsqrOptions::default().gcv_stop, GcvStop::Values);
+/// // without the GCV rule the solve runs to its budget
+/// let off = run(GcvStop::Off)?;
+/// assert_eq!((off.info.stop, off.info.iterations), (LinearStop::MaxIter, 5));
+/// // each GCV iteration records the value of the stopping function
+/// assert!(off.info.history.iter().all(|r| r.gcv_value.is_some()));
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum GcvStop {
     /// IR Tools' `'GCVvalues'`: stop when the GCV stopping function
@@ -45,6 +65,25 @@ pub enum GcvStop {
 ///
 /// The two `irtools_*` switches reproduce quirks of IR Tools (see the notes on
 /// [`HybridLsqr`]); the defaults fix them.
+///
+/// # Example
+/// ```
+/// use tomocal::linear::{GcvWeight, HybridLsqr, HybridLsqrOptions, LinearProblem, LinearSolver};
+/// use tomocal::linear::RegParam;
+/// use tomocal::observe::NoObserver;
+/// let o = HybridLsqrOptions::default();
+/// assert_eq!(o.reg_param, RegParam::WeightedGcv(GcvWeight::Adaptive));
+/// // a fixed λ: every record carries it
+/// let a = faer::Mat::<f64>::from_fn(20, 8, |i, j| 1.0 / (1.0 + i as f64 + j as f64));
+/// let b = vec![1.0; 20];
+/// let fixed = HybridLsqr::new(HybridLsqrOptions { reg_param: RegParam::Fixed(0.01), ..o })?;
+/// let res = fixed.solve(&LinearProblem::new(&a, &b), &mut NoObserver)?;
+/// assert!(res.info.history.iter().all(|r| r.reg_param == Some(0.01)));
+/// // a negative λ is refused
+/// let bad = HybridLsqrOptions { reg_param: RegParam::Fixed(-1.0), ..Default::default() };
+/// assert!(HybridLsqr::new(bad).is_err());
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, PartialEq)]
 pub struct HybridLsqrOptions {
     /// Maximum number of iterations.

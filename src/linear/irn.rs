@@ -20,6 +20,22 @@ use crate::observe::Observer;
 /// | `threshold` | 1e-10 | weights use `max(|x̄_i|, threshold)` (IR Tools' `thr0`) | > 0 |
 /// | `nonnegative` | `false` | weights from `max(x̄_i, threshold)` and the cycle's solution clipped at 0 (IR Tools' `'spnn'`) | |
 /// | `warm_restart` | `true` | IR Tools' restart: each cycle starts at `x̄` and penalizes `L(x − x̄)`; `false` gives the classical IRN majorize–minimize step that penalizes `L x` | |
+///
+/// # Example
+/// ```
+/// use tomocal::linear::{GcvStop, Irn, IrnOptions, RegParam};
+/// let o = IrnOptions::default();
+/// // IR Tools' inner solver: 30 iterations of hybrid LSQR with plain GCV, stopped on a flat
+/// // residual
+/// assert_eq!((o.inner.max_iter, o.inner.reg_param, o.inner.gcv_stop),
+///            (30, RegParam::Gcv, GcvStop::ResidualFlat));
+/// assert_eq!((o.max_cycles, o.max_total_iter), (20, 600));
+/// // each cycle must end at its stopping rule, so the inner solves cannot run past it
+/// let mut no_stop = o.clone();
+/// no_stop.inner.no_stop = true;
+/// assert!(Irn::new(no_stop).is_err());
+/// assert!(Irn::new(IrnOptions { threshold: 0.0, ..o }).is_err());
+/// ```
 #[derive(Debug, Clone, PartialEq)]
 pub struct IrnOptions {
     /// Options of the inner hybrid LSQR solves.

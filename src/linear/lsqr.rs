@@ -19,6 +19,23 @@ use crate::observe::{Control, Observer};
 /// | `ne_tol` | 1e-12 | stop when `||A^T r_k|| / ||A^T r_0|| <= ne_tol` (IR Tools' `NE_Rtol`) | ≥ 0 |
 /// | `noise_level` | `None` | relative noise level for the discrepancy stop `||r_k||/||b|| <= eta·noise_level` | (0, 1) |
 /// | `eta` | 1.01 | discrepancy safety factor | ≥ 1 |
+///
+/// # Example
+/// ```
+/// use tomocal::linear::{LinearProblem, LinearSolver, LinearStop, Lsqr, LsqrOptions};
+/// use tomocal::observe::NoObserver;
+/// let o = LsqrOptions::default();
+/// assert_eq!((o.max_iter, o.ne_tol, o.res_tol, o.noise_level), (100, 1e-12, 0.0, None));
+/// // with a budget of one iteration LSQR is one step of steepest descent: it stops on MaxIter
+/// let a = faer::mat![[1.0, 1.0], [1.0, 2.0], [1.0, 3.0]];
+/// let b = [1.0, 2.0, 2.0];
+/// let one = Lsqr::new(LsqrOptions { max_iter: 1, ..o.clone() })?;
+/// let res = one.solve(&LinearProblem::new(&a, &b), &mut NoObserver)?;
+/// assert_eq!((res.info.iterations, res.info.stop), (1, LinearStop::MaxIter));
+/// // a noise level must be a fraction in (0, 1)
+/// assert!(Lsqr::new(LsqrOptions { noise_level: Some(1.5), ..o }).is_err());
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, PartialEq)]
 pub struct LsqrOptions {
     /// Maximum number of iterations.

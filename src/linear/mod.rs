@@ -219,6 +219,24 @@ impl<'a> LinearProblem<'a> {
 }
 
 /// One iteration's row of the history (also what an [`Observer`] sees).
+///
+/// # Example
+/// ```
+/// use tomocal::linear::{LinearProblem, LinearRecord, LinearSolver, Lsqr};
+/// use tomocal::observe::{from_fn, Control};
+/// let a = faer::mat![[1.0, 1.0], [1.0, 2.0], [1.0, 3.0]];
+/// let b = [1.0, 2.0, 2.0];
+/// let mut seen: Vec<LinearRecord> = Vec::new();
+/// let mut obs = from_fn(|r: &LinearRecord| { seen.push(*r); Control::Continue });
+/// let res = Lsqr::default().solve(&LinearProblem::new(&a, &b), &mut obs)?;
+/// // the observer saw exactly the history, numbered from 1
+/// assert_eq!(seen, res.info.history);
+/// assert_eq!(seen[0].iter, 1);
+/// // LSQR's residual never grows; no regularization parameter applies
+/// assert!(seen.windows(2).all(|w| w[1].rel_residual <= w[0].rel_residual));
+/// assert!(seen.iter().all(|r| r.reg_param.is_none() && r.rel_error.is_none()));
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LinearRecord {
     /// Iteration number, from 1 (for [`Irn`], counted over all inner iterations).
@@ -238,6 +256,23 @@ pub struct LinearRecord {
 }
 
 /// An iterate kept by the solver (the one at the stopping rule, or the best one).
+///
+/// # Example
+/// ```
+/// use tomocal::linear::{Cgls, CglsOptions, LinearProblem, LinearSolver};
+/// use tomocal::observe::NoObserver;
+/// let a = faer::mat![[1.0, 1.0], [1.0, 2.0], [1.0, 3.0]];
+/// let b = [1.0, 2.0, 2.0];
+/// let x_true = [2.0 / 3.0, 0.5]; // the least-squares solution
+/// let p = LinearProblem::new(&a, &b).with_x_true(&x_true);
+/// let res = Cgls::new(CglsOptions { max_iter: 1, ..Default::default() })?
+///     .solve(&p, &mut NoObserver)?;
+/// // the iterate at the stop is the returned one; the best against x_true is at most as far
+/// assert_eq!((res.info.at_stop.iter, &res.info.at_stop.x), (1, &res.x));
+/// let best = res.info.best.unwrap();
+/// assert!(best.rel_error.unwrap() <= res.info.at_stop.rel_error.unwrap());
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, PartialEq)]
 pub struct Snapshot {
     /// Its iteration number (0 for the starting guess).
@@ -251,6 +286,20 @@ pub struct Snapshot {
 }
 
 /// Operator applications spent by a solve.
+///
+/// # Example
+/// ```
+/// use tomocal::linear::{LinearProblem, LinearSolver, Lsqr, LsqrOptions};
+/// use tomocal::observe::NoObserver;
+/// let a = faer::mat![[1.0, 1.0], [1.0, 2.0], [1.0, 3.0]];
+/// let b = [1.0, 2.0, 2.0];
+/// let lsqr = Lsqr::new(LsqrOptions { max_iter: 2, ..Default::default() })?;
+/// let info = lsqr.solve(&LinearProblem::new(&a, &b), &mut NoObserver)?.info;
+/// // one forward and one adjoint product per iteration, plus the adjoint that starts the
+/// // bidiagonalization
+/// assert_eq!((info.counts.forward, info.counts.adjoint), (2, 3));
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct OpCounts {
     /// Number of `A x` products.
@@ -260,6 +309,21 @@ pub struct OpCounts {
 }
 
 /// Why a linear solve ended.
+///
+/// # Example
+/// ```
+/// use tomocal::linear::{LinearProblem, LinearRecord, LinearSolver, LinearStop, Lsqr};
+/// use tomocal::observe::{from_fn, Control};
+/// let a = faer::mat![[1.0, 1.0], [1.0, 2.0], [1.0, 3.0]];
+/// let b = [1.0, 2.0, 2.0];
+/// // an observer that stops the run after its first record
+/// let mut stop_at_once = from_fn(|_: &LinearRecord| Control::Stop);
+/// let res = Lsqr::default().solve(&LinearProblem::new(&a, &b), &mut stop_at_once)?;
+/// assert_eq!((res.info.stop, res.info.iterations), (LinearStop::Cancelled, 1));
+/// assert!(!res.info.stop.is_success());
+/// assert_eq!(res.info.stop.to_string(), "cancelled by the observer");
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[non_exhaustive]
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LinearStop {
@@ -324,6 +388,20 @@ impl fmt::Display for LinearStop {
 }
 
 /// Diagnostics of a linear solve.
+///
+/// # Example
+/// ```
+/// use tomocal::linear::{LinearProblem, LinearSolver, Lsqr, LsqrOptions};
+/// use tomocal::observe::NoObserver;
+/// let a = faer::mat![[1.0, 1.0], [1.0, 2.0], [1.0, 3.0]];
+/// let b = [1.0, 2.0, 2.0];
+/// let lsqr = Lsqr::new(LsqrOptions { max_iter: 1, ..Default::default() })?;
+/// let info = lsqr.solve(&LinearProblem::new(&a, &b), &mut NoObserver)?.info;
+/// assert_eq!((info.solver, info.iterations, info.history.len()), ("LSQR", 1, 1));
+/// assert!(info.best.is_none()); // no x_true given
+/// assert!(info.to_string().starts_with("LSQR: reached maximum number of iterations after 1"));
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, PartialEq)]
 pub struct LinearInfo {
     /// The solver's name.
@@ -372,6 +450,19 @@ impl fmt::Display for LinearInfo {
 }
 
 /// The result of a linear solve: the solution and its diagnostics.
+///
+/// # Example
+/// ```
+/// use tomocal::linear::{LinearProblem, LinearSolver, Lsqr};
+/// use tomocal::observe::NoObserver;
+/// let a = faer::mat![[1.0, 1.0], [1.0, 2.0], [1.0, 3.0]];
+/// let b = [1.0, 2.0, 2.0];
+/// let res = Lsqr::default().solve(&LinearProblem::new(&a, &b), &mut NoObserver)?;
+/// assert_eq!(res.x.len(), 2);
+/// assert_eq!(res.x, res.info.at_stop.x);
+/// assert!(res.info.stop.is_success()); // converged (LSQR solves a 2-column problem exactly)
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, PartialEq)]
 pub struct LinearResult {
     /// The solution (the iterate at the stopping rule, or the last one with `no_stop`).
@@ -389,6 +480,23 @@ pub struct LinearResult {
 /// Invalid options ([`Error::InvalidOption`]), inconsistent lengths
 /// ([`Error::DimensionMismatch`]), non-finite input or a non-finite value produced by the
 /// operator ([`Error::NonFinite`]). Non-convergence is never an error.
+///
+/// # Example
+/// ```
+/// use tomocal::linear::{Cgls, HybridLsqr, LinearMethod, LinearProblem, LinearSolver, Lsqr};
+/// use tomocal::observe::NoObserver;
+/// // any solver through the one trait: a consistent, well-conditioned system
+/// let a = faer::mat![[2.0, 0.0], [0.0, 1.0], [1.0, 1.0]];
+/// let b = [2.0, 3.0, 4.0]; // x = (1, 3)
+/// let method = LinearMethod::Cgls(Cgls::default());
+/// let solvers: [&dyn LinearSolver; 3] = [&Lsqr::default(), &Cgls::default(), &method];
+/// for s in solvers {
+///     let x = s.solve(&LinearProblem::new(&a, &b), &mut NoObserver)?.x;
+///     assert!((x[0] - 1.0).abs() < 1e-10 && (x[1] - 3.0).abs() < 1e-10, "{}", s.name());
+/// }
+/// assert_eq!(HybridLsqr::default().name(), "hybrid LSQR");
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 pub trait LinearSolver: Send + Sync {
     /// Short name of the method.
     fn name(&self) -> &'static str;
@@ -444,6 +552,24 @@ pub enum RegParam {
 /// `m > n`) the weight ω = (n+1)/m gives exactly the standard GCV function of the full
 /// Tikhonov problem, `||A x_λ − b||² / (m − trace)²`. See [`HybridLsqr`], *Choosing the λ
 /// rule*, for measurements.
+///
+/// # Example
+/// ```
+/// use tomocal::linear::{GcvWeight, HybridLsqr, HybridLsqrOptions, LinearProblem, LinearSolver};
+/// use tomocal::linear::RegParam;
+/// use tomocal::observe::NoObserver;
+/// let with = |w| HybridLsqrOptions { reg_param: RegParam::WeightedGcv(w), ..Default::default() };
+/// // a fixed weight must lie in (0, 1]
+/// assert!(HybridLsqr::new(with(GcvWeight::Fixed(1.5))).is_err());
+/// let a = faer::Mat::<f64>::from_fn(20, 8, |i, j| 1.0 / (1.0 + i as f64 + j as f64));
+/// let b = vec![1.0; 20];
+/// let res = HybridLsqr::new(with(GcvWeight::Fixed(0.5)))?
+///     .solve(&LinearProblem::new(&a, &b), &mut NoObserver)?;
+/// // weighted GCV uses λ = 0 at the first step (as IR Tools), then a positive λ
+/// assert_eq!(res.info.history[0].reg_param, Some(0.0));
+/// assert!(res.info.history.iter().skip(1).all(|r| r.reg_param.unwrap() > 0.0));
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum GcvWeight {
     /// The adaptive weight of Chung, Nagy and O'Leary (2008), as IR Tools and HyBR compute it:

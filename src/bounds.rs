@@ -1,4 +1,23 @@
 //! Box constraints `lower <= p <= upper`, shared by the nonlinear solvers and the BCD driver.
+//!
+//! # Example
+//! ```
+//! use tomocal::geometry::ParamLayout;
+//! use tomocal::Bounds;
+//! // two blocks: |dtheta| <= 0.01 rad and |dR| <= 2 around the nominal geometry
+//! let layout = ParamLayout::blocks(8, 2)?;
+//! let b = Bounds::per_block(&layout, 0.01, 2.0)?;
+//! assert_eq!(b.len(), layout.n_params());
+//! assert_eq!(b.lower(), [-0.01, -2.0, -0.01, -2.0]);
+//! assert_eq!(b.upper(), [0.01, 2.0, 0.01, 2.0]);
+//! // the second block's box, and an offset vector pulled back into the box
+//! assert_eq!(b.slice(2..4).upper(), [0.01, 2.0]);
+//! let mut p = [0.0, 3.0, -0.02, 1.0];
+//! assert!(!b.contains(&p));
+//! b.project(&mut p);
+//! assert_eq!(p, [0.0, 2.0, -0.01, 1.0]);
+//! # Ok::<(), tomocal::Error>(())
+//! ```
 
 use crate::error::{Error, Result};
 use crate::geometry::ParamLayout;

@@ -3,6 +3,17 @@
 //! Every public entry point that takes user data or options returns [`Result`]. Messages name the
 //! offending value so a user can fix the input without reading the source. See
 //! `docs/error-policy.md` for what panics instead (documented length contracts of hot kernels).
+//!
+//! # Example
+//! ```
+//! use tomocal::geometry::ImageGrid;
+//! use tomocal::Error;
+//! // the message names the value at fault ...
+//! let e = ImageGrid::new(0, 4, 1.0).unwrap_err();
+//! assert_eq!(e.to_string(), "invalid geometry: image grid 0 x 4 has no pixels");
+//! // ... and the variant carries it for code to match on
+//! assert!(matches!(e, Error::InvalidGeometry { view: None, .. }));
+//! ```
 
 use std::fmt;
 
@@ -178,6 +189,17 @@ impl fmt::Debug for Error {
 }
 
 /// `Result` with tomocal's [`Error`].
+///
+/// # Example
+/// ```
+/// use tomocal::geometry::ImageGrid;
+/// fn pixels(side: usize) -> tomocal::Result<usize> {
+///     Ok(ImageGrid::square(side)?.len())
+/// }
+/// assert_eq!(pixels(8)?, 64);
+/// assert!(matches!(pixels(0), Err(tomocal::Error::InvalidGeometry { .. })));
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 pub type Result<T> = std::result::Result<T, Error>;
 
 /// Returns an error naming the first non-finite entry of `values`.

@@ -7,6 +7,27 @@
 //! The random draws follow the paper's order: distance perturbations first, then angle
 //! perturbations, then the noise, all from one ChaCha8 stream seeded with `seed`, so the same
 //! options give the same problem bit for bit on every platform.
+//!
+//! # Example
+//! ```
+//! use tomocal::problem::TestProblemOptions;
+//! let opts = TestProblemOptions {
+//!     n: 8, angles_deg: (0..8).map(|k| 45.0 * k as f64).collect(), n_blocks: 2,
+//!     ..Default::default()
+//! };
+//! let p = opts.build()?;
+//! // the same options give the same problem
+//! assert_eq!(opts.build()?.b, p.b);
+//! // in the paper's units: angle offsets within +-0.25 degrees, distance offsets within
+//! // +-0.25 image widths (half the perturbation widths of 0.5)
+//! let (angles, distances) = p.true_offsets_paper_units();
+//! assert!(angles.iter().all(|a| a.abs() <= 0.25));
+//! assert!(distances.iter().all(|d| d.abs() <= 0.25));
+//! // the true scan is the nominal one moved by those offsets
+//! assert_ne!(p.truth.views(), p.nominal.views());
+//! assert_eq!(p.nominal.views()[0].distance, 2.0 * p.width());
+//! # Ok::<(), tomocal::Error>(())
+//! ```
 
 use crate::bounds::Bounds;
 use crate::error::{ensure_finite, Error, Result};
@@ -20,6 +41,27 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
 /// Which detector a test problem uses.
+///
+/// # Example
+/// ```
+/// use tomocal::geometry::Detector;
+/// use tomocal::problem::{DetectorChoice, TestProblemOptions};
+/// let small = TestProblemOptions {
+///     n: 8, angles_deg: (0..8).map(|k| 45.0 * k as f64).collect(), n_blocks: 2,
+///     ..Default::default()
+/// };
+/// // the default: an arc of round(sqrt(2) 8) = 11 rays
+/// assert_eq!(small.build()?.nominal.n_rays(), 11);
+/// let detector = DetectorChoice::Flat { n_pixels: Some(12) };
+/// let flat = TestProblemOptions { detector, ..small };
+/// let p = flat.build()?;
+/// // 12 pixels at twice the nominal distance (2 image widths = 16): SDD = 32
+/// let Detector::Flat { n_pixels, source_detector_distance, .. } = *p.nominal.detector() else {
+///     unreachable!()
+/// };
+/// assert_eq!((n_pixels, source_detector_distance), (12, 32.0));
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum DetectorChoice {
     /// The paper's arc detector; `n_rays = None` means `round(sqrt(2) N)`.
@@ -48,6 +90,24 @@ impl Default for DetectorChoice {
 }
 
 /// The image of a test problem.
+///
+/// # Example
+/// ```
+/// use tomocal::problem::{PhantomChoice, TestProblemOptions};
+/// let small = TestProblemOptions {
+///     n: 8, angles_deg: (0..8).map(|k| 45.0 * k as f64).collect(), n_blocks: 2,
+///     ..Default::default()
+/// };
+/// // a given 8 x 8 image is used as it is
+/// let img: Vec<f64> = (0..64).map(|i| (i % 8) as f64 / 8.0).collect();
+/// let p = TestProblemOptions { phantom: PhantomChoice::Image(img.clone()), ..small.clone() }
+///     .build()?;
+/// assert_eq!(p.x_true, img);
+/// // an image that is not square is refused
+/// let bad = TestProblemOptions { phantom: PhantomChoice::Image(vec![0.0; 10]), ..small };
+/// assert!(bad.build().is_err());
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, PartialEq)]
 pub enum PhantomChoice {
     /// Modified Shepp-Logan, rasterized as AIR Tools does (pixel centres, [`Frame::PixelCentres`]).
@@ -74,6 +134,29 @@ pub enum PhantomChoice {
 /// (the *inverse crime*): the pixel image fits them exactly at the true geometry, and only there,
 /// which identifies even what continuous data cannot (the gauge, `docs/calibration.md`). The
 /// honest models make the data from the continuous object instead.
+///
+/// # Example
+/// ```
+/// use tomocal::linop::{norm2, LinearOperator};
+/// use tomocal::problem::{DataModel, PhantomChoice, TestProblemOptions};
+/// let small = TestProblemOptions {
+///     n: 8, angles_deg: (0..8).map(|k| 45.0 * k as f64).collect(), n_blocks: 2,
+///     ..Default::default()
+/// };
+/// // the inverse crime: the true image fits the noise-free data exactly at the true geometry
+/// let p = small.build()?;
+/// let mut ax = vec![0.0; p.b.len()];
+/// p.true_operator()?.apply(&p.x_true, &mut ax, tomocal::Par::Seq);
+/// assert!(ax.iter().zip(&p.b_exact).all(|(a, b)| (a - b).abs() <= 1e-12 * b.abs().max(1.0)));
+/// // exact line integrals of the continuous phantom do not
+/// let honest = DataModel::honest_for(&PhantomChoice::SheppLogan);
+/// assert_eq!(honest, DataModel::ExactLineIntegrals);
+/// let q = TestProblemOptions { data: honest, ..small }.build()?;
+/// q.true_operator()?.apply(&q.x_true, &mut ax, tomocal::Par::Seq);
+/// let misfit: Vec<f64> = ax.iter().zip(&q.b_exact).map(|(a, b)| a - b).collect();
+/// assert!(norm2(&misfit) > 1e-3 * norm2(&q.b_exact));
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum DataModel {
     /// The true `n x n` image projected on its own grid (the paper's; kept for reproduction).
@@ -104,6 +187,22 @@ impl DataModel {
 
 /// The continuous truth behind a test problem's pixel image, for error measures in another
 /// frame ([`TestProblem::moved_truth`]).
+///
+/// # Example
+/// ```
+/// use tomocal::phantom::Phantom;
+/// use tomocal::problem::{PhantomChoice, TestProblemOptions, Truth};
+/// let small = TestProblemOptions {
+///     n: 8, angles_deg: (0..8).map(|k| 45.0 * k as f64).collect(), n_blocks: 2,
+///     ..Default::default()
+/// };
+/// let p = TestProblemOptions { phantom: PhantomChoice::Smooth, ..small }.build()?;
+/// assert_eq!(p.truth_model, Truth::Analytic { phantom: Phantom::smooth(), supersampling: 1 });
+/// // unmoved, the truth is the true image; magnified, it changes
+/// assert_eq!(p.moved_truth(1.0, 0.0)?, p.x_true);
+/// assert_ne!(p.moved_truth(1.05, 0.0)?, p.x_true);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, PartialEq)]
 pub enum Truth {
     /// An analytic phantom in the grid's [`Frame::PixelCentres`] frame, rasterized with
@@ -143,6 +242,27 @@ pub enum Truth {
 /// | `seed` | 0 | seed of all random draws |
 /// | `distance_bound` | 0.5 | bounds `+- distance_bound * R` on distance offsets (`RBounds`) |
 /// | `angle_bound` | 0.5 | bounds `+- angle_bound * step` on angle offsets (`angleBounds`) |
+///
+/// # Example
+/// ```
+/// use tomocal::problem::TestProblemOptions;
+/// let o = TestProblemOptions::default();
+/// assert_eq!((o.n, o.angles_deg.len(), o.angles_deg[1], o.n_blocks), (64, 180, 2.0, 4));
+/// // the appendix example halves the perturbations and the bounds
+/// let a = TestProblemOptions::appendix(3);
+/// assert_eq!((a.distance_perturbation, a.distance_bound, a.seed), (0.25, 0.125, 3));
+/// // blocks must split the views evenly
+/// assert!(TestProblemOptions { n_blocks: 7, ..o.clone() }.validate().is_err());
+/// // a small problem: offsets are drawn within the bounds
+/// let small = TestProblemOptions {
+///     n: 8, angles_deg: (0..8).map(|k| 45.0 * k as f64).collect(), n_blocks: 2,
+///     ..o
+/// };
+/// let p = small.build()?;
+/// assert_eq!((p.layout.n_blocks(), p.true_offsets.len()), (2, 4));
+/// assert!(p.bounds.contains(&p.true_offsets));
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, PartialEq)]
 pub struct TestProblemOptions {
     /// Image size `n x n`.
@@ -582,6 +702,29 @@ fn true_image_and_data(
 
 /// A test problem's pieces when its data come from elsewhere (another projector, a finer model,
 /// a measurement with a known geometry): see [`TestProblem::from_parts`].
+///
+/// # Example
+/// ```
+/// use tomocal::problem::{ProblemParts, TestProblem, TestProblemOptions};
+/// let small = TestProblemOptions {
+///     n: 8, angles_deg: (0..8).map(|k| 45.0 * k as f64).collect(), n_blocks: 2,
+///     ..Default::default()
+/// };
+/// let p = small.build()?;
+/// let parts = ProblemParts {
+///     grid: p.grid, nominal: p.nominal.clone(), truth: p.truth.clone(), layout: p.layout,
+///     b: p.b.clone(), x_true: p.x_true.clone(), truth_model: p.truth_model.clone(),
+///     bounds: p.bounds.clone(),
+/// };
+/// // data of the wrong length are refused
+/// let short = ProblemParts { b: vec![0.0; 3], ..parts.clone() };
+/// assert!(TestProblem::from_parts(short).is_err());
+/// // the noise is unknown: b_exact is b
+/// let q = TestProblem::from_parts(parts)?;
+/// assert_eq!(q.b_exact, q.b);
+/// assert_eq!(q.noise_norm(), 0.0);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone)]
 pub struct ProblemParts {
     /// The reconstruction grid.

@@ -5,6 +5,27 @@
 //! lengths are in the caller's unit (pixels when the pixel size is 1), angles in radians, the source
 //! of view `i` sits at `R_i (-sin theta_i, cos theta_i)` (theta = 0 puts it on +y, angles grow
 //! counter-clockwise), and the central ray passes through the origin.
+//!
+//! # Example
+//! ```
+//! use tomocal::geometry::{Detector, FanBeam, ImageGrid, ParamLayout};
+//! let grid = ImageGrid::square(16)?;
+//! // four views at 2 image widths, an arc detector of 23 rays
+//! let angles = [0.0, 90.0, 180.0, 270.0];
+//! let scan = FanBeam::from_degrees(&angles, 32.0, Detector::arc(23, 0.64)?)?;
+//! scan.validate_for(&grid)?;
+//! assert_eq!(scan.data_len(), 4 * 23);
+//! // one angle and one distance offset per view, applied to the nominal views
+//! let layout = ParamLayout::per_view(4)?;
+//! let p = layout.to_flat(&[0.0, 0.01, 0.0, 0.0], &[0.0, 0.0, 0.0, -1.0])?;
+//! let moved = scan.with_views(layout.apply(scan.views(), &p)?)?;
+//! assert_eq!(moved.views()[1].angle, scan.views()[1].angle + 0.01);
+//! assert_eq!(moved.views()[3].distance, 31.0);
+//! // a source inside the image's circle (radius 8 sqrt 2) is refused
+//! let near = FanBeam::from_degrees(&[0.0], 11.0, Detector::arc(23, 0.64)?)?;
+//! assert!(near.validate_for(&grid).is_err());
+//! # Ok::<(), tomocal::Error>(())
+//! ```
 
 use crate::error::{Error, Result};
 use std::f64::consts::{FRAC_PI_2, PI};
@@ -127,6 +148,16 @@ impl ImageGrid {
 
 /// The geometry unknowns of one view: source angle `theta` (radians) and source-to-centre
 /// distance `R` (length).
+///
+/// # Example
+/// ```
+/// use tomocal::geometry::ViewParams;
+/// let v = ViewParams::from_degrees(90.0, 10.0);
+/// assert!((v.angle - std::f64::consts::FRAC_PI_2).abs() < 1e-15);
+/// // the source sits on -x, 10 from the centre; the central ray points back along +x
+/// assert_eq!(v.source(), [-10.0, 0.0]);
+/// assert_eq!(v.central_direction(), [1.0, 0.0]);
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ViewParams {
     /// Source angle in radians; theta = 0 puts the source on +y, angles grow counter-clockwise.
@@ -183,6 +214,26 @@ impl ViewParams {
 }
 
 /// Where the fan angle of an [`Detector::Arc`] comes from when a test problem builds it.
+///
+/// # Example
+/// ```
+/// use tomocal::geometry::{Detector, FanAngle};
+/// use tomocal::problem::{DetectorChoice, TestProblemOptions};
+/// let small = |fan_angle| TestProblemOptions {
+///     n: 8, angles_deg: vec![0.0, 90.0, 180.0, 270.0], n_blocks: 1,
+///     detector: DetectorChoice::Arc { n_rays: None, fan_angle },
+///     ..Default::default()
+/// };
+/// let fan = |f| match *small(f).build().unwrap().nominal.detector() {
+///     Detector::Arc { fan_angle, .. } => fan_angle,
+///     _ => unreachable!(),
+/// };
+/// // R = 2 image widths: 2 atan(1/3), about 36.87 degrees
+/// assert!((fan(FanAngle::FromNominal) - 2.0 * (1.0f64 / 3.0).atan()).abs() < 1e-15);
+/// assert_eq!(fan(FanAngle::Fixed(0.5)), 0.5);
+/// // the paper's quirk uses the largest true distance, so it differs a little
+/// assert_ne!(fan(FanAngle::FromTrueMax), fan(FanAngle::FromNominal));
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum FanAngle {
     /// `2 atan(1 / (2 R - 1))` from the nominal distance `R` in image widths (the default): the
@@ -197,6 +248,25 @@ pub enum FanAngle {
 
 /// A detector model. Both models define a fan of rays that is rigid with the source: perturbing a
 /// view's distance moves the source (and the whole fan) along the line through the origin.
+///
+/// # Example
+/// ```
+/// use tomocal::geometry::{Detector, FanBeam};
+/// let arc = Detector::arc(3, 0.5)?;
+/// let flat = Detector::flat(3, 1.0, 20.0)?;
+/// assert_eq!((arc.n_rays(), flat.n_rays()), (3, 3));
+/// // the arc's outer rays are +-0.25 rad from the central ray
+/// let view = FanBeam::from_degrees(&[0.0], 10.0, arc)?;
+/// let d = view.rays(0)?[0].direction; // the central ray points along -y
+/// assert!((d[0].atan2(-d[1]).abs() - 0.25).abs() < 1e-12);
+/// // the flat detector's outer pixels are 1 to the side at 20 from the source
+/// let d = FanBeam::from_degrees(&[0.0], 10.0, flat)?.rays(0)?[2].direction;
+/// assert!((d[0] / d[1] - 1.0 / 20.0).abs() < 1e-12);
+/// // a fan of pi or wider is refused
+/// assert!(Detector::arc(3, 3.2).is_err());
+/// assert!(Detector::flat(3, 1.0, -20.0).is_err());
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Detector {
     /// The paper's curved detector (AIR Tools `fancurvedtomo`): `n_rays` rays from the source at
@@ -380,6 +450,19 @@ impl Detector {
 
 /// A ray: a point on it (the source) and a unit direction. Rays are full lines: the measurement is
 /// the line integral across the whole image.
+///
+/// # Example
+/// ```
+/// use tomocal::geometry::{Detector, FanBeam};
+/// let scan = FanBeam::from_degrees(&[0.0], 10.0, Detector::arc(5, 0.4)?)?;
+/// let rays = scan.rays(0)?;
+/// // every ray of a view starts at its source and has unit length
+/// assert!(rays.iter().all(|r| r.origin == [0.0, 10.0]));
+/// assert!(rays.iter().all(|r| (r.direction[0].hypot(r.direction[1]) - 1.0).abs() < 1e-15));
+/// // the middle ray is the central one, towards the origin
+/// assert_eq!(rays[2].direction, [0.0, -1.0]);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Ray {
     /// The source point.

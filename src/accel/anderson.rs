@@ -9,6 +9,14 @@ use crate::error::{Error, Result};
 use std::collections::VecDeque;
 
 /// Largest accepted [`AndersonOptions::depth`].
+///
+/// # Example
+/// ```
+/// use tomocal::accel::{Anderson, AndersonOptions, MAX_DEPTH};
+/// assert!(Anderson::new(AndersonOptions::default().with_depth(MAX_DEPTH)).is_ok());
+/// let e = Anderson::new(AndersonOptions::default().with_depth(MAX_DEPTH + 1)).unwrap_err();
+/// assert!(e.to_string().contains("depth"));
+/// ```
 pub const MAX_DEPTH: usize = 1000;
 
 /// Options of [`Anderson`].

@@ -19,6 +19,28 @@
 //! `&[f64]` of any length, so the same accelerator can be applied to the image alone (the paper's
 //! recommended choice) or to a stacked (image, geometry) vector.
 //!
+//! # Example
+//! ```
+//! use tomocal::accel::{AccelMethod, AndersonOptions};
+//! // g(x) = 0.9 x + 1 converges slowly (rate 0.9) to 10
+//! fn error_after(method: AccelMethod, steps: usize) -> tomocal::Result<f64> {
+//!     let mut g = |x: &[f64], out: &mut [f64]| {
+//!         out.iter_mut().zip(x).for_each(|(o, v)| *o = 0.9 * v + 1.0);
+//!         Ok(())
+//!     };
+//!     let mut acc = method.build()?;
+//!     let mut x = vec![0.0, 20.0];
+//!     for _ in 0..steps {
+//!         x = acc.step(&mut g, &x)?.x;
+//!     }
+//!     Ok(x.iter().map(|v| (v - 10.0).abs()).fold(0.0, f64::max))
+//! }
+//! // after 6 steps plain iteration is still 0.9^6 * 10 = 5.3 away; Anderson has converged
+//! assert!((error_after(AccelMethod::None, 6)? - 10.0 * 0.9f64.powi(6)).abs() < 1e-9);
+//! assert!(error_after(AccelMethod::Anderson(AndersonOptions::default()), 6)? < 1e-9);
+//! # Ok::<(), tomocal::Error>(())
+//! ```
+//!
 //! # Contract
 //! * Call [`step`](FixedPointAccelerator::step) with the iterate the previous step returned;
 //!   call [`reset`](FixedPointAccelerator::reset) before restarting from another point or with
@@ -55,6 +77,25 @@ use std::fmt;
 
 /// The map `g` as the accelerators see it: `g(x, out)` writes `g(x)` into `out`
 /// (`out.len() == x.len()`; its previous content is unspecified).
+///
+/// # Example
+/// ```
+/// use tomocal::accel::{FixedPointAccelerator, FixedPointMap, NoAcceleration};
+/// // a map that fails once x is large: its error comes back from the step unchanged
+/// let mut double = |x: &[f64], out: &mut [f64]| {
+///     if x[0] > 2.0 {
+///         return Err(tomocal::Error::Panicked { message: "too large".into() });
+///     }
+///     out[0] = 2.0 * x[0];
+///     Ok(())
+/// };
+/// let g: &mut FixedPointMap = &mut double;
+/// let mut acc = NoAcceleration::new();
+/// assert_eq!(acc.step(g, &[1.5])?.x, [3.0]);
+/// let e = acc.step(g, &[3.0]).unwrap_err();
+/// assert_eq!(e.to_string(), "a component panicked: too large");
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 pub type FixedPointMap<'a> = dyn FnMut(&[f64], &mut [f64]) -> Result<()> + 'a;
 
 /// A fixed-point accelerator: owns its memory and is stepped with the map itself.
@@ -243,6 +284,20 @@ impl AccelMemory {
 }
 
 /// What one accelerator step produced.
+///
+/// # Example
+/// ```
+/// use tomocal::accel::{FixedPointAccelerator, IronsTuck, NoAcceleration};
+/// let mut g = |x: &[f64], out: &mut [f64]| { out[0] = 0.5 * x[0] + 1.0; Ok(()) };
+/// // plain iteration: one evaluation, no history
+/// let s = NoAcceleration::new().step(&mut g, &[0.0])?;
+/// assert_eq!((s.g_evals, s.history_used, s.safeguard), (1, 0, None));
+/// // Irons-Tuck evaluates g twice per step; on a linear scalar map it lands on the fixed point
+/// let s = IronsTuck::default().step(&mut g, &[0.0])?;
+/// assert_eq!((s.g_evals, s.history_used, s.residual_norm), (2, 1, 1.0));
+/// assert!((s.x[0] - 2.0).abs() < 1e-15);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[non_exhaustive]
 #[derive(Debug, Clone, PartialEq)]
 pub struct AccelStep {
@@ -262,6 +317,21 @@ pub struct AccelStep {
 }
 
 /// Why a safeguard replaced the accelerated iterate by the plain step.
+///
+/// # Example
+/// ```
+/// use tomocal::accel::{CrossedSecant, FixedPointAccelerator, Safeguard};
+/// // g(x) = x + 1 has no fixed point: the residual never changes, so the secant has no slope
+/// let mut g = |x: &[f64], out: &mut [f64]| { out[0] = x[0] + 1.0; Ok(()) };
+/// let mut acc = CrossedSecant::default();
+/// let x1 = acc.step(&mut g, &[0.0])?.x; // the first step is plain
+/// let s = acc.step(&mut g, &x1)?;
+/// let expected = Safeguard::SmallDenominator { denominator: 0.0, threshold: 1e-8 };
+/// assert_eq!(s.safeguard, Some(expected));
+/// assert_eq!(s.x, [2.0]); // the plain step g(x1)
+/// assert_eq!(s.safeguard.unwrap().to_string(), "denominator 0e0 <= 1e-8: plain step taken");
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[non_exhaustive]
 #[derive(Debug, Clone, PartialEq)]
 pub enum Safeguard {

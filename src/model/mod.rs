@@ -105,6 +105,33 @@ pub trait ViewTransform: Send + Sync + std::fmt::Debug {
 
 /// The largest difference between a transform's derivatives and central differences of its
 /// [`ViewTransform::apply`] at `(p, row)`, relative to the row's size: a check for user models.
+///
+/// # Panics
+/// When `p` is shorter than the transform's [`ViewTransform::param_names`].
+///
+/// # Example
+/// ```
+/// use tomocal::geometry::FanFlatVec;
+/// use tomocal::model::{check_transform, DetectorShift, ViewTransform};
+/// let row = FanFlatVec { source: [0.0, 40.0], detector_centre: [0.0, -30.0],
+///                        detector_step: [-1.0, 0.0] };
+/// // a built-in transform passes ...
+/// assert!(check_transform(&DetectorShift, &[0.5], &row) < 1e-8);
+/// // ... one whose derivative is off by a factor 2 does not
+/// #[derive(Debug)]
+/// struct Doubled;
+/// impl ViewTransform for Doubled {
+///     fn name(&self) -> &'static str { "doubled" }
+///     fn param_names(&self) -> &'static [&'static str] { &["shift_px"] }
+///     fn apply(&self, p: &[f64], r: &FanFlatVec) -> FanFlatVec { DetectorShift.apply(p, r) }
+///     fn derivatives(&self, p: &[f64], r: &FanFlatVec, dp: &mut [[f64; 6]],
+///                    dr: &mut [[f64; 6]; 6]) {
+///         DetectorShift.derivatives(p, r, dp, dr);
+///         dp[0].iter_mut().for_each(|v| *v *= 2.0);
+///     }
+/// }
+/// assert!(check_transform(&Doubled, &[0.5], &row) > 0.01);
+/// ```
 pub fn check_transform(t: &dyn ViewTransform, p: &[f64], row: &FanFlatVec) -> f64 {
     let k = t.param_names().len();
     let mut dp = vec![[0.0; 6]; k];
@@ -137,6 +164,23 @@ pub fn check_transform(t: &dyn ViewTransform, p: &[f64], row: &FanFlatVec) -> f6
 }
 
 /// How the views share a transform's parameters.
+///
+/// # Example
+/// ```
+/// use tomocal::geometry::{Detector, FanBeam, VecScan};
+/// use tomocal::model::{DetectorShift, GeometryModel, Sharing};
+/// let det = Detector::flat(9, 1.0, 70.0)?;
+/// let scan = FanBeam::from_degrees(&[0.0, 90.0, 180.0, 270.0], 40.0, det)?;
+/// let nominal = VecScan::from_fan_beam(&scan)?;
+/// let count =
+///     |s| GeometryModel::new(nominal.clone()).with(DetectorShift, s).map(|m| m.n_params());
+/// assert_eq!(count(Sharing::PerView)?, 4);
+/// assert_eq!(count(Sharing::Blocks(2))?, 2);
+/// assert_eq!(count(Sharing::Global)?, 1);
+/// // 3 blocks cannot split 4 views
+/// assert!(count(Sharing::Blocks(3)).is_err());
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Sharing {
     /// Every view has its own parameters.
@@ -148,6 +192,24 @@ pub enum Sharing {
 }
 
 /// One transform of a model with its sharing.
+///
+/// # Example
+/// ```
+/// use tomocal::geometry::{Detector, FanBeam, VecScan};
+/// use tomocal::model::{DetectorShift, GeometryModel, Sharing, SourceAngleDistance};
+/// let det = Detector::flat(9, 1.0, 70.0)?;
+/// let scan = FanBeam::from_degrees(&[0.0, 90.0, 180.0, 270.0], 40.0, det)?;
+/// let nominal = VecScan::from_fan_beam(&scan)?;
+/// let model = GeometryModel::new(nominal)
+///     .with(DetectorShift, Sharing::Global)?
+///     .with(SourceAngleDistance, Sharing::Blocks(2))?;
+/// let t = &model.terms()[1];
+/// // two blocks of (dtheta, dR), after the one global shift
+/// assert_eq!((t.groups(), t.group_len(), t.params()), (2, 2, 1..5));
+/// assert_eq!((t.group_of(1, 4), t.group_of(2, 4)), (0, 1));
+/// assert_eq!(t.transform.name(), "source-angle-distance");
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone)]
 pub struct Term {
     /// The transform.
@@ -189,6 +251,27 @@ impl Term {
 /// The parameter vector holds the terms in the order they were added; within a term, group by
 /// group, each group's parameters in [`ViewTransform::param_names`] order. Transforms apply in
 /// the order added: each sees the row the previous ones produced.
+///
+/// # Example
+/// ```
+/// use tomocal::geometry::{Detector, FanBeam, VecScan};
+/// use tomocal::model::{DetectorShift, GeometryModel, Sharing, SourceAngleDistance};
+/// let det = Detector::flat(9, 1.0, 70.0)?;
+/// let scan = FanBeam::from_degrees(&[0.0, 90.0, 180.0, 270.0], 40.0, det)?;
+/// let nominal = VecScan::from_fan_beam(&scan)?;
+/// let model = GeometryModel::new(nominal.clone())
+///     .with(DetectorShift, Sharing::Global)?
+///     .with(SourceAngleDistance, Sharing::PerView)?;
+/// assert_eq!(model.n_params(), 1 + 4 * 2);
+/// assert_eq!(model.label(0), "detector-shift[global].shift_px");
+/// assert_eq!(model.label(6), "source-angle-distance[view 2].dR");
+/// assert_eq!(model.global_params(), [0]);
+/// assert_eq!(model.view_params(2), [0, 5, 6]);
+/// // zero parameters give the nominal scan back
+/// assert_eq!(model.scan(&vec![0.0; 9])?.rows(), nominal.rows());
+/// assert!(model.scan(&[0.0; 3]).is_err()); // wrong length
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone)]
 pub struct GeometryModel {
     nominal: VecScan,
@@ -197,6 +280,25 @@ pub struct GeometryModel {
 }
 
 /// The Jacobian of one view's projection: `values[(j, k)] = ∂(A x)_j / ∂p[params[k]]`.
+///
+/// # Example
+/// ```
+/// use tomocal::geometry::{Detector, FanBeam, ImageGrid, VecScan};
+/// use tomocal::model::{DetectorShift, GeometryModel, Sharing, SourceAngleDistance};
+/// let grid = ImageGrid::square(8)?;
+/// let det = Detector::flat(9, 1.0, 70.0)?;
+/// let scan = FanBeam::from_degrees(&[0.0, 90.0, 180.0, 270.0], 40.0, det)?;
+/// let nominal = VecScan::from_fan_beam(&scan)?;
+/// let model = GeometryModel::new(nominal)
+///     .with(DetectorShift, Sharing::Global)?
+///     .with(SourceAngleDistance, Sharing::PerView)?;
+/// let x = vec![1.0; 64];
+/// let jac = model.view_jacobian(&grid, 1, &vec![0.0; 9], &x)?;
+/// // view 1 moves with the global shift and its own (dtheta, dR)
+/// assert_eq!(jac.params, [0, 3, 4]);
+/// assert_eq!((jac.values.nrows(), jac.values.ncols()), (9, 3));
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone)]
 pub struct ViewJacobian {
     /// The model parameters that move this view, ascending.

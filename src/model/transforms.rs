@@ -55,6 +55,20 @@ fn clear(d_row: &mut [Row; 6]) {
 /// then `dR` (length) slides source and detector together along the line from the centre to the
 /// source. On a [`crate::geometry::FanBeam`] row this is exactly an angle offset and a distance
 /// offset ([`crate::geometry::ParamLayout::apply`]).
+///
+/// # Example
+/// ```
+/// use tomocal::geometry::{Detector, FanFlatVec, ViewParams};
+/// use tomocal::model::{check_transform, SourceAngleDistance, ViewTransform};
+/// let det = Detector::flat(9, 1.0, 70.0)?;
+/// let row = FanFlatVec::from_params(&ViewParams::new(0.0, 40.0), &det)?;
+/// // the same row as the view with angle 0.1 and distance 45
+/// let moved = SourceAngleDistance.apply(&[0.1, 5.0], &row).to_array();
+/// let direct = FanFlatVec::from_params(&ViewParams::new(0.1, 45.0), &det)?.to_array();
+/// assert!(moved.iter().zip(direct).all(|(a, b)| (a - b).abs() < 1e-12));
+/// assert!(check_transform(&SourceAngleDistance, &[0.1, 5.0], &row) < 1e-6);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct SourceAngleDistance;
 
@@ -126,6 +140,20 @@ const IDENTITY: [[f64; 2]; 2] = [[1.0, 0.0], [0.0, 1.0]];
 /// The detector slid along its own axis by `shift` detector pixels (`detector_centre +=
 /// shift * detector_step`). Shared by all views ([`super::Sharing::Global`]) it is the
 /// centre-of-rotation offset; in the HTC files' terms `shift = -axis_offset_px`.
+///
+/// # Example
+/// ```
+/// use tomocal::geometry::FanFlatVec;
+/// use tomocal::model::{check_transform, DetectorShift, ViewTransform};
+/// // a view at theta = 0: source on +y, detector 70 below it, axis (-1, 0)
+/// let row = FanFlatVec { source: [0.0, 40.0], detector_centre: [0.0, -30.0],
+///                        detector_step: [-1.0, 0.0] };
+/// let moved = DetectorShift.apply(&[2.0], &row);
+/// // two pixels along the axis; the source stays
+/// assert_eq!((moved.detector_centre, moved.source), ([-2.0, -30.0], row.source));
+/// assert_eq!(DetectorShift.param_names(), ["shift_px"]);
+/// assert!(check_transform(&DetectorShift, &[2.0], &row) < 1e-6);
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct DetectorShift;
 
@@ -152,6 +180,20 @@ impl ViewTransform for DetectorShift {
 }
 
 /// The detector turned in the plane about its centre by `tilt` radians (counter-clockwise).
+///
+/// # Example
+/// ```
+/// use tomocal::geometry::FanFlatVec;
+/// use tomocal::model::{check_transform, DetectorTilt, ViewTransform};
+/// // a view at theta = 0: source on +y, detector 70 below it, axis (-1, 0)
+/// let row = FanFlatVec { source: [0.0, 40.0], detector_centre: [0.0, -30.0],
+///                        detector_step: [-1.0, 0.0] };
+/// // a quarter turn: the axis (-1, 0) becomes (0, -1); the centre and the source stay
+/// let moved = DetectorTilt.apply(&[std::f64::consts::FRAC_PI_2], &row);
+/// assert!((moved.detector_step[0]).abs() < 1e-15 && (moved.detector_step[1] + 1.0).abs() < 1e-15);
+/// assert_eq!((moved.detector_centre, moved.source), (row.detector_centre, row.source));
+/// assert!(check_transform(&DetectorTilt, &[0.01], &row) < 1e-6);
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct DetectorTilt;
 
@@ -178,6 +220,21 @@ impl ViewTransform for DetectorTilt {
 
 /// The detector moved by `dsdd` (length) along the line from the source to its centre: a change
 /// of the source-detector distance (and of the magnification).
+///
+/// # Example
+/// ```
+/// use tomocal::geometry::FanFlatVec;
+/// use tomocal::model::{check_transform, SourceDetectorDistance, ViewTransform};
+/// // a view at theta = 0: source on +y, detector 70 below it, axis (-1, 0)
+/// let row = FanFlatVec { source: [0.0, 40.0], detector_centre: [0.0, -30.0],
+///                        detector_step: [-1.0, 0.0] };
+/// // 5 further from the source: the detector centre goes from y = -30 to y = -35
+/// let moved = SourceDetectorDistance.apply(&[5.0], &row);
+/// assert!((moved.detector_centre[1] + 35.0).abs() < 1e-12);
+/// assert!(moved.detector_centre[0].abs() < 1e-12);
+/// assert_eq!((moved.source, moved.detector_step), (row.source, row.detector_step));
+/// assert!(check_transform(&SourceDetectorDistance, &[5.0], &row) < 1e-6);
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct SourceDetectorDistance;
 
@@ -219,6 +276,22 @@ impl ViewTransform for SourceDetectorDistance {
 /// Rigid motion of the object between views: the object turned by `phi` radians about the
 /// rotation centre, then moved by `(tx, ty)` (length). The scanner sees the inverse motion, so
 /// every point of the row maps to `R(-phi) (P - t)` and the step to `R(-phi) u`.
+///
+/// # Example
+/// ```
+/// use tomocal::geometry::FanFlatVec;
+/// use tomocal::model::{check_transform, RigidMotion, ViewTransform};
+/// // a view at theta = 0: source on +y, detector 70 below it, axis (-1, 0)
+/// let row = FanFlatVec { source: [0.0, 40.0], detector_centre: [0.0, -30.0],
+///                        detector_step: [-1.0, 0.0] };
+/// // the object moved by +1 in x: the scanner, seen from the object, moved by -1
+/// let moved = RigidMotion.apply(&[1.0, 0.0, 0.0], &row);
+/// assert_eq!(moved.source, [-1.0, 40.0]);
+/// assert_eq!(moved.detector_centre, [-1.0, -30.0]);
+/// assert_eq!(moved.detector_step, row.detector_step);
+/// assert_eq!(RigidMotion.param_names(), ["tx", "ty", "phi"]);
+/// assert!(check_transform(&RigidMotion, &[0.5, -0.2, 0.03], &row) < 1e-6);
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct RigidMotion;
 

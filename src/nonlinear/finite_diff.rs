@@ -12,6 +12,35 @@ use crate::error::{ensure_finite, ensure_len, Error, Result};
 /// `p_j ≥ 0`, negative otherwise, as SciPy). A difference point outside the bounds is replaced by
 /// one on the other side; near a bound a central difference falls back to SciPy's one-sided
 /// second-order formula (and to a first-order one where the box is narrower than `2h`).
+///
+/// # Example
+/// ```
+/// use tomocal::nonlinear::{finite_difference_jacobian, FiniteDifference, Residuals};
+/// use tomocal::Bounds;
+/// /// F(p) = p0², whose derivative at 1 is 2.
+/// struct Sq;
+/// impl Residuals for Sq {
+///     fn dims(&self) -> (usize, usize) { (1, 1) }
+///     fn eval(&self, p: &[f64], r: &mut [f64]) -> tomocal::Result<()> {
+///         r[0] = p[0] * p[0];
+///         Ok(())
+///     }
+/// }
+/// assert_eq!(FiniteDifference::default(), FiniteDifference::Forward);
+/// assert_eq!((FiniteDifference::Forward.evaluations(3), FiniteDifference::Central.evaluations(3)),
+///            (3, 6));
+/// // the central difference is exact for a quadratic, the forward one is off by about h
+/// let bounds = Bounds::new(vec![-2.0], vec![2.0])?;
+/// let fwd = finite_difference_jacobian(&Sq, &[1.0], &bounds, FiniteDifference::Forward, None)?;
+/// let cen = finite_difference_jacobian(&Sq, &[1.0], &bounds, FiniteDifference::Central, None)?;
+/// assert!((fwd[(0, 0)] - 2.0).abs() < 1e-7);
+/// assert!((cen[(0, 0)] - 2.0).abs() < 1e-9);
+/// // at the upper bound the difference point moves to the inside
+/// let at_edge = Bounds::new(vec![0.0], vec![1.0])?;
+/// let j = finite_difference_jacobian(&Sq, &[1.0], &at_edge, FiniteDifference::Forward, None)?;
+/// assert!((j[(0, 0)] - 2.0).abs() < 1e-7);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum FiniteDifference {
     /// `(F(p + h e_j) − F(p)) / h`: `n` extra evaluations, error `O(h)`. Default step `√ε ≈ 1.5e-8`.
@@ -199,6 +228,30 @@ pub fn finite_difference_jacobian(
 }
 
 /// The result of [`check_jacobian`].
+///
+/// # Example
+/// ```
+/// use tomocal::nonlinear::{check_jacobian, Residuals};
+/// /// F(p) = p0², with a wrong Jacobian (3 p0 instead of 2 p0).
+/// struct Wrong;
+/// impl Residuals for Wrong {
+///     fn dims(&self) -> (usize, usize) { (1, 1) }
+///     fn eval(&self, p: &[f64], r: &mut [f64]) -> tomocal::Result<()> {
+///         r[0] = p[0] * p[0];
+///         Ok(())
+///     }
+///     fn jacobian(&self, p: &[f64], mut j: faer::MatMut<f64>) -> Option<tomocal::Result<()>> {
+///         j[(0, 0)] = 3.0 * p[0];
+///         Some(Ok(()))
+///     }
+/// }
+/// let c = check_jacobian(&Wrong, &[2.0], None)?;
+/// assert_eq!(c.analytic[(0, 0)], 6.0);
+/// assert!((c.numeric[(0, 0)] - 4.0).abs() < 1e-8);
+/// // the error shows: 2 absolute, relative to the largest numeric entry (4)
+/// assert!((c.max_abs_error - 2.0).abs() < 1e-8 && (c.max_rel_error - 0.5).abs() < 1e-8);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone)]
 pub struct JacobianCheck {
     /// The residual's analytic Jacobian at the point.

@@ -67,6 +67,16 @@ pub struct ImplicitFilteringOptions {
 }
 
 /// Hidden field type that keeps options structs extensible.
+///
+/// It carries no data: options are written as struct literals ending in `..Default::default()`.
+///
+/// # Example
+/// ```
+/// use tomocal::nonlinear::ImplicitFilteringOptions;
+/// let o = ImplicitFilteringOptions { budget: 50, ..Default::default() };
+/// assert_eq!(std::mem::size_of_val(&o._marker), 0);
+/// assert_eq!(o._marker, ImplicitFilteringOptions::default()._marker);
+/// ```
 #[doc(hidden)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct NonExhaustive(());

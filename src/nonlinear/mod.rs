@@ -25,6 +25,31 @@
 //! - Solvers are sequential, deterministic and cheap to construct (a few scalars); a call
 //!   allocates only O(m·n) workspace plus, for implicit filtering, its evaluation history.
 //!
+//! # Example
+//! ```
+//! use tomocal::nonlinear::{BoundedLeastSquares, Residuals, TrustRegionReflective};
+//! use tomocal::Bounds;
+//! /// Residuals of the model y = a exp(b t) against data made with a = 2, b = -1.
+//! struct Decay { t: Vec<f64>, y: Vec<f64> }
+//! impl Residuals for Decay {
+//!     fn dims(&self) -> (usize, usize) { (2, self.t.len()) }
+//!     fn eval(&self, p: &[f64], r: &mut [f64]) -> tomocal::Result<()> {
+//!         for ((r, t), y) in r.iter_mut().zip(&self.t).zip(&self.y) {
+//!             *r = p[0] * (p[1] * t).exp() - y;
+//!         }
+//!         Ok(())
+//!     }
+//! }
+//! let t: Vec<f64> = (0..8).map(|i| 0.25 * i as f64).collect();
+//! let y = t.iter().map(|t| 2.0 * (-t).exp()).collect();
+//! let bounds = Bounds::new(vec![0.0, -3.0], vec![5.0, 0.0])?;
+//! let fit = TrustRegionReflective::default().minimize(&Decay { t, y }, &[1.0, -0.5], &bounds)?;
+//! assert!(fit.stop.is_success());
+//! assert!((fit.p[0] - 2.0).abs() < 1e-5 && (fit.p[1] + 1.0).abs() < 1e-5);
+//! assert!(bounds.contains(&fit.p));
+//! # Ok::<(), tomocal::Error>(())
+//! ```
+//!
 //! # References
 //! - C. T. Kelley, *Implicit Filtering*, SIAM, 2011 (imfil v1.02).
 //! - T. F. Coleman and Y. Li, "An interior trust region approach for nonlinear minimization subject
@@ -109,6 +134,32 @@ impl<T: Residuals + ?Sized> Residuals for &T {
 /// Implementors: [`ImplicitFiltering`], [`TrustRegionReflective`]. See the [module
 /// docs](self) for the rules every implementor follows (feasibility, projection of `p0`, fixed
 /// components, errors).
+///
+/// # Example
+/// ```
+/// use tomocal::nonlinear::{BoundedLeastSquares, ImplicitFiltering, Residuals};
+/// use tomocal::nonlinear::TrustRegionReflective;
+/// use tomocal::Bounds;
+/// /// F(p) = (p0 - 0.25, p1 + 0.5): the minimum is at (0.25, -0.5), inside the box.
+/// struct Lin;
+/// impl Residuals for Lin {
+///     fn dims(&self) -> (usize, usize) { (2, 2) }
+///     fn eval(&self, p: &[f64], r: &mut [f64]) -> tomocal::Result<()> {
+///         r[0] = p[0] - 0.25;
+///         r[1] = p[1] + 0.5;
+///         Ok(())
+///     }
+/// }
+/// let bounds = Bounds::new(vec![0.0, -1.0], vec![1.0, 1.0])?;
+/// let solvers: [&dyn BoundedLeastSquares; 2] =
+///     [&ImplicitFiltering::default(), &TrustRegionReflective::default()];
+/// for s in solvers {
+///     let res = s.minimize(&Lin, &[0.9, 0.9], &bounds)?;
+///     assert!((res.p[0] - 0.25).abs() < 1e-6 && (res.p[1] + 0.5).abs() < 1e-6, "{}", s.name());
+///     assert!(res.stop.is_success());
+/// }
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 pub trait BoundedLeastSquares: Send + Sync {
     /// A short name for reports (`"implicit-filtering"`, `"trust-region-reflective"`).
     fn name(&self) -> &'static str;
@@ -123,6 +174,29 @@ pub trait BoundedLeastSquares: Send + Sync {
 }
 
 /// Why a convergence test fired.
+///
+/// # Example
+/// ```
+/// use tomocal::nonlinear::{BoundedLeastSquares, Criterion, NlsStop, Residuals};
+/// use tomocal::nonlinear::TrustRegionReflective;
+/// use tomocal::Bounds;
+/// /// F(p) = (p0 - 0.25, p1 + 0.5): the minimum is at (0.25, -0.5), inside the box.
+/// struct Lin;
+/// impl Residuals for Lin {
+///     fn dims(&self) -> (usize, usize) { (2, 2) }
+///     fn eval(&self, p: &[f64], r: &mut [f64]) -> tomocal::Result<()> {
+///         r[0] = p[0] - 0.25;
+///         r[1] = p[1] + 0.5;
+///         Ok(())
+///     }
+/// }
+/// // started at the minimum, the gradient test fires before any step
+/// let bounds = Bounds::new(vec![0.0, -1.0], vec![1.0, 1.0])?;
+/// let res = TrustRegionReflective::default().minimize(&Lin, &[0.25, -0.5], &bounds)?;
+/// assert_eq!(res.stop, NlsStop::Converged(Criterion::Gradient));
+/// assert_eq!((res.iterations, res.cost), (0, 0.0));
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Criterion {
     /// The (scaled, projected) gradient is below its tolerance: trust-region-reflective's `gtol`,
@@ -137,6 +211,29 @@ pub enum Criterion {
 }
 
 /// The reason a bounded least-squares solve ended.
+///
+/// # Example
+/// ```
+/// use tomocal::nonlinear::{BoundedLeastSquares, ImplicitFiltering, NlsStop, Residuals};
+/// use tomocal::Bounds;
+/// /// F(p) = (p0 - 0.25, p1 + 0.5): the minimum is at (0.25, -0.5), inside the box.
+/// struct Lin;
+/// impl Residuals for Lin {
+///     fn dims(&self) -> (usize, usize) { (2, 2) }
+///     fn eval(&self, p: &[f64], r: &mut [f64]) -> tomocal::Result<()> {
+///         r[0] = p[0] - 0.25;
+///         r[1] = p[1] + 0.5;
+///         Ok(())
+///     }
+/// }
+/// // a box of one point: nothing to fit
+/// let point = Bounds::new(vec![0.5, 0.5], vec![0.5, 0.5])?;
+/// let res = ImplicitFiltering::default().minimize(&Lin, &[0.0, 0.0], &point)?;
+/// assert_eq!((res.stop, res.p.as_slice()), (NlsStop::AllFixed, &[0.5, 0.5][..]));
+/// assert!(res.stop.is_success());
+/// assert_eq!(res.stop.to_string(), "every parameter is fixed by its bounds");
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[non_exhaustive]
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum NlsStop {
@@ -200,6 +297,30 @@ impl fmt::Display for NlsStop {
 }
 
 /// The outcome of [`BoundedLeastSquares::minimize`].
+///
+/// # Example
+/// ```
+/// use tomocal::nonlinear::{BoundedLeastSquares, Residuals, TrustRegionReflective};
+/// use tomocal::Bounds;
+/// /// F(p) = (p0 - 0.25, p1 + 0.5): the minimum is at (0.25, -0.5), inside the box.
+/// struct Lin;
+/// impl Residuals for Lin {
+///     fn dims(&self) -> (usize, usize) { (2, 2) }
+///     fn eval(&self, p: &[f64], r: &mut [f64]) -> tomocal::Result<()> {
+///         r[0] = p[0] - 0.25;
+///         r[1] = p[1] + 0.5;
+///         Ok(())
+///     }
+/// }
+/// let bounds = Bounds::new(vec![0.0, -1.0], vec![1.0, 1.0])?;
+/// let res = TrustRegionReflective::default().minimize(&Lin, &[0.9, 0.9], &bounds)?;
+/// assert!(res.cost < 1e-12); // ½‖F(p)‖² at the returned point
+/// // no analytic Jacobian: every evaluation is a residual call (forward differences included)
+/// assert_eq!(res.jacobian_evaluations, 0);
+/// assert!(res.evaluations > res.iterations);
+/// assert!(res.to_string().contains("iterations"));
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, PartialEq)]
 pub struct NlsResult {
     /// The best point found (inside the bounds).

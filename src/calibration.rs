@@ -61,6 +61,25 @@ use std::time::Instant;
 
 /// A problem family: test-problem options whose `seed` the protocol varies, and how the gauge
 /// is anchored.
+///
+/// # Example
+/// ```
+/// use tomocal::bcd::Gauge;
+/// use tomocal::calibration::Family;
+/// use tomocal::problem::DataModel;
+/// let f = Family::appendix();
+/// // honest data and the anchored gauge by default
+/// assert_eq!((f.options.n, f.gauge), (64, Gauge::Nominal));
+/// assert_eq!(f.options.data, DataModel::ExactLineIntegrals);
+/// let paper = f.clone().paper_setting();
+/// assert_eq!((paper.options.data, paper.gauge), (DataModel::SameGrid, Gauge::Free));
+/// let small = f.with_size(32);
+/// assert_eq!((small.options.n, small.name.as_str()), (32, "appendix N=32"));
+/// // per view: one block per view, bounds equal to the draw's support
+/// let pv = Family::per_view(64, 0.5);
+/// assert_eq!(pv.options.n_blocks, pv.options.angles_deg.len());
+/// assert_eq!(pv.options.distance_bound * pv.options.distance, 0.25);
+/// ```
 #[derive(Debug, Clone, PartialEq)]
 pub struct Family {
     /// A short name for tables.
@@ -144,6 +163,32 @@ impl Family {
 }
 
 /// What one draw gave.
+///
+/// # Example
+/// ```
+/// use tomocal::calibration::{run_seed, Family};
+/// use tomocal::bcd::{Bcd, BcdOptions, Gauge};
+/// use tomocal::problem::TestProblemOptions;
+/// // a tiny family: 8 x 8 images, 8 views in 2 blocks
+/// let family = Family {
+///     name: "tiny".into(),
+///     options: TestProblemOptions {
+///         n: 8, angles_deg: (0..8).map(|k| 45.0 * k as f64).collect(), n_blocks: 2,
+///         ..Default::default()
+///     },
+///     gauge: Gauge::Nominal,
+/// };
+/// let options = BcdOptions { max_iter: 2, par: tomocal::Par::Seq, ..Default::default() };
+/// let bcd = Bcd::default().with_options(options);
+/// let o = run_seed(&bcd, &family, 5)?;
+/// assert_eq!((o.seed, o.records), (5, 2));
+/// // success is the gauge-free criterion of the module docs (perturbation width 0.5)
+/// let w = family.options.distance_perturbation;
+/// let criterion = o.image_gauge_free <= 1.1 * o.floor_gauge_free && o.gauge_distance_abs < 0.1 * w;
+/// assert_eq!(o.success, criterion);
+/// assert!(o.floor > 0.0 && o.initial_image > 0.0 && o.gauge_scale > 0.0);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SeedOutcome {
     /// The seed of the draw.
@@ -189,6 +234,26 @@ pub struct SeedOutcome {
 }
 
 /// One draw with what it produced: the outcome, the final image and the estimated views.
+///
+/// # Example
+/// ```
+/// use tomocal::calibration::run_problem;
+/// use tomocal::bcd::{Bcd, BcdOptions, Gauge};
+/// use tomocal::problem::TestProblemOptions;
+/// let p = TestProblemOptions {
+///     n: 8, angles_deg: (0..8).map(|k| 45.0 * k as f64).collect(), n_blocks: 2,
+///     ..Default::default()
+/// }.build()?;
+/// let options = BcdOptions { max_iter: 2, par: tomocal::Par::Seq, ..Default::default() };
+/// let bcd = Bcd::default().with_options(options);
+/// let run = run_problem(&bcd, &p, Gauge::Nominal, 0.5)?;
+/// assert_eq!((run.x.len(), run.views.len()), (64, 8));
+/// assert_eq!(run.outcome.seed, p.options.seed);
+/// // the views are the nominal ones moved by one offset pair per block of 4 views
+/// let same_block = |i: usize, j: usize| run.views[i].distance == run.views[j].distance;
+/// assert!(same_block(0, 3) && same_block(4, 7));
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, PartialEq)]
 pub struct SeedRun {
     /// The scores.
@@ -204,6 +269,30 @@ pub struct SeedRun {
 ///
 /// # Errors
 /// The errors of building a problem or of the BCD run (the first one met).
+///
+/// # Example
+/// ```
+/// use tomocal::calibration::{run_family, run_seed, Family};
+/// use tomocal::bcd::{Bcd, BcdOptions, Gauge};
+/// use tomocal::problem::TestProblemOptions;
+/// // a tiny family: 8 x 8 images, 8 views in 2 blocks
+/// let family = Family {
+///     name: "tiny".into(),
+///     options: TestProblemOptions {
+///         n: 8, angles_deg: (0..8).map(|k| 45.0 * k as f64).collect(), n_blocks: 2,
+///         ..Default::default()
+///     },
+///     gauge: Gauge::Nominal,
+/// };
+/// let options = BcdOptions { max_iter: 2, par: tomocal::Par::Seq, ..Default::default() };
+/// let bcd = Bcd::default().with_options(options);
+/// let outcomes = run_family(&bcd, &family, 3..5)?;
+/// assert_eq!(outcomes.iter().map(|o| o.seed).collect::<Vec<_>>(), [3, 4]);
+/// // each seed's outcome is the one run_seed gives alone (times aside)
+/// let alone = run_seed(&bcd, &family, 4)?;
+/// assert_eq!((outcomes[1].image, outcomes[1].success), (alone.image, alone.success));
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 pub fn run_family<L, N, A>(
     bcd: &Bcd<L, N, A>,
     family: &Family,
@@ -227,6 +316,30 @@ where
 ///
 /// # Errors
 /// The errors of building the problem or of the BCD run.
+///
+/// # Example
+/// ```
+/// use tomocal::calibration::{run_seed, Family};
+/// use tomocal::bcd::{Bcd, BcdOptions, Gauge};
+/// use tomocal::problem::TestProblemOptions;
+/// // a tiny family: 8 x 8 images, 8 views in 2 blocks
+/// let family = Family {
+///     name: "tiny".into(),
+///     options: TestProblemOptions {
+///         n: 8, angles_deg: (0..8).map(|k| 45.0 * k as f64).collect(), n_blocks: 2,
+///         ..Default::default()
+///     },
+///     gauge: Gauge::Nominal,
+/// };
+/// let options = BcdOptions { max_iter: 2, par: tomocal::Par::Seq, ..Default::default() };
+/// let bcd = Bcd::default().with_options(options);
+/// // the draw is the family's options with the seed replaced
+/// let o = run_seed(&bcd, &family, 7)?;
+/// assert_eq!(o.seed, 7);
+/// let again = run_seed(&bcd, &family, 7)?;
+/// assert_eq!((o.image, o.gauge_scale), (again.image, again.gauge_scale)); // reproducible
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 pub fn run_seed<L, N, A>(bcd: &Bcd<L, N, A>, family: &Family, seed: u64) -> Result<SeedOutcome>
 where
     L: LinearSolver,
@@ -391,6 +504,21 @@ where
 /// unchanged: only the pixel grid of test data made with the same projector tells them apart
 /// (docs/calibration.md, "The gauge"). The residuals are what the data determine on their own.
 #[derive(Debug, Clone, PartialEq)]
+///
+/// # Example
+/// ```
+/// use tomocal::calibration::gauge_fit;
+/// use tomocal::geometry::ViewParams;
+/// let reference = [ViewParams::new(0.0, 10.0), ViewParams::new(3.0, 20.0)];
+/// // the second angle wraps past pi: the difference is taken in [-pi, pi)
+/// let wrapped = 3.0 + 0.1 - std::f64::consts::TAU;
+/// let estimate = [ViewParams::new(0.1, 10.0), ViewParams::new(wrapped, 20.0)];
+/// let fit = gauge_fit(&reference, &estimate)?;
+/// assert!((fit.rotation - 0.1).abs() < 1e-12);
+/// assert_eq!(fit.scale, 1.0);
+/// assert!(fit.distance_residual.iter().chain(&fit.angle_residual).all(|r| r.abs() < 1e-12));
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 pub struct GaugeFit {
     /// Least-squares common scale of the distances, `sum R_e R_r / sum R_r^2`.
     pub scale: f64,
@@ -483,6 +611,33 @@ pub fn gauge_fit(reference: &[ViewParams], estimate: &[ViewParams]) -> Result<Ga
 }
 
 /// Success rate, medians and worst cases of a set of outcomes.
+///
+/// # Example
+/// ```
+/// use tomocal::calibration::{run_family, Family, Summary};
+/// use tomocal::bcd::{Bcd, BcdOptions, Gauge};
+/// use tomocal::problem::TestProblemOptions;
+/// // a tiny family: 8 x 8 images, 8 views in 2 blocks
+/// let family = Family {
+///     name: "tiny".into(),
+///     options: TestProblemOptions {
+///         n: 8, angles_deg: (0..8).map(|k| 45.0 * k as f64).collect(), n_blocks: 2,
+///         ..Default::default()
+///     },
+///     gauge: Gauge::Nominal,
+/// };
+/// let options = BcdOptions { max_iter: 2, par: tomocal::Par::Seq, ..Default::default() };
+/// let bcd = Bcd::default().with_options(options);
+/// let outcomes = run_family(&bcd, &family, 0..3)?;
+/// let s = Summary::new(&outcomes);
+/// assert_eq!(s.seeds, 3);
+/// assert_eq!(s.successes, outcomes.iter().filter(|o| o.success).count());
+/// assert_eq!(s.rate(), s.successes as f64 / 3.0);
+/// assert!(s.median_ratio <= s.worst_ratio);
+/// // no draws: a rate of NaN, not a division panic
+/// assert!(Summary::new(&[]).rate().is_nan());
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Summary {
     /// Number of draws.
@@ -491,9 +646,10 @@ pub struct Summary {
     pub successes: usize,
     /// Draws that succeeded by the strict criterion.
     pub successes_strict: usize,
-    /// Median of `image_gauge_free / floor`.
+    /// Median of `image_gauge_free / floor_gauge_free` (the gauge-free error over the floor in
+    /// the same frame).
     pub median_ratio: f64,
-    /// Worst `image_gauge_free / floor`.
+    /// Worst `image_gauge_free / floor_gauge_free`.
     pub worst_ratio: f64,
     /// Worst gauge-free distance error (image widths).
     pub worst_gauge_distance_abs: f64,

@@ -54,6 +54,28 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 /// Which vector the accelerator works on.
+///
+/// # Example
+/// ```
+/// use tomocal::bcd::{Bcd, BcdOptions, BcdProblem, FixedPointOn};
+/// use tomocal::linear::HybridLsqr;
+/// use tomocal::observe::NoObserver;
+/// use tomocal::problem::TestProblemOptions;
+/// use tomocal::{Anderson, ImplicitFiltering};
+/// assert_eq!(BcdOptions::default().fixed_point, FixedPointOn::Image);
+/// let p = TestProblemOptions {
+///     n: 8, angles_deg: (0..8).map(|k| 45.0 * k as f64).collect(), n_blocks: 2,
+///     ..Default::default()
+/// }.build()?;
+/// // accelerating (image, geometry) together: the offsets are projected back onto the bounds
+/// let options = BcdOptions { max_iter: 4, fixed_point: FixedPointOn::ImageAndGeometry,
+///                            ..BcdOptions::paper() };
+/// let bcd = Bcd::new(HybridLsqr::default(), ImplicitFiltering::default(), Anderson::default())
+///     .with_options(options);
+/// let res = bcd.run(&BcdProblem::from_test(&p), &mut NoObserver)?;
+/// assert!(p.bounds.contains(&res.offsets));
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum FixedPointOn {
     /// The image alone (the paper's recommendation, the default): the geometry estimates are carried
@@ -71,6 +93,30 @@ pub enum FixedPointOn {
 }
 
 /// How the geometry step updates the offsets.
+///
+/// # Example
+/// ```
+/// use tomocal::bcd::{Bcd, BcdOptions, BcdProblem, GeometryStep, VarProOptions};
+/// use tomocal::observe::NoObserver;
+/// use tomocal::problem::TestProblemOptions;
+/// assert_eq!(GeometryStep::default(), GeometryStep::Auto(VarProOptions::default()));
+/// let p = TestProblemOptions {
+///     n: 8, angles_deg: (0..8).map(|k| 45.0 * k as f64).collect(), n_blocks: 2,
+///     ..Default::default()
+/// }.build()?;
+/// let run = |geometry_step| {
+///     let options = BcdOptions { max_iter: 3, geometry_step, ..Default::default() };
+///     Bcd::default().with_options(options).run(&BcdProblem::from_test(&p), &mut NoObserver)
+/// };
+/// // blocks of 4 views: the default is variable projection
+/// let auto = run(GeometryStep::default())?;
+/// let varpro = run(GeometryStep::VariableProjection(VarProOptions::default()))?;
+/// assert_eq!(auto.offsets, varpro.offsets);
+/// // the per-block fits spend residual evaluations of the nonlinear solver on every sweep
+/// let per_block = run(GeometryStep::PerBlock)?;
+/// assert!(per_block.history[1..].iter().all(|r| r.nls_evals > 0));
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum GeometryStep {
     /// The paper's step: each block's offsets fitted by the bounded nonlinear solver against the
@@ -94,6 +140,25 @@ pub enum GeometryStep {
 /// The image side (pixels, the longer side) from which [`GeometryStep::Auto`] takes
 /// variable-projection steps per view too: measured at 64 (per-view fits better) and 128
 /// (variable projection better); the sizes between are not measured.
+///
+/// # Example
+/// ```
+/// use tomocal::bcd::{Bcd, BcdOptions, BcdProblem, GeometryStep, AUTO_VARPRO_SIDE};
+/// use tomocal::observe::NoObserver;
+/// use tomocal::problem::TestProblemOptions;
+/// // per-view offsets on an 8-pixel image, far below the threshold: Auto fits view by view
+/// let p = TestProblemOptions {
+///     n: 8, angles_deg: (0..8).map(|k| 45.0 * k as f64).collect(), n_blocks: 8,
+///     ..Default::default()
+/// }.build()?;
+/// assert!(p.grid.nx() < AUTO_VARPRO_SIDE && p.layout.block_size() == 1);
+/// let run = |geometry_step| {
+///     let options = BcdOptions { max_iter: 2, geometry_step, ..Default::default() };
+///     Bcd::default().with_options(options).run(&BcdProblem::from_test(&p), &mut NoObserver)
+/// };
+/// assert_eq!(run(GeometryStep::default())?.offsets, run(GeometryStep::PerBlock)?.offsets);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 pub const AUTO_VARPRO_SIDE: usize = 128;
 
 impl Default for GeometryStep {
@@ -139,6 +204,27 @@ pub enum ImageOperator {
 /// | `operator` | sparse | how the image step applies `A(p)` (assembled once per geometry) |
 /// | `adjoint_check` | none | a dot test of every operator an image or geometry step solves with |
 /// | `par` | all threads | parallelism of the geometry fits and the projections |
+///
+/// # Example
+/// ```
+/// use tomocal::bcd::{Bcd, BcdOptions, BcdProblem, BcdStop};
+/// use tomocal::observe::NoObserver;
+/// use tomocal::problem::TestProblemOptions;
+/// let o = BcdOptions::default();
+/// assert_eq!((o.max_iter, o.stop_tol, o.warm_start, o.safeguard), (10, 1e-3, false, true));
+/// assert!(BcdOptions { max_iter: 0, ..o }.validate().is_err());
+/// // max_iter counts records: 1 is the first reconstruction alone, with the starting geometry
+/// let p = TestProblemOptions {
+///     n: 8, angles_deg: (0..8).map(|k| 45.0 * k as f64).collect(), n_blocks: 2,
+///     ..Default::default()
+/// }.build()?;
+/// let one = Bcd::default().with_options(BcdOptions { max_iter: 1, ..o })
+///     .run(&BcdProblem::from_test(&p), &mut NoObserver)?;
+/// assert_eq!((one.history.len(), one.stop), (1, BcdStop::MaxIter));
+/// assert_eq!(one.offsets, vec![0.0; 4]);
+/// assert_eq!(one.x, one.x_initial);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BcdOptions {
     /// Maximum number of history records (see the table).
@@ -315,6 +401,26 @@ impl Gauge {
 /// What BCD solves: data, the nominal scan, how offsets map to views, and their bounds.
 ///
 /// `x_true` and `p_true` are optional and only used to record errors per iteration.
+///
+/// # Example
+/// ```
+/// use tomocal::bcd::BcdProblem;
+/// use tomocal::problem::TestProblemOptions;
+/// use tomocal::Bounds;
+/// let p = TestProblemOptions {
+///     n: 8, angles_deg: (0..8).map(|k| 45.0 * k as f64).collect(), n_blocks: 2,
+///     ..Default::default()
+/// }.build()?;
+/// let problem = BcdProblem::from_test(&p);
+/// assert!(problem.validate().is_ok());
+/// assert_eq!((problem.x_true, problem.p0), (Some(&p.x_true[..]), None));
+/// // distance bounds of +-12 would allow a source at 16 - 12 = 4, inside the image's circle
+/// // (radius 4 sqrt 2)
+/// let wide = Bounds::per_block(&p.layout, 0.01, 12.0)?;
+/// let e = BcdProblem { bounds: &wide, ..problem }.validate().unwrap_err();
+/// assert!(matches!(e, tomocal::Error::InvalidGeometry { view: Some(0), .. }));
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy)]
 pub struct BcdProblem<'a> {
     /// The image grid.
@@ -1009,6 +1115,27 @@ impl Observer<LinearRecord> for LinearProgress<'_> {
 
 /// CGLS iterations of the fixed-effort reconstruction that compares geometries at the end of a
 /// run ([`BcdResult::kept_start`]).
+///
+/// # Example
+/// ```
+/// use tomocal::bcd::{ModelOptions, JUDGE_ITERATIONS};
+/// use tomocal::linear::{Cgls, CglsOptions, LinearProblem, LinearSolver, LinearStop};
+/// use tomocal::observe::NoObserver;
+/// use tomocal::problem::TestProblemOptions;
+/// // the same effort ranks geometries in a model calibration by default
+/// assert_eq!(ModelOptions::default().judge_iterations, JUDGE_ITERATIONS);
+/// // a fixed effort: CGLS with no stopping rule runs exactly that many iterations
+/// let p = TestProblemOptions {
+///     n: 8, angles_deg: (0..8).map(|k| 45.0 * k as f64).collect(), n_blocks: 2,
+///     ..Default::default()
+/// }.build()?;
+/// let a = p.nominal_operator()?;
+/// let fixed = CglsOptions { max_iter: JUDGE_ITERATIONS, ne_tol: 0.0, ..Default::default() };
+/// let cgls = Cgls::new(fixed)?;
+/// let info = cgls.solve(&LinearProblem::new(&a, &p.b), &mut NoObserver)?.info;
+/// assert_eq!((info.iterations, info.stop), (JUDGE_ITERATIONS, LinearStop::MaxIter));
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 pub const JUDGE_ITERATIONS: usize = 30;
 
 /// The misfit `||A z - b|| / ||b||` of a fixed-effort reconstruction: `iterations` CGLS iterations

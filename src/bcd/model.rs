@@ -37,6 +37,39 @@ use rayon::prelude::*;
 use std::time::Instant;
 
 /// A calibration problem for a [`GeometryModel`].
+///
+/// # Example
+/// ```
+/// use tomocal::bcd::ModelProblem;
+/// use tomocal::geometry::{Detector, FanBeam, ImageGrid, VecScan};
+/// use tomocal::model::{DetectorShift, GeometryModel, Sharing};
+/// use tomocal::projector::VecProjector;
+/// use tomocal::linear::HybridLsqr;
+/// use tomocal::{Bounds, LinearOperator, Par};
+/// let grid = ImageGrid::square(16)?;
+/// let angles: Vec<f64> = (0..12).map(|i| 30.0 * i as f64).collect();
+/// let scan = FanBeam::from_degrees(&angles, 45.0, Detector::flat(32, 1.0, 75.0)?)?;
+/// let model =
+///     GeometryModel::new(VecScan::from_fan_beam(&scan)?).with(DetectorShift, Sharing::Global)?;
+/// // data of a disc, with the detector 1.5 pixels off
+/// let x_true: Vec<f64> = (0..256).map(|i| {
+///     let (r, c) = ((i / 16) as f64 - 6.0, (i % 16) as f64 - 9.0);
+///     if r * r + c * c < 12.0 { 1.0 } else { 0.0 }
+/// }).collect();
+/// let a = VecProjector::new(grid, model.scan(&[1.5])?)?;
+/// let mut b = vec![0.0; a.nrows()];
+/// a.apply(&x_true, &mut b, Par::Seq);
+/// let problem = ModelProblem {
+///     grid, model: &model, b: &b, bounds: Bounds::around(&[0.0], &[4.0])?, p0: None,
+/// };
+/// assert!(problem.validate().is_ok());
+/// // one bound per model parameter
+/// let two = ModelProblem { bounds: Bounds::around(&[0.0, 0.0], &[4.0, 4.0])?, ..problem.clone() };
+/// assert!(two.validate().is_err());
+/// // a start is projected onto the box, so it may lie outside it
+/// assert!(ModelProblem { p0: Some(vec![10.0]), ..problem }.validate().is_ok());
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone)]
 pub struct ModelProblem<'a> {
     /// The image grid.
@@ -64,6 +97,16 @@ pub struct ModelProblem<'a> {
 /// | `variable_projection` | `true` | a variable-projection step first in each record |
 /// | `global_scan` | 17 | points of the start scan of each global parameter (0: none) |
 /// | `judge_iterations` | 30 | CGLS iterations of the reconstruction that ranks geometries |
+///
+/// # Example
+/// ```
+/// use tomocal::bcd::ModelOptions;
+/// let o = ModelOptions::default();
+/// assert_eq!((o.records, o.patience, o.global_scan, o.judge_iterations), (12, 2, 17, 30));
+/// assert!(o.variable_projection);
+/// assert!(ModelOptions { patience: 0, ..o }.validate().is_err());
+/// assert!(ModelOptions { min_decrease: 1.0, ..o }.validate().is_err());
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ModelOptions {
     /// Maximum number of records, the first image included.
@@ -108,6 +151,40 @@ impl Default for ModelOptions {
 }
 
 /// One record of [`calibrate_model`].
+///
+/// # Example
+/// ```
+/// use tomocal::bcd::{calibrate_model, ModelOptions, ModelProblem};
+/// use tomocal::geometry::{Detector, FanBeam, ImageGrid, VecScan};
+/// use tomocal::model::{DetectorShift, GeometryModel, Sharing};
+/// use tomocal::projector::VecProjector;
+/// use tomocal::linear::HybridLsqr;
+/// use tomocal::{Bounds, LinearOperator, Par};
+/// let grid = ImageGrid::square(16)?;
+/// let angles: Vec<f64> = (0..12).map(|i| 30.0 * i as f64).collect();
+/// let scan = FanBeam::from_degrees(&angles, 45.0, Detector::flat(32, 1.0, 75.0)?)?;
+/// let model =
+///     GeometryModel::new(VecScan::from_fan_beam(&scan)?).with(DetectorShift, Sharing::Global)?;
+/// // data of a disc, with the detector 1.5 pixels off
+/// let x_true: Vec<f64> = (0..256).map(|i| {
+///     let (r, c) = ((i / 16) as f64 - 6.0, (i % 16) as f64 - 9.0);
+///     if r * r + c * c < 12.0 { 1.0 } else { 0.0 }
+/// }).collect();
+/// let a = VecProjector::new(grid, model.scan(&[1.5])?)?;
+/// let mut b = vec![0.0; a.nrows()];
+/// a.apply(&x_true, &mut b, Par::Seq);
+/// let problem = ModelProblem {
+///     grid, model: &model, b: &b, bounds: Bounds::around(&[0.0], &[4.0])?, p0: None,
+/// };
+/// let options = ModelOptions { records: 3, global_scan: 5, ..Default::default() };
+/// let res = calibrate_model(&HybridLsqr::default(), &problem, &options)?;
+/// let first = &res.history[0];
+/// // record 0 is the first image: no geometry step, and the best so far by definition
+/// assert_eq!((first.record, first.lm_iterations, first.kept), (0, 0, true));
+/// assert!(res.history.iter().all(|r| r.misfit.is_finite() && r.judged > 0.0));
+/// assert!(res.history.len() <= 3);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, PartialEq)]
 pub struct ModelRecord {
     /// Record number (0 is the first image).
@@ -128,6 +205,39 @@ pub struct ModelRecord {
 }
 
 /// Why [`calibrate_model`] stopped.
+///
+/// # Example
+/// ```
+/// use tomocal::bcd::{calibrate_model, ModelOptions, ModelProblem, ModelStop};
+/// use tomocal::geometry::{Detector, FanBeam, ImageGrid, VecScan};
+/// use tomocal::model::{DetectorShift, GeometryModel, Sharing};
+/// use tomocal::projector::VecProjector;
+/// use tomocal::linear::HybridLsqr;
+/// use tomocal::{Bounds, LinearOperator, Par};
+/// let grid = ImageGrid::square(16)?;
+/// let angles: Vec<f64> = (0..12).map(|i| 30.0 * i as f64).collect();
+/// let scan = FanBeam::from_degrees(&angles, 45.0, Detector::flat(32, 1.0, 75.0)?)?;
+/// let model =
+///     GeometryModel::new(VecScan::from_fan_beam(&scan)?).with(DetectorShift, Sharing::Global)?;
+/// // data of a disc, with the detector 1.5 pixels off
+/// let x_true: Vec<f64> = (0..256).map(|i| {
+///     let (r, c) = ((i / 16) as f64 - 6.0, (i % 16) as f64 - 9.0);
+///     if r * r + c * c < 12.0 { 1.0 } else { 0.0 }
+/// }).collect();
+/// let a = VecProjector::new(grid, model.scan(&[1.5])?)?;
+/// let mut b = vec![0.0; a.nrows()];
+/// a.apply(&x_true, &mut b, Par::Seq);
+/// let problem = ModelProblem {
+///     grid, model: &model, b: &b, bounds: Bounds::around(&[0.0], &[4.0])?, p0: None,
+/// };
+/// // one record: the first image, then the budget is spent
+/// let options = ModelOptions { records: 1, global_scan: 0, ..Default::default() };
+/// let res = calibrate_model(&HybridLsqr::default(), &problem, &options)?;
+/// assert_eq!((res.stop, res.history.len()), (ModelStop::MaxRecords, 1));
+/// assert_eq!(res.stop.to_string(), "maximum number of records");
+/// assert_eq!(res.p, [0.0]); // the start, unmoved
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ModelStop {
     /// `patience` records in a row brought no new best.
@@ -154,6 +264,42 @@ impl std::fmt::Display for ModelStop {
 
 /// The result of [`calibrate_model`]: the best record's image and parameters (the lowest
 /// misfit of all records, the first image's included).
+///
+/// # Example
+/// ```
+/// use tomocal::bcd::{calibrate_model, ModelOptions, ModelProblem};
+/// use tomocal::geometry::{Detector, FanBeam, ImageGrid, VecScan};
+/// use tomocal::model::{DetectorShift, GeometryModel, Sharing};
+/// use tomocal::projector::VecProjector;
+/// use tomocal::linear::HybridLsqr;
+/// use tomocal::{Bounds, LinearOperator, Par};
+/// let grid = ImageGrid::square(16)?;
+/// let angles: Vec<f64> = (0..12).map(|i| 30.0 * i as f64).collect();
+/// let scan = FanBeam::from_degrees(&angles, 45.0, Detector::flat(32, 1.0, 75.0)?)?;
+/// let model =
+///     GeometryModel::new(VecScan::from_fan_beam(&scan)?).with(DetectorShift, Sharing::Global)?;
+/// // data of a disc, with the detector 1.5 pixels off
+/// let x_true: Vec<f64> = (0..256).map(|i| {
+///     let (r, c) = ((i / 16) as f64 - 6.0, (i % 16) as f64 - 9.0);
+///     if r * r + c * c < 12.0 { 1.0 } else { 0.0 }
+/// }).collect();
+/// let a = VecProjector::new(grid, model.scan(&[1.5])?)?;
+/// let mut b = vec![0.0; a.nrows()];
+/// a.apply(&x_true, &mut b, Par::Seq);
+/// let problem = ModelProblem {
+///     grid, model: &model, b: &b, bounds: Bounds::around(&[0.0], &[4.0])?, p0: None,
+/// };
+/// let options = ModelOptions { records: 4, ..Default::default() };
+/// let res = calibrate_model(&HybridLsqr::default(), &problem, &options)?;
+/// // the best record is returned: no record was judged better than it by min_decrease
+/// let best = res.history.iter().filter(|r| r.kept).last().unwrap();
+/// assert_eq!((res.judged, res.misfit), (best.judged, best.misfit));
+/// assert_eq!(res.x.len(), grid.len());
+/// assert!(problem.bounds.contains(&res.p));
+/// // the start scan and the steps bring the shift near the true 1.5
+/// assert!((res.p[0] - 1.5).abs() < 0.25, "shift {}", res.p[0]);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone)]
 pub struct ModelResult {
     /// The image at `p` (the image step's solution for the returned geometry).
@@ -291,6 +437,43 @@ pub fn calibrate_model<L: LinearSolver>(
 ///
 /// # Errors
 /// As [`calibrate_model`].
+///
+/// # Example
+/// ```
+/// use tomocal::bcd::{calibrate_model_observed, ModelOptions, ModelProblem, ModelRecord};
+/// use tomocal::bcd::ModelStop;
+/// use tomocal::observe::{from_fn, Control};
+/// use tomocal::geometry::{Detector, FanBeam, ImageGrid, VecScan};
+/// use tomocal::model::{DetectorShift, GeometryModel, Sharing};
+/// use tomocal::projector::VecProjector;
+/// use tomocal::linear::HybridLsqr;
+/// use tomocal::{Bounds, LinearOperator, Par};
+/// let grid = ImageGrid::square(16)?;
+/// let angles: Vec<f64> = (0..12).map(|i| 30.0 * i as f64).collect();
+/// let scan = FanBeam::from_degrees(&angles, 45.0, Detector::flat(32, 1.0, 75.0)?)?;
+/// let model =
+///     GeometryModel::new(VecScan::from_fan_beam(&scan)?).with(DetectorShift, Sharing::Global)?;
+/// // data of a disc, with the detector 1.5 pixels off
+/// let x_true: Vec<f64> = (0..256).map(|i| {
+///     let (r, c) = ((i / 16) as f64 - 6.0, (i % 16) as f64 - 9.0);
+///     if r * r + c * c < 12.0 { 1.0 } else { 0.0 }
+/// }).collect();
+/// let a = VecProjector::new(grid, model.scan(&[1.5])?)?;
+/// let mut b = vec![0.0; a.nrows()];
+/// a.apply(&x_true, &mut b, Par::Seq);
+/// let problem = ModelProblem {
+///     grid, model: &model, b: &b, bounds: Bounds::around(&[0.0], &[4.0])?, p0: None,
+/// };
+/// // stop after the first image: that record is returned
+/// let mut seen = Vec::new();
+/// let mut obs = from_fn(|r: &ModelRecord| { seen.push(r.record); Control::Stop });
+/// let options = ModelOptions { global_scan: 0, ..Default::default() };
+/// let res = calibrate_model_observed(&HybridLsqr::default(), &problem, &options, &mut obs)?;
+/// assert_eq!((res.stop, res.history.len()), (ModelStop::Cancelled, 1));
+/// assert_eq!(seen, [0]);
+/// assert_eq!(res.p, [0.0]);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 pub fn calibrate_model_observed<L: LinearSolver>(
     linear: &L,
     problem: &ModelProblem,

@@ -9,6 +9,24 @@ use std::time::Duration;
 
 /// Errors against the truth, defined exactly as the paper's code does (relative errors of the
 /// **perturbation** vectors, so the starting guess 0 gives exactly 1).
+///
+/// # Example
+/// ```
+/// use tomocal::bcd::{Bcd, BcdOptions, BcdProblem};
+/// use tomocal::observe::NoObserver;
+/// use tomocal::problem::TestProblemOptions;
+/// let p = TestProblemOptions {
+///     n: 8, angles_deg: (0..8).map(|k| 45.0 * k as f64).collect(), n_blocks: 2,
+///     ..Default::default()
+/// }.build()?;
+/// let res = Bcd::default().with_options(BcdOptions { max_iter: 2, ..Default::default() })
+///     .run(&BcdProblem::from_test(&p), &mut NoObserver)?;
+/// // record 1 has the starting offsets, zero: their errors are exactly 1
+/// let e = res.history[0].errors.unwrap();
+/// assert_eq!((e.angle, e.distance, e.combined), (1.0, 1.0, 1.0));
+/// assert!(e.image > 0.0);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TruthErrors {
     /// `||x - x_true|| / ||x_true||`.
@@ -23,6 +41,29 @@ pub struct TruthErrors {
 }
 
 /// One BCD iteration (also what an observer sees).
+///
+/// # Example
+/// ```
+/// use tomocal::bcd::BcdRecord;
+/// use tomocal::observe::{from_fn, Control};
+/// use tomocal::bcd::{Bcd, BcdOptions, BcdProblem};
+/// use tomocal::problem::TestProblemOptions;
+/// let p = TestProblemOptions {
+///     n: 8, angles_deg: (0..8).map(|k| 45.0 * k as f64).collect(), n_blocks: 2,
+///     ..Default::default()
+/// }.build()?;
+/// let mut seen: Vec<BcdRecord> = Vec::new();
+/// let mut obs = from_fn(|r: &BcdRecord| { seen.push(*r); Control::Continue });
+/// let options = BcdOptions { max_iter: 3, stop_tol: 0.0, ..Default::default() };
+/// let res = Bcd::default().with_options(options).run(&BcdProblem::from_test(&p), &mut obs)?;
+/// assert_eq!(seen, res.history);
+/// // record 1 is the first image: no change to measure, no sweep of g
+/// assert_eq!((seen[0].iter, seen[0].rel_change, seen[0].g_evals), (1, None, 0));
+/// // each later record is one sweep (no acceleration)
+/// assert!(seen[1..].iter().all(|r| r.rel_change.is_some() && r.g_evals == 1));
+/// assert!(seen.iter().all(|r| r.errors.is_some() && r.linear_iterations > 0));
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BcdRecord {
     /// Record number, from 1 (record 1 is the reconstruction with the starting geometry).
@@ -61,6 +102,31 @@ pub struct BcdRecord {
 }
 
 /// Why a BCD run ended.
+///
+/// # Example
+/// ```
+/// use tomocal::bcd::BcdStop;
+/// use tomocal::bcd::{Bcd, BcdOptions, BcdProblem};
+/// use tomocal::observe::NoObserver;
+/// use tomocal::problem::TestProblemOptions;
+/// let p = TestProblemOptions {
+///     n: 8, angles_deg: (0..8).map(|k| 45.0 * k as f64).collect(), n_blocks: 2,
+///     ..Default::default()
+/// }.build()?;
+/// let run = |max_iter, stop_tol| {
+///     Bcd::default().with_options(BcdOptions { max_iter, stop_tol, ..Default::default() })
+///         .run(&BcdProblem::from_test(&p), &mut NoObserver)
+/// };
+/// // any change is below a tolerance of 10: the rule fires at record 2, the first it can
+/// let loose = run(10, 10.0)?;
+/// assert_eq!((loose.stop, loose.history.len()), (BcdStop::RelChange, 2));
+/// assert!(loose.stop.is_success());
+/// // with no tolerance the record budget ends the run
+/// let strict = run(3, 0.0)?;
+/// assert_eq!((strict.stop, strict.history.len()), (BcdStop::MaxIter, 3));
+/// assert!(!strict.stop.is_success());
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[non_exhaustive]
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum BcdStop {
@@ -90,6 +156,26 @@ impl fmt::Display for BcdStop {
 }
 
 /// The result of a BCD run.
+///
+/// # Example
+/// ```
+/// use tomocal::bcd::{Bcd, BcdOptions, BcdProblem};
+/// use tomocal::observe::NoObserver;
+/// use tomocal::problem::TestProblemOptions;
+/// let p = TestProblemOptions {
+///     n: 8, angles_deg: (0..8).map(|k| 45.0 * k as f64).collect(), n_blocks: 2,
+///     ..Default::default()
+/// }.build()?;
+/// let res = Bcd::default().with_options(BcdOptions { max_iter: 3, ..Default::default() })
+///     .run(&BcdProblem::from_test(&p), &mut NoObserver)?;
+/// // the estimated views are the nominal ones moved by the offsets, which respect the bounds
+/// assert_eq!(res.views, p.layout.apply(p.nominal.views(), &res.offsets)?);
+/// assert!(p.bounds.contains(&res.offsets));
+/// assert_eq!((res.x.len(), res.x_initial.len()), (64, 64));
+/// assert!(res.history.len() <= 3);
+/// assert!(res.to_string().starts_with("BCD: "));
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone)]
 pub struct BcdResult {
     /// The final image: the image step at the returned geometry. When the last iterate was an

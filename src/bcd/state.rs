@@ -24,6 +24,28 @@ const FORMAT_VERSION: u64 = 1;
 ///
 /// Get it from [`super::BcdResult::state`], from [`Error::Interrupted`], or from a checkpoint
 /// folder ([`BcdState::load`]).
+///
+/// # Example
+/// ```
+/// use tomocal::bcd::BcdState;
+/// use tomocal::bcd::{Bcd, BcdOptions, BcdProblem};
+/// use tomocal::observe::NoObserver;
+/// use tomocal::problem::TestProblemOptions;
+/// let p = TestProblemOptions {
+///     n: 8, angles_deg: (0..8).map(|k| 45.0 * k as f64).collect(), n_blocks: 2,
+///     ..Default::default()
+/// }.build()?;
+/// let res = Bcd::default().with_options(BcdOptions { max_iter: 2, ..Default::default() })
+///     .run(&BcdProblem::from_test(&p), &mut NoObserver)?;
+/// let state = res.state();
+/// assert_eq!(state.records(), res.history.len());
+/// assert_eq!((state.x_initial.as_slice(), state.offsets.len()), (res.x_initial.as_slice(), 4));
+/// // saved and loaded back bit for bit
+/// let dir = std::env::temp_dir().join("tomocal_doc_bcd_state");
+/// state.save(&dir)?;
+/// assert_eq!(BcdState::load(&dir)?, state);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, PartialEq)]
 pub struct BcdState {
     /// The image after the last record.
@@ -43,6 +65,27 @@ pub struct BcdState {
 }
 
 /// Where and how often [`super::Bcd`] saves its state (see [`super::Bcd::with_checkpoints`]).
+///
+/// # Example
+/// ```
+/// use tomocal::bcd::{BcdState, Checkpointing};
+/// use tomocal::bcd::{Bcd, BcdOptions, BcdProblem};
+/// use tomocal::observe::NoObserver;
+/// use tomocal::problem::TestProblemOptions;
+/// let p = TestProblemOptions {
+///     n: 8, angles_deg: (0..8).map(|k| 45.0 * k as f64).collect(), n_blocks: 2,
+///     ..Default::default()
+/// }.build()?;
+/// let dir = std::env::temp_dir().join("tomocal_doc_checkpointing");
+/// let bcd = Bcd::default()
+///     .with_options(BcdOptions { max_iter: 3, stop_tol: 0.0, ..Default::default() })
+///     .with_checkpoints(&dir, 2);
+/// assert_eq!(bcd.checkpoints, Some(Checkpointing { dir: dir.clone(), every: 2 }));
+/// let res = bcd.run(&BcdProblem::from_test(&p), &mut NoObserver)?;
+/// // the last save came after the last record
+/// assert_eq!(BcdState::load(&dir)?.records(), res.history.len());
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Checkpointing {
     /// The checkpoint folder; it is replaced as a whole at every save (written beside it, then

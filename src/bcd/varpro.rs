@@ -52,6 +52,33 @@ use std::ops::Range;
 /// | `exact_jacobian` | `false` | the exact Jacobian instead of central differences |
 /// | `scan` | `Some(default)` | the common-distance scan; `None` turns it off |
 /// | `outliers` | `Some(default)` | the grid search for blocks whose misfit stands out; `None` turns it off |
+///
+/// # Example
+/// ```
+/// use tomocal::bcd::{BcdOptions, GeometryStep, VarProOptions};
+/// use tomocal::bcd::{Bcd, BcdProblem};
+/// use tomocal::observe::NoObserver;
+/// use tomocal::problem::TestProblemOptions;
+/// let o = VarProOptions::default();
+/// assert_eq!((o.fd_pixels, o.exact_jacobian), (0.25, false));
+/// assert!(o.scan.is_some() && o.outliers.is_some());
+/// assert!(VarProOptions { fd_pixels: 0.0, ..o }.validate().is_err());
+/// // the exact Jacobian instead of differences
+/// let p = TestProblemOptions {
+///     n: 8, angles_deg: (0..8).map(|k| 45.0 * k as f64).collect(), n_blocks: 2,
+///     ..Default::default()
+/// }.build()?;
+/// let exact = VarProOptions { exact_jacobian: true, outliers: None, ..o };
+/// let options = BcdOptions {
+///     max_iter: 3, geometry_step: GeometryStep::VariableProjection(exact), ..Default::default()
+/// };
+/// let bcd = Bcd::default().with_options(options);
+/// let res = bcd.run(&BcdProblem::from_test(&p), &mut NoObserver)?;
+/// assert!(p.bounds.contains(&res.offsets));
+/// // the exact Jacobian evaluates no residual
+/// assert!(res.history.iter().all(|r| r.nls_evals == 0));
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct VarProOptions {
     /// Central-difference step of the Jacobian, as the displacement (pixels) of a ray at the
@@ -263,6 +290,28 @@ pub(crate) fn lattice_minimum(
 /// | `step_pixels` | 0.25 | grid spacing, as the magnification change at the circumradius, in pixels (at least 1e-4) |
 /// | `candidates` | 3 | local minima of the cheap score that get a full image solve |
 /// | `accept_below` | 0.75 | keep a shift only if its misfit is below this fraction of the current one |
+///
+/// # Example
+/// ```
+/// use tomocal::bcd::{CommonShiftScan, VarProOptions};
+/// use tomocal::bcd::{Bcd, BcdOptions, BcdProblem};
+/// use tomocal::observe::NoObserver;
+/// use tomocal::problem::TestProblemOptions;
+/// let s = CommonShiftScan::default();
+/// assert_eq!((s.after_record, s.candidates, s.accept_below), (8, 3, 0.75));
+/// let none = CommonShiftScan { candidates: 0, ..s };
+/// assert!(VarProOptions { scan: Some(none), ..Default::default() }.validate().is_err());
+/// // in the default (nominal) gauge there is nothing to scan for: no record shifts
+/// let p = TestProblemOptions {
+///     n: 8, angles_deg: (0..8).map(|k| 45.0 * k as f64).collect(), n_blocks: 2,
+///     ..Default::default()
+/// }.build()?;
+/// let options = BcdOptions { max_iter: 3, ..Default::default() };
+/// let bcd = Bcd::default().with_options(options);
+/// let res = bcd.run(&BcdProblem::from_test(&p), &mut NoObserver)?;
+/// assert!(res.history.iter().all(|r| r.common_shift.is_none()));
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CommonShiftScan {
     /// The scan runs once the relative change of the image falls below this: scanning before

@@ -11,6 +11,31 @@
 //!   fixed geometry or for export.
 //! - [`ViewProjector`]: the projection of one view with any [`ViewParams`], no matrix: the call the
 //!   geometry fits make tens of thousands of times per sweep.
+//!
+//! # Example
+//! ```
+//! use tomocal::geometry::{Detector, FanBeam, ImageGrid};
+//! use tomocal::linop::{dot, AdjointCheck};
+//! use tomocal::projector::{MatrixFreeProjector, SparseProjector};
+//! use tomocal::{LinearOperator, Par};
+//! let grid = ImageGrid::square(16)?;
+//! let scan = FanBeam::from_degrees(&[0.0, 60.0, 120.0], 40.0, Detector::arc(23, 0.7)?)?;
+//! let free = MatrixFreeProjector::new(grid, scan.clone())?;
+//! let sparse = SparseProjector::build(grid, &scan, Par::Seq)?;
+//! assert_eq!((free.nrows(), free.ncols()), (3 * 23, 256));
+//! // the two forms are the same matrix ...
+//! let x: Vec<f64> = (0..256).map(|i| (i % 7) as f64).collect();
+//! let (mut y1, mut y2) = (vec![0.0; 69], vec![0.0; 69]);
+//! free.apply(&x, &mut y1, Par::Seq);
+//! sparse.apply(&x, &mut y2, Par::Seq);
+//! assert!(y1.iter().zip(&y2).all(|(a, b)| (a - b).abs() < 1e-12));
+//! // ... with an exact adjoint: <A x, y> = <x, A^T y>
+//! let mut aty = vec![0.0; 256];
+//! free.apply_adjoint(&y1, &mut aty, Par::Seq);
+//! assert!((dot(&y1, &y1) - dot(&x, &aty)).abs() < 1e-9 * dot(&y1, &y1));
+//! assert!(AdjointCheck::default().run("A", &free, Par::Seq)? < 1e-12);
+//! # Ok::<(), tomocal::Error>(())
+//! ```
 
 mod derivative;
 pub mod siddon;

@@ -14,11 +14,50 @@
 //! right or top edge of the image misses it. Pieces shorter than [`MIN_SEGMENT`] pixel widths
 //! (rounding noise at corner crossings) are merged into the next pixel's piece, so the sum of a
 //! ray's weights is always its chord through the image, and no explicit zero is ever stored.
+//!
+//! # Example
+//! The half-open rule, seen through a projector: the vertical central ray of a view at 0
+//! degrees runs along the grid line `x = 0` of an 8 x 8 image, between columns 3 and 4.
+//! ```
+//! use tomocal::geometry::{Detector, ImageGrid, ViewParams};
+//! use tomocal::projector::ViewProjector;
+//! let grid = ImageGrid::square(8)?;
+//! let vp = ViewProjector::new(grid, Detector::arc(1, 0.5)?)?;
+//! let column = |c: usize| -> Vec<f64> {
+//!     (0..64).map(|i| if i % 8 == c { 1.0 } else { 0.0 }).collect()
+//! };
+//! let mut out = [0.0];
+//! let view = ViewParams::from_degrees(0.0, 40.0);
+//! // it belongs to the pixels on its right, column 4, over the whole height ...
+//! vp.forward_view(&view, &column(4), &mut out)?;
+//! assert_eq!(out[0], 8.0);
+//! // ... and not to column 3
+//! vp.forward_view(&view, &column(3), &mut out)?;
+//! assert_eq!(out[0], 0.0);
+//! # Ok::<(), tomocal::Error>(())
+//! ```
 
 use crate::geometry::{ImageGrid, Ray};
 
 /// Pieces shorter than this (in pixel widths) are merged into the next piece (AIR Tools drops
 /// crossing points closer than `1e-10` for the same reason).
+///
+/// # Example
+/// ```
+/// use tomocal::geometry::{Detector, FanBeam, ImageGrid};
+/// use tomocal::projector::{siddon::MIN_SEGMENT, SparseProjector};
+/// use tomocal::Par;
+/// // the central ray of a view at 45 degrees runs through the pixel corners of the diagonal;
+/// // rounding leaves slivers in the neighbouring pixels, which are merged away
+/// let grid = ImageGrid::square(8)?;
+/// let scan = FanBeam::from_degrees(&[45.0], 40.0, Detector::arc(1, 0.5)?)?;
+/// let a = SparseProjector::build(grid, &scan, Par::Seq)?;
+/// let row = a.matrix().outer_view(0).unwrap();
+/// assert_eq!(row.nnz(), 8); // the 8 diagonal pixels, each crossed over sqrt(2)
+/// assert!(row.data().iter().all(|&w| w >= MIN_SEGMENT && (w - 2f64.sqrt()).abs() < 1e-9));
+/// assert!((row.data().iter().sum::<f64>() - 8.0 * 2f64.sqrt()).abs() < 1e-12);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 pub const MIN_SEGMENT: f64 = 1e-10;
 
 /// The image grid in the form the kernel needs.

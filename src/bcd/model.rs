@@ -44,7 +44,6 @@ use std::time::Instant;
 /// use tomocal::geometry::{Detector, FanBeam, ImageGrid, VecScan};
 /// use tomocal::model::{DetectorShift, GeometryModel, Sharing};
 /// use tomocal::projector::VecProjector;
-/// use tomocal::linear::HybridLsqr;
 /// use tomocal::{Bounds, LinearOperator, Par};
 /// let grid = ImageGrid::square(16)?;
 /// let angles: Vec<f64> = (0..12).map(|i| 30.0 * i as f64).collect();

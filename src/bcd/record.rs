@@ -218,7 +218,7 @@ impl BcdResult {
     /// since the data cannot see either (`docs/calibration.md`).
     ///
     /// # Errors
-    /// [`Error::DimensionMismatch`] when `layout` has another number of unknowns.
+    /// [`crate::Error::DimensionMismatch`] when `layout` has another number of unknowns.
     ///
     /// # Example
     /// ```

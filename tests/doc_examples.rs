@@ -19,7 +19,9 @@ use std::path::{Path, PathBuf};
 const ALLOWED: &[&str] = &[];
 
 /// Kinds a column-0 `pub` item can have, as they follow `pub `.
-const KINDS: &[&str] = &["struct", "enum", "trait", "fn", "const", "type", "static", "mod"];
+const KINDS: &[&str] = &[
+    "struct", "enum", "trait", "fn", "const", "type", "static", "mod",
+];
 
 /// An item the scan found.
 #[derive(Debug, Clone, PartialEq)]
@@ -38,15 +40,16 @@ fn parse_item(line: &str) -> Option<(String, String, bool)> {
     let (kind, rest) = if let Some(r) = rest.strip_prefix("unsafe fn ") {
         ("unsafe fn".to_string(), r)
     } else {
-        let kind = KINDS.iter().find(|k| {
-            rest.strip_prefix(**k)
-                .is_some_and(|r| r.starts_with(' '))
-        })?;
+        let kind = KINDS
+            .iter()
+            .find(|k| rest.strip_prefix(**k).is_some_and(|r| r.starts_with(' ')))?;
         (kind.to_string(), &rest[kind.len()..])
     };
     let rest = rest.trim_start_matches(' ');
-    let name: String =
-        rest.chars().take_while(|c| c.is_ascii_alphanumeric() || *c == '_').collect();
+    let name: String = rest
+        .chars()
+        .take_while(|c| c.is_ascii_alphanumeric() || *c == '_')
+        .collect();
     if name.is_empty() {
         return None;
     }
@@ -64,9 +67,13 @@ fn scan(source: &str, module_page: &dyn Fn(&str) -> String) -> Vec<Item> {
     let lines: Vec<&str> = source.split('\n').collect();
     let mut items = Vec::new();
     for (i, line) in lines.iter().enumerate() {
-        let Some((kind, name, mod_decl)) = parse_item(line) else { continue };
+        let Some((kind, name, mod_decl)) = parse_item(line) else {
+            continue;
+        };
         let has_example = if mod_decl {
-            module_page(&name).lines().any(|l| l.starts_with("//!") && is_fence(l))
+            module_page(&name)
+                .lines()
+                .any(|l| l.starts_with("//!") && is_fence(l))
         } else {
             lines[..i]
                 .iter()
@@ -75,7 +82,13 @@ fn scan(source: &str, module_page: &dyn Fn(&str) -> String) -> Vec<Item> {
                 .take_while(|l| l.starts_with("///") || l.starts_with("#["))
                 .any(is_fence)
         };
-        items.push(Item { line: i + 1, kind, name, mod_decl, has_example });
+        items.push(Item {
+            line: i + 1,
+            kind,
+            name,
+            mod_decl,
+            has_example,
+        });
     }
     items
 }
@@ -84,19 +97,31 @@ fn scan(source: &str, module_page: &dyn Fn(&str) -> String) -> Vec<Item> {
 fn module_file_text(file: &Path, name: &str) -> String {
     let dir = file.parent().unwrap();
     let stem = file.file_stem().unwrap().to_str().unwrap();
-    let sub = if stem == "lib" || stem == "mod" { dir.to_path_buf() } else { dir.join(stem) };
-    [sub.join(format!("{name}.rs")), sub.join(name).join("mod.rs")]
-        .iter()
-        .find_map(|p| fs::read_to_string(p).ok())
-        .unwrap_or_default()
+    let sub = if stem == "lib" || stem == "mod" {
+        dir.to_path_buf()
+    } else {
+        dir.join(stem)
+    };
+    [
+        sub.join(format!("{name}.rs")),
+        sub.join(name).join("mod.rs"),
+    ]
+    .iter()
+    .find_map(|p| fs::read_to_string(p).ok())
+    .unwrap_or_default()
 }
 
 fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
-    let mut entries: Vec<_> = fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).collect();
+    let mut entries: Vec<_> = fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
     entries.sort();
     for p in entries {
         // as Python's glob, which the maintainers' script uses: hidden entries are skipped
-        if p.file_name().is_some_and(|n| n.to_string_lossy().starts_with('.')) {
+        if p.file_name()
+            .is_some_and(|n| n.to_string_lossy().starts_with('.'))
+        {
             continue;
         }
         if p.is_dir() {
@@ -118,7 +143,11 @@ fn every_public_item_has_an_example() {
     let mut allowed_used = Vec::new();
     for file in &files {
         let text = fs::read_to_string(file).unwrap();
-        let rel = file.strip_prefix(&src).unwrap().to_string_lossy().replace('\\', "/");
+        let rel = file
+            .strip_prefix(&src)
+            .unwrap()
+            .to_string_lossy()
+            .replace('\\', "/");
         for item in scan(&text, &|name| module_file_text(file, name)) {
             total += 1;
             if item.has_example {
@@ -128,14 +157,30 @@ fn every_public_item_has_an_example() {
             if ALLOWED.contains(&key.as_str()) {
                 allowed_used.push(key);
             } else {
-                let page = if item.mod_decl { " (module page: its file's //! docs)" } else { "" };
-                missing.push(format!("src/{rel}:{} {} {}{page}", item.line, item.kind, item.name));
+                let page = if item.mod_decl {
+                    " (module page: its file's //! docs)"
+                } else {
+                    ""
+                };
+                missing.push(format!(
+                    "src/{rel}:{} {} {}{page}",
+                    item.line, item.kind, item.name
+                ));
             }
         }
     }
-    assert!(total > 100, "found only {total} public items under src/: is the scan broken?");
-    let stale: Vec<_> = ALLOWED.iter().filter(|a| !allowed_used.iter().any(|u| u == *a)).collect();
-    assert!(stale.is_empty(), "allow-list entries that no longer need it: {stale:?}");
+    assert!(
+        total > 100,
+        "found only {total} public items under src/: is the scan broken?"
+    );
+    let stale: Vec<_> = ALLOWED
+        .iter()
+        .filter(|a| !allowed_used.iter().any(|u| u == *a))
+        .collect();
+    assert!(
+        stale.is_empty(),
+        "allow-list entries that no longer need it: {stale:?}"
+    );
     assert!(
         missing.is_empty(),
         "{} of {total} public items have no code example in their docs:\n{}",
@@ -183,13 +228,18 @@ pub mod paged;
 pub mod blank;
 ";
     let pages = |name: &str| match name {
-        "paged" => "//! A page.\n//!\n//! ```\n//! assert!(1 < 2);\n//! ```\npub fn f() {}\n".to_string(),
+        "paged" => {
+            "//! A page.\n//!\n//! ```\n//! assert!(1 < 2);\n//! ```\npub fn f() {}\n".to_string()
+        }
         // prose only, and a fence outside the //! docs does not count
         "blank" => "//! Prose only.\n/// ```\n/// x\n/// ```\npub fn g() {}\n".to_string(),
         _ => String::new(),
     };
     let items = scan(source, &pages);
-    let names: Vec<_> = items.iter().map(|i| (i.kind.as_str(), i.name.as_str())).collect();
+    let names: Vec<_> = items
+        .iter()
+        .map(|i| (i.kind.as_str(), i.name.as_str()))
+        .collect();
     assert_eq!(
         names,
         [
@@ -201,8 +251,11 @@ pub mod blank;
             ("mod", "blank")
         ]
     );
-    let flagged: Vec<_> =
-        items.iter().filter(|i| !i.has_example).map(|i| i.name.as_str()).collect();
+    let flagged: Vec<_> = items
+        .iter()
+        .filter(|i| !i.has_example)
+        .map(|i| i.name.as_str())
+        .collect();
     assert_eq!(flagged, ["Bare", "detached", "blank"]);
     assert_eq!(items[1].line, 13);
 }

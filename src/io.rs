@@ -6,7 +6,7 @@
 //! # Example
 //! ```
 //! use tomocal::io::{read_image, write_npy, write_png};
-//! let dir = std::env::temp_dir().join("tomocal_doc_io_module");
+//! let dir = std::env::temp_dir().join(format!("tomocal_doc_io_module_{}", std::process::id()));
 //! std::fs::create_dir_all(&dir).unwrap();
 //! let img = [0.0, 0.25, 0.5, 1.0]; // 2 x 2
 //! // an array round-trips exactly through .npy ...
@@ -121,7 +121,7 @@ pub fn read_image(path: impl AsRef<Path>) -> Result<GrayImage> {
 ///
 /// # Example
 /// ```
-/// let p = std::env::temp_dir().join("tomocal_doc_read_pgm.pgm");
+/// let p = std::env::temp_dir().join(format!("tomocal_doc_read_pgm_{}.pgm", std::process::id()));
 /// // binary P5: a header, then one byte per pixel
 /// std::fs::write(&p, b"P5\n2 2\n255\n\x00\x40\x80\xff").unwrap();
 /// let img = tomocal::io::read_pgm(&p)?;
@@ -261,7 +261,7 @@ fn parse_pgm(bytes: &[u8]) -> std::result::Result<GrayImage, String> {
 ///
 /// # Example
 /// ```
-/// let p = std::env::temp_dir().join("tomocal_doc_read_png.png");
+/// let p = std::env::temp_dir().join(format!("tomocal_doc_read_png_{}.png", std::process::id()));
 /// // written with a window of 0 to 10: 5 maps to mid-gray
 /// tomocal::io::write_png(&p, 1, 3, &[0.0, 5.0, 10.0], Some((0.0, 10.0)))?;
 /// let img = tomocal::io::read_png(&p)?;
@@ -399,7 +399,7 @@ pub fn write_png(
 /// let a = NpyArray { shape: vec![2, 3], data: (0..6).map(f64::from).collect() };
 /// // element (i, j) is data[i * 3 + j]: C order
 /// assert_eq!(a.data[a.shape[1] + 2], 5.0);
-/// let p = std::env::temp_dir().join("tomocal_doc_npy_array.npy");
+/// let p = std::env::temp_dir().join(format!("tomocal_doc_npy_array_{}.npy", std::process::id()));
 /// write_npy(&p, &a.shape, &a.data)?;
 /// assert_eq!(read_npy(&p)?, a);
 /// # Ok::<(), tomocal::Error>(())
@@ -562,7 +562,7 @@ fn finish(label: &str, shape: Vec<usize>, fortran: bool, data: Vec<f64>) -> Resu
 ///
 /// # Example
 /// ```
-/// let p = std::env::temp_dir().join("tomocal_doc_write_npy.npy");
+/// let p = std::env::temp_dir().join(format!("tomocal_doc_write_npy_{}.npy", std::process::id()));
 /// tomocal::io::write_npy(&p, &[3], &[0.5, -1.0, 2.0])?;
 /// let bytes = std::fs::read(&p).unwrap();
 /// assert_eq!(&bytes[..6], b"\x93NUMPY"); // the .npy magic

@@ -41,7 +41,7 @@ const FORMAT_VERSION: u64 = 1;
 /// assert_eq!(state.records(), res.history.len());
 /// assert_eq!((state.x_initial.as_slice(), state.offsets.len()), (res.x_initial.as_slice(), 4));
 /// // saved and loaded back bit for bit
-/// let dir = std::env::temp_dir().join("tomocal_doc_bcd_state");
+/// let dir = std::env::temp_dir().join(format!("tomocal_doc_bcd_state_{}", std::process::id()));
 /// state.save(&dir)?;
 /// assert_eq!(BcdState::load(&dir)?, state);
 /// # Ok::<(), tomocal::Error>(())
@@ -76,7 +76,8 @@ pub struct BcdState {
 ///     n: 8, angles_deg: (0..8).map(|k| 45.0 * k as f64).collect(), n_blocks: 2,
 ///     ..Default::default()
 /// }.build()?;
-/// let dir = std::env::temp_dir().join("tomocal_doc_checkpointing");
+/// let dir = std::env::temp_dir()
+///     .join(format!("tomocal_doc_checkpointing_{}", std::process::id()));
 /// let bcd = Bcd::default()
 ///     .with_options(BcdOptions { max_iter: 3, stop_tol: 0.0, ..Default::default() })
 ///     .with_checkpoints(&dir, 2);

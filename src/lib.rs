@@ -8,6 +8,7 @@ pub mod bounds;
 pub mod calibration;
 pub mod data;
 pub mod error;
+pub mod fbp;
 pub mod geometry;
 pub mod io;
 pub mod limits;

@@ -564,3 +564,58 @@ fn measured_htc_scan_matches_the_reference_reconstruction() {
     eprintln!("HTC: FBP vs CGLS {err:.4}, value near the centre {mid:.5}");
     assert!(err < 0.2, "{err}");
 }
+
+/// Writes the data of the ASTRA comparison (`benches/peers/astra_fbp.py`) to the folder named by
+/// `TOMOCAL_FBP_PEER_DIR`: the full-HTC-size flat geometry (720 views at 0.5 degrees, 560 pixels
+/// of 0.2 mm, SOD 410.66, SDD 553.74; grid 512 x 512 of 0.148322 mm), exact line integrals of the
+/// modified Shepp-Logan in it (`fan.npy`), the same phantom's exact parallel-beam line integrals
+/// in ASTRA's `parallel` convention (`parallel.npy`: 720 angles over 180 degrees, 560 bins at the
+/// fan's isocentre spacing), the 8 x 8-supersampled truth (`truth.npy`), tomocal's FBP with each
+/// filter (`tomocal_<filter>.npy`) and the geometry numbers (`meta.npy`).
+///
+/// `TOMOCAL_FBP_PEER_DIR=/tmp/fbp_peer cargo test --release --test fbp -- --ignored write_peer_data`
+#[test]
+#[ignore = "writes the ASTRA comparison's data; run by hand"]
+fn write_peer_data() {
+    use tomocal::geometry::Ray;
+    use tomocal::io::write_npy;
+    let Some(dir) = std::env::var_os("TOMOCAL_FBP_PEER_DIR") else {
+        eprintln!("set TOMOCAL_FBP_PEER_DIR");
+        return;
+    };
+    let dir = std::path::PathBuf::from(dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let (sod, sdd, w, n_det, n_views, h, n) = (410.66, 553.74, 0.2, 560, 720, 0.148322, 512);
+    let g = ImageGrid::new(n, n, h).unwrap();
+    let angles: Vec<f64> = (0..n_views).map(|i| 180.0 + 0.5 * i as f64).collect();
+    let scan = FanBeam::from_degrees(&angles, sod, Detector::flat(n_det, w, sdd).unwrap()).unwrap();
+    let p = Phantom::modified_shepp_logan();
+    let b = exact(&scan, &g, &p);
+    write_npy(dir.join("fan.npy"), &[n_views, n_det], &b).unwrap();
+    let t = truth(&p, &g);
+    write_npy(dir.join("truth.npy"), &[n, n], &t).unwrap();
+    // ASTRA parallel: angle a, ray direction (sin a, -cos a), bin j at s_j (cos a, sin a)
+    let ds = w * sod / sdd;
+    let mut par = Vec::with_capacity(n_views * n_det);
+    for k in 0..n_views {
+        let a = PI * k as f64 / n_views as f64;
+        let (sa, ca) = a.sin_cos();
+        for j in 0..n_det {
+            let s = (j as f64 - 0.5 * (n_det - 1) as f64) * ds;
+            let ray = Ray {
+                origin: [s * ca - 1000.0 * sa, s * sa + 1000.0 * ca],
+                direction: [sa, -ca],
+            };
+            par.push(p.line_integral(&ray, &g, Frame::ImageSquare));
+        }
+    }
+    write_npy(dir.join("parallel.npy"), &[n_views, n_det], &par).unwrap();
+    for (name, filter) in [("ram-lak", Filter::RamLak), ("hann", Filter::Hann)] {
+        let opts = FbpOptions { filter, ..Default::default() };
+        let x = recon(&scan, &g, &b, &opts);
+        eprintln!("tomocal {name}: relative error {:.5}", rel_err(&x, &t));
+        write_npy(dir.join(format!("tomocal_{name}.npy")), &[n, n], &x).unwrap();
+    }
+    let meta = [sod, sdd, w, n_det as f64, n_views as f64, h, n as f64, ds, 180.0, 0.5];
+    write_npy(dir.join("meta.npy"), &[meta.len()], &meta).unwrap();
+}

@@ -611,11 +611,25 @@ fn write_peer_data() {
     }
     write_npy(dir.join("parallel.npy"), &[n_views, n_det], &par).unwrap();
     for (name, filter) in [("ram-lak", Filter::RamLak), ("hann", Filter::Hann)] {
-        let opts = FbpOptions { filter, ..Default::default() };
+        let opts = FbpOptions {
+            filter,
+            ..Default::default()
+        };
         let x = recon(&scan, &g, &b, &opts);
         eprintln!("tomocal {name}: relative error {:.5}", rel_err(&x, &t));
         write_npy(dir.join(format!("tomocal_{name}.npy")), &[n, n], &x).unwrap();
     }
-    let meta = [sod, sdd, w, n_det as f64, n_views as f64, h, n as f64, ds, 180.0, 0.5];
+    let meta = [
+        sod,
+        sdd,
+        w,
+        n_det as f64,
+        n_views as f64,
+        h,
+        n as f64,
+        ds,
+        180.0,
+        0.5,
+    ];
     write_npy(dir.join("meta.npy"), &[meta.len()], &meta).unwrap();
 }

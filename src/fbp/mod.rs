@@ -426,12 +426,17 @@ impl Fbp {
         Ok(())
     }
 
-    /// Weighted, filtered and scaled rows, each padded with one zero at both ends.
-    fn filter(&self, sinogram: &[f64], par: Par) -> Result<Vec<f64>> {
+    /// Weighted, filtered and scaled rows for linear interpolation: view `i`'s row holds, for
+    /// `k = 0..n + 2`, the pair `(q_k, q_{k+1} - q_k)` of the filtered samples padded with one
+    /// zero in front and two behind (`q_0 = q_{n+1} = q_{n+2} = 0`), so that a position clamped
+    /// to `[0, n + 1]` reads zero outside the detector without a branch.
+    fn filter(&self, sinogram: &[f64], par: Par) -> Result<Vec<[f64; 2]>> {
         let (n, stride, len) = (self.n_rays, self.n_rays + 2, self.fft.len());
-        let mut q = zeros(self.n_views * stride, "FBP filtered sinogram")?;
+        let total =
+            crate::limits::checked_product("FBP filtered sinogram", &[self.n_views, stride])?;
+        let mut q = crate::limits::filled(total, [0.0; 2], "FBP filtered sinogram")?;
         // two real rows per complex transform (the spectrum is real, so they do not mix)
-        let pair = |k: usize, rows: &mut [f64]| {
+        let pair = |k: usize, rows: &mut [[f64; 2]]| {
             let mut re = vec![0.0; len];
             let mut im = vec![0.0; len];
             let count = rows.len() / stride;
@@ -455,8 +460,16 @@ impl Fbp {
             self.fft.run(&mut re, &mut im, true);
             for (r, (row, buf)) in rows.chunks_mut(stride).zip([&re, &im]).enumerate() {
                 let s = self.views[2 * k + r].scale;
-                for (o, v) in row[1..=n].iter_mut().zip(&buf[..n]) {
-                    *o = v * s;
+                let at = |k: usize| {
+                    if (1..=n).contains(&k) {
+                        buf[k - 1] * s
+                    } else {
+                        0.0
+                    }
+                };
+                for (k, o) in row.iter_mut().enumerate() {
+                    let v = at(k);
+                    *o = [v, at(k + 1) - v];
                 }
             }
         };
@@ -474,9 +487,20 @@ impl Fbp {
     }
 
     /// Pixel-driven back-projection of the filtered rows `q` into `out`.
-    fn backproject(&self, q: &[f64], out: &mut [f64], par: Par) {
+    #[allow(clippy::needless_range_loop)]
+    fn backproject(&self, q: &[[f64; 2]], out: &mut [f64], par: Par) {
         let (nx, h) = (self.grid.nx(), self.grid.pixel_size());
         let stride = self.n_rays + 2;
+        let hi = (self.n_rays + 1) as f64;
+        const BLOCK: usize = 64;
+        // linear interpolation at a padded position, zero outside the detector (see `filter`)
+        #[inline(always)]
+        fn lerp(qv: &[[f64; 2]], pos: f64, hi: f64) -> f64 {
+            let pos = pos.clamp(0.0, hi); // NaN cannot occur: l > 0 (the source is outside)
+            let i0 = pos as usize;
+            let [a, d] = qv[i0];
+            a + (pos - i0 as f64) * d
+        }
         let row_fn = |row: usize, img: &mut [f64]| {
             img.fill(0.0);
             let (x0, y) = self.grid.pixel_centre(row, 0);
@@ -493,37 +517,41 @@ impl Fbp {
                         source_detector_distance: sdd,
                         offset,
                     } => {
-                        // pixel index (padded) of t = SDD (x . u) / l, u = -n
+                        // padded pixel index of t = SDD (x . u) / l, u = -n
                         let k1 = -sdd / pixel_width;
                         let k0 = 0.5 * (n_pixels - 1) as f64 + 1.0 - offset / pixel_width;
-                        let hi = (n_pixels + 1) as f64;
-                        for (c, o) in img.iter_mut().enumerate() {
-                            let cf = c as f64;
-                            let inv = 1.0 / (l0 + cf * dl);
-                            let pos = k1 * (b0 + cf * db) * inv + k0;
-                            if pos >= 0.0 && pos < hi {
-                                let i0 = pos as usize;
-                                let fr = pos - i0 as f64;
-                                let val = qv[i0] + fr * (qv[i0 + 1] - qv[i0]);
-                                *o += val * inv * inv;
+                        // two passes per block of columns: the positions and weights (with
+                        // their divisions) vectorize, the gather does not
+                        let mut idx = [0i32; BLOCK];
+                        let mut frac = [0.0; BLOCK];
+                        let mut wgt = [0.0; BLOCK];
+                        for (k, block) in img.chunks_mut(BLOCK).enumerate() {
+                            let c0 = (k * BLOCK) as f64;
+                            for j in 0..BLOCK {
+                                let cf = c0 + j as f64;
+                                let inv = 1.0 / (l0 + cf * dl);
+                                // clamped to [0, n + 1], where the padded rows read zero
+                                let p = (k1 * (b0 + cf * db) * inv + k0).max(0.0).min(hi);
+                                let i = p as i32;
+                                idx[j] = i;
+                                frac[j] = p - i as f64;
+                                wgt[j] = inv * inv;
+                            }
+                            for (j, o) in block.iter_mut().enumerate() {
+                                let [a, d] = qv[idx[j] as usize];
+                                *o += (a + frac[j] * d) * wgt[j];
                             }
                         }
                     }
                     Detector::Arc { n_rays, fan_angle } => {
                         let step = fan_angle / (n_rays - 1) as f64;
                         let k0 = 0.5 * fan_angle / step + 1.0;
-                        let hi = (n_rays + 1) as f64;
                         for (c, o) in img.iter_mut().enumerate() {
                             let cf = c as f64;
                             let l = l0 + cf * dl;
                             let b = b0 + cf * db;
                             let pos = (b / l).atan() / step + k0;
-                            if pos >= 0.0 && pos < hi {
-                                let i0 = pos as usize;
-                                let fr = pos - i0 as f64;
-                                let val = qv[i0] + fr * (qv[i0 + 1] - qv[i0]);
-                                *o += val / (l * l + b * b);
-                            }
+                            *o += lerp(qv, pos, hi) / (l * l + b * b);
                         }
                     }
                 }

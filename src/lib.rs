@@ -30,6 +30,7 @@ pub use bcd::{Bcd, BcdOptions, BcdProblem, BcdResult};
 pub use bounds::Bounds;
 pub use error::{Error, Result};
 pub use faer::Par;
+pub use fbp::{Fbp, FbpOptions};
 pub use linear::{LinearMethod, LinearProblem, LinearResult, LinearSolver, LinearStop};
 pub use linop::LinearOperator;
 pub use nonlinear::{

@@ -493,6 +493,8 @@ impl Fbp {
         let stride = self.n_rays + 2;
         let hi = (self.n_rays + 1) as f64;
         const BLOCK: usize = 64;
+        // 1.5 * 2^52: adding it rounds any |v| < 2^51 to an integer, kept in the low bits
+        const MAGIC: f64 = 6_755_399_441_055_744.0;
         // linear interpolation at a padded position, zero outside the detector (see `filter`)
         #[inline(always)]
         fn lerp(qv: &[[f64; 2]], pos: f64, hi: f64) -> f64 {
@@ -522,7 +524,7 @@ impl Fbp {
                         let k0 = 0.5 * (n_pixels - 1) as f64 + 1.0 - offset / pixel_width;
                         // two passes per block of columns: the positions and weights (with
                         // their divisions) vectorize, the gather does not
-                        let mut idx = [0i32; BLOCK];
+                        let mut idx = [0u64; BLOCK];
                         let mut frac = [0.0; BLOCK];
                         let mut wgt = [0.0; BLOCK];
                         for (k, block) in img.chunks_mut(BLOCK).enumerate() {
@@ -532,9 +534,12 @@ impl Fbp {
                                 let inv = 1.0 / (l0 + cf * dl);
                                 // clamped to [0, n + 1], where the padded rows read zero
                                 let p = (k1 * (b0 + cf * db) * inv + k0).max(0.0).min(hi);
-                                let i = p as i32;
-                                idx[j] = i;
-                                frac[j] = p - i as f64;
+                                // i = p - 1/2 rounded to an integer by the magic-number trick
+                                // (vectorizes, unlike a float-to-int cast): 0 <= p - i <= 1,
+                                // 0 <= i <= n + 1, which is all the interpolation needs
+                                let t = (p - 0.5) + MAGIC;
+                                idx[j] = t.to_bits() - MAGIC.to_bits();
+                                frac[j] = p - (t - MAGIC);
                                 wgt[j] = inv * inv;
                             }
                             for (j, o) in block.iter_mut().enumerate() {

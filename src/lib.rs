@@ -8,6 +8,7 @@ pub mod bounds;
 pub mod calibration;
 pub mod data;
 pub mod error;
+pub mod fbp;
 pub mod geometry;
 pub mod io;
 pub mod limits;
@@ -29,6 +30,7 @@ pub use bcd::{Bcd, BcdOptions, BcdProblem, BcdResult};
 pub use bounds::Bounds;
 pub use error::{Error, Result};
 pub use faer::Par;
+pub use fbp::{Fbp, FbpOptions};
 pub use linear::{LinearMethod, LinearProblem, LinearResult, LinearSolver, LinearStop};
 pub use linop::LinearOperator;
 pub use nonlinear::{

@@ -38,6 +38,7 @@ use crate::accel::FixedPointAccelerator;
 use crate::bounds::Bounds;
 use crate::data::MeasuredScan;
 use crate::error::{ensure_finite, ensure_len, Error, Result};
+use crate::fbp::{Fbp, FbpOptions};
 use crate::geometry::{FanBeam, ImageGrid, ParamLayout, ViewParams};
 use crate::linear::LinearRecord;
 use crate::linear::{LinearProblem, LinearSolver};
@@ -203,6 +204,7 @@ pub enum ImageOperator {
 /// | `safeguard` | true | reject an accelerated image whose data misfit exceeds the last iterate's |
 /// | `operator` | sparse | how the image step applies `A(p)` (assembled once per geometry) |
 /// | `adjoint_check` | none | a dot test of every operator an image or geometry step solves with |
+/// | `first_image` | image step | the first record's image: the image step, or FBP ([`FirstImage`]) |
 /// | `par` | all threads | parallelism of the geometry fits and the projections |
 ///
 /// # Example
@@ -250,8 +252,35 @@ pub struct BcdOptions {
     /// adjoint products per trial and solve). A defect beyond its tolerance ends the run with
     /// [`Error::Interrupted`] naming the stage.
     pub adjoint_check: Option<AdjointCheck>,
+    /// How the first record's image is made.
+    pub first_image: FirstImage,
     /// Parallelism.
     pub par: Par,
+}
+
+/// How BCD makes the first record's image, the one the first geometry step fits.
+///
+/// # Example
+/// ```
+/// use tomocal::bcd::{Bcd, BcdOptions, BcdProblem, FirstImage};
+/// use tomocal::observe::NoObserver;
+/// use tomocal::problem::TestProblemOptions;
+/// let p = TestProblemOptions { n: 16, ..Default::default() }.build()?;
+/// let options = BcdOptions { max_iter: 1, first_image: FirstImage::Fbp(Default::default()), ..Default::default() };
+/// let res = Bcd::default().with_options(options).run(&BcdProblem::from_test(&p), &mut NoObserver)?;
+/// let fbp = tomocal::fbp::reconstruct(&p.nominal, &p.grid, &p.b, &Default::default())?;
+/// assert_eq!(res.x_initial, fbp);
+/// assert_eq!(res.history[0].linear_iterations, 0);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum FirstImage {
+    /// The image step (the configured linear solver) at the starting geometry. The default.
+    #[default]
+    ImageStep,
+    /// Filtered back-projection at the starting geometry: one back-projection's cost. The
+    /// image step takes over from the second record (see `docs/fbp.md` for whether it pays).
+    Fbp(FbpOptions),
 }
 
 impl Default for BcdOptions {
@@ -265,6 +294,7 @@ impl Default for BcdOptions {
             safeguard: true,
             operator: ImageOperator::Sparse,
             adjoint_check: None,
+            first_image: FirstImage::ImageStep,
             par: Par::rayon(0),
         }
     }
@@ -291,7 +321,8 @@ impl BcdOptions {
     /// Checks the options.
     ///
     /// # Errors
-    /// [`Error::InvalidOption`] for `max_iter == 0` or a negative or non-finite `stop_tol`.
+    /// [`Error::InvalidOption`] for `max_iter == 0`, a negative or non-finite `stop_tol`, or
+    /// invalid variable-projection or FBP options.
     pub fn validate(&self) -> Result<()> {
         if self.max_iter == 0 {
             return Err(Error::InvalidOption {
@@ -309,6 +340,9 @@ impl BcdOptions {
         }
         if let GeometryStep::VariableProjection(v) | GeometryStep::Auto(v) = &self.geometry_step {
             v.validate()?;
+        }
+        if let FirstImage::Fbp(options) = &self.first_image {
+            options.validate()?;
         }
         Ok(())
     }
@@ -885,7 +919,7 @@ where
                 state.observer.on_start("bcd");
                 // Record 1: the reconstruction with the starting geometry.
                 p = problem.p_start();
-                x = guarded("image step", 1, || state.solve_image(&p, None))?;
+                x = guarded("first image", 1, || state.first_image(&p))?;
                 let first = guarded("record", 1, || {
                     state.record(1, &x, None, &p, &tracker, 0, start, (false, false))
                 })?;
@@ -1063,6 +1097,10 @@ where
             let at_start = within("final comparison", k, &last, || judge(&start_p))?;
             if at_start < at_end {
                 (p, x, kept_start) = (start_p, x_initial.clone(), true);
+                if self.options.first_image != FirstImage::ImageStep {
+                    // the start's reconstruction, not its quick first image
+                    x = within("final image step", k, &last, || state.solve_image(&p, None))?;
+                }
             }
         }
         state.observer.on_finish(&stop);
@@ -1348,6 +1386,22 @@ where
         self.reg_param = res.info.at_stop.reg_param;
         self.image_time += t.elapsed();
         Ok(res.x)
+    }
+
+    /// The first record's image at offsets `p` ([`FirstImage`]).
+    fn first_image(&mut self, p: &[f64]) -> Result<Vec<f64>> {
+        match self.bcd.options.first_image {
+            FirstImage::ImageStep => self.solve_image(p, None),
+            FirstImage::Fbp(options) => {
+                let t = Instant::now();
+                let views = self.problem.layout.apply(self.problem.nominal.views(), p)?;
+                let scan = self.problem.nominal.with_views(views)?;
+                let fbp = Fbp::new(&scan, &self.problem.grid, &options)?;
+                let x = fbp.reconstruct(self.problem.b, self.bcd.options.par)?;
+                self.image_time += t.elapsed();
+                Ok(x)
+            }
+        }
     }
 
     /// The geometry step for image `x`, from `self.p`.

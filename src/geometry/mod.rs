@@ -9,7 +9,9 @@
 use crate::error::{Error, Result};
 use std::f64::consts::{FRAC_PI_2, PI};
 
+pub mod astra;
 mod vec_scan;
+pub use astra::{import_vec_views, AstraGeometry, FanFlat, ProjGeom, VecImport};
 pub use vec_scan::VecScan;
 pub(crate) use vec_scan::{pixel_coordinate, row_ray, row_segment};
 
@@ -562,7 +564,9 @@ impl FanBeam {
     ///
     /// Every row must describe a view of this crate's model: the detector is perpendicular to the
     /// line from the source through the origin, and all views share one pixel width,
-    /// source-detector distance and offset (to `1e-9` relative to the source distance).
+    /// source-detector distance and offset (to `1e-9` relative to the source distance). Rows
+    /// whose detector axis runs the other way (ASTRA rows after `u -> -u`) are refused here;
+    /// [`astra::import_vec_views`] imports them by reversing the pixel order.
     ///
     /// # Errors
     /// [`Error::InvalidGeometry`] naming the first view that does not fit the model.
@@ -791,7 +795,8 @@ impl FanFlatVec {
         }
         if along < 0.0 {
             return bad(
-                "detector axis runs opposite to (-cos theta, -sin theta); reverse the pixel order"
+                "detector axis runs opposite to (-cos theta, -sin theta); reverse the pixel order \
+                 (geometry::astra::import_vec_views does)"
                     .into(),
             );
         }

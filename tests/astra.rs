@@ -148,9 +148,8 @@ fn flipped_detector_axis_imports_reversed_with_the_same_rays() {
         let straight = import_vec_views(&astra, n).unwrap().geometry;
         assert!(ray_gap(&import.geometry, &straight) <= 1e-12, "{name}");
         // pixel j of the flipped rows is the ray of pixel n-1-j of the imported scan
-        for v in 0..flipped.len() {
+        for (v, r) in flipped.iter().enumerate() {
             let rays = import.geometry.rays(v).unwrap();
-            let r = &flipped[v];
             for j in 0..n {
                 let t = j as f64 - (n as f64 - 1.0) / 2.0;
                 let p = [

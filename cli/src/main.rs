@@ -583,7 +583,7 @@ impl Bar {
         }
         let pb = ProgressBar::new(len as u64);
         pb.set_style(
-            ProgressStyle::with_template("{prefix:>11} [{bar:30}] {pos}/{len} {msg} ({elapsed})")
+            ProgressStyle::with_template("{prefix} [{bar:20}] {pos}/{len} {elapsed} {wide_msg}")
                 .expect("the template is valid")
                 .progress_chars("=> "),
         );

@@ -307,7 +307,8 @@ impl FanFlat {
     }
 
     /// The parametric form of `fanflat_vec` rows with `det_count` pixels, when they have one
-    /// (see [`import_vec_views`] and [`FanFlat::from_fan_beam`]), and whether their pixel order
+    /// (see [`import_vec_views`] and [`FanFlat::from_fan_beam`]; angles in `(-pi, pi]`), and
+    /// whether their pixel order
     /// runs the other way ([`VecImport::reversed`]; the sinogram then needs
     /// [`VecImport::reorder_sinogram`] to go with the returned geometry).
     ///
@@ -323,7 +324,13 @@ impl FanFlat {
     /// ```
     pub fn from_vec_rows(rows: &[FanFlatVec], det_count: usize) -> Result<(Self, bool)> {
         let import = import_vec_views(rows, det_count)?;
-        Ok((Self::from_fan_beam(&import.geometry)?, import.reversed))
+        let mut ff = Self::from_fan_beam(&import.geometry)?;
+        // each row's own angle, in (-pi, pi]: source = Rs (sin phi, -cos phi)
+        ff.angles = rows
+            .iter()
+            .map(|r| r.source[0].atan2(-r.source[1]))
+            .collect();
+        Ok((ff, import.reversed))
     }
 }
 
@@ -458,8 +465,11 @@ pub fn import_vec_views(rows: &[FanFlatVec], n_pixels: usize) -> Result<VecImpor
 /// ```
 /// use tomocal::geometry::astra::{FanFlat, ProjGeom};
 /// let g = ProjGeom::FanFlat(FanFlat::new(1.0, 3, vec![0.0], 10.0, 5.0).unwrap());
-/// let vec = g.to_vec().unwrap();
-/// assert_eq!(vec.import().unwrap().geometry, g.import().unwrap().geometry);
+/// let (a, b) = (g.to_vec().unwrap().import().unwrap(), g.import().unwrap());
+/// let (ra, rb) = (a.geometry.to_vec_views().unwrap(), b.geometry.to_vec_views().unwrap());
+/// for (x, y) in ra[0].to_array().iter().zip(rb[0].to_array()) {
+///     assert!((x - y).abs() < 1e-12); // the same view (angle -pi there, pi here)
+/// }
 /// ```
 #[derive(Debug, Clone, PartialEq)]
 pub enum ProjGeom {

@@ -499,19 +499,30 @@ fn load_input(a: &InputArgs, need_sinogram: bool) -> Result<Input> {
 }
 
 impl Input {
+    /// `geometry` (of this input's grid) as ASTRA JSON in the input's pixel order: parametric
+    /// when it can be, and vector rows with `u -> -u` when the input's axis was reversed.
+    fn astra(&self, geometry: &FanBeam) -> Result<AstraGeometry> {
+        let mut proj = ProjGeom::from_fan_beam(geometry)?;
+        if self.reversed {
+            proj = proj.to_vec()?;
+            if let ProjGeom::FanFlatVec { vectors, .. } = &mut proj {
+                for r in vectors {
+                    r.detector_step = [-r.detector_step[0], -r.detector_step[1]];
+                }
+            }
+        }
+        Ok(AstraGeometry {
+            proj,
+            grid: Some(self.scan.grid),
+        })
+    }
+
     fn report(&self) -> Value {
         let g = &self.scan.grid;
-        let geometry = ProjGeom::from_fan_beam(&self.scan.geometry)
-            .map(|proj| {
-                serde_json::from_str::<Value>(
-                    &AstraGeometry {
-                        proj,
-                        grid: Some(*g),
-                    }
-                    .to_json_string(),
-                )
-                .unwrap_or(Value::Null)
-            })
+        let geometry = self
+            .astra(&self.scan.geometry)
+            .ok()
+            .and_then(|a| serde_json::from_str::<Value>(&a.to_json_string()).ok())
             .unwrap_or(Value::Null);
         json!({
             "input": self.source,
@@ -783,10 +794,7 @@ fn calibrate(
     let image = write_array(out, "calibrated", rows, cols, &res.x)?;
     let initial = write_array(out, "uncalibrated", rows, cols, &res.x_initial)?;
     let geometry_path = out.join("calibrated_geometry.astra.json");
-    let calibrated_astra = AstraGeometry {
-        proj: ProjGeom::from_fan_beam(&calibrated)?,
-        grid: Some(scan.grid),
-    };
+    let calibrated_astra = inp.astra(&calibrated)?;
     std::fs::write(&geometry_path, calibrated_astra.to_json_string() + "\n")
         .map_err(|e| io_error(&geometry_path, e))?;
     let offsets: Vec<Value> = res

@@ -218,7 +218,14 @@ fn astra_json_with_a_reversed_detector_projects_and_reconstructs_in_its_own_pixe
         .zip(&astra_sino)
         .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
     assert!(gap <= 5e-5 * top, "CLI projection vs ASTRA: {gap} of {top}");
-    assert_eq!(report(&o)["input"]["reversed_detector_axis"], true);
+    let r = report(&o);
+    assert_eq!(r["input"]["reversed_detector_axis"], true);
+    // the geometry written is in the input's pixel order: its rows are the input's
+    let row = &r["geometry_astra"]["proj_geom"]["Vectors"][3];
+    for (k, x) in vectors[3].to_array().iter().enumerate() {
+        let y = row[k].as_f64().unwrap();
+        assert!((x - y).abs() < 1e-9, "row 3 [{k}]: {x} vs {y}");
+    }
 
     // reconstruct from ASTRA's sinogram: the library on the imported, reordered data
     let o = dir.join("recon");

@@ -15,6 +15,23 @@
 //! [`VecImport::reversed`] set, and [`VecImport::reorder_sinogram`] puts a sinogram measured with
 //! the rows into the scan's pixel order.
 //!
+//! ```
+//! use tomocal::geometry::astra::{import_vec_views, FanFlat};
+//! // astra.create_proj_geom('fanflat', 1.5, 5, angles, 100, 50)
+//! let ff = FanFlat::new(1.5, 5, vec![0.0, 0.3, 1.0], 100.0, 50.0)?;
+//! let scan = ff.to_fan_beam()?; // tomocal's convention: theta = phi + pi, SDD = 150
+//! assert_eq!(FanFlat::from_fan_beam(&scan)?.det_count, 5);
+//! // the same rows with u -> -u: the same rays, pixels in reverse order
+//! let flipped: Vec<_> = ff.to_vec_rows()?.into_iter()
+//!     .map(|mut r| { r.detector_step = [-r.detector_step[0], -r.detector_step[1]]; r })
+//!     .collect();
+//! let import = import_vec_views(&flipped, 5)?;
+//! assert!(import.reversed);
+//! let rays = (import.geometry.rays(1)?, scan.rays(1)?);
+//! assert!((rays.0[0].direction[0] - rays.1[0].direction[0]).abs() < 1e-12);
+//! # Ok::<(), tomocal::Error>(())
+//! ```
+//!
 //! # The JSON form
 //! [`AstraGeometry::from_json_str`] reads ASTRA's Python dicts written as JSON (arrays as lists):
 //! a bare `proj_geom`, or an object with `proj_geom` and an optional `vol_geom`:

@@ -220,8 +220,9 @@ fn forward_projections_match_astra_line_fanflat() {
         let ff = g.proj.import().unwrap();
         assert!(!ff.reversed);
         let ours = project(grid, &ff.geometry, &image);
-        // ASTRA computes in float32: about 1e-5 of the largest value (docs: 9.4e-6 relative)
-        let tol = 5e-5;
+        // ASTRA computes in float32 (its line kernel is within 9.4e-6 relative of an exact
+        // reference); measured here: 2.2e-6 of the largest value
+        let tol = 1e-5;
         for key in ["sinogram_fanflat", "sinogram_vec"] {
             let astra = matrix(&case[key]).concat();
             let (gap, top) = max_gap(&ours, &astra);

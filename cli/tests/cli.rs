@@ -210,14 +210,14 @@ fn astra_json_with_a_reversed_detector_projects_and_reconstructs_in_its_own_pixe
     ok(&["project", "--astra", g.to_str().unwrap(), "--image", img.to_str().unwrap(),
          "--out", o.to_str().unwrap(), "-q"]);
     let sino = read_npy(o.join("sinogram.npy")).unwrap();
-    // ASTRA's float32 line kernel: within 5e-5 of the largest value
+    // ASTRA's float32 line kernel: within 1e-5 of the largest value (measured 2.2e-6)
     let top = astra_sino.iter().fold(0.0f64, |m, v| m.max(v.abs()));
     let gap = sino
         .data
         .iter()
         .zip(&astra_sino)
         .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
-    assert!(gap <= 5e-5 * top, "CLI projection vs ASTRA: {gap} of {top}");
+    assert!(gap <= 1e-5 * top, "CLI projection vs ASTRA: {gap} of {top}");
     let r = report(&o);
     assert_eq!(r["input"]["reversed_detector_axis"], true);
     // the geometry written is in the input's pixel order: its rows are the input's

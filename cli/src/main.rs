@@ -9,8 +9,11 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
 use tomocal::accel::{Anderson, FixedPointAccelerator, NoAcceleration};
-use tomocal::bcd::{Bcd, BcdOptions, BcdProblem, BcdRecord, GeometryStep, VarProOptions};
+use tomocal::bcd::{
+    Bcd, BcdOptions, BcdProblem, BcdRecord, FirstImage, GeometryStep, VarProOptions,
+};
 use tomocal::data::{MeasuredScan, Reduction, ScanDescription};
+use tomocal::fbp::{Fbp, FbpOptions, Filter};
 use tomocal::geometry::astra::{AstraGeometry, ProjGeom};
 use tomocal::geometry::{Detector, FanBeam, ImageGrid, ParamLayout};
 use tomocal::io::{read_npy, write_npy, write_png, NpyArray};
@@ -119,6 +122,42 @@ struct SolverArgs {
     /// FISTA 100, IRN 200 in total).
     #[arg(long, value_name = "N")]
     iterations: Option<usize>,
+    /// The ramp filter's window for `--method fbp` and `--first-image fbp`.
+    #[arg(long, value_enum, default_value_t = FilterArg::RamLak)]
+    filter: FilterArg,
+}
+
+/// How calibrate makes its first image.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum FirstImageArg {
+    ImageStep,
+    Fbp,
+}
+
+/// FBP's ramp filter window.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum FilterArg {
+    RamLak,
+    SheppLogan,
+    Cosine,
+    Hamming,
+    Hann,
+}
+
+impl SolverArgs {
+    fn fbp_options(&self) -> FbpOptions {
+        let filter = match self.filter {
+            FilterArg::RamLak => Filter::RamLak,
+            FilterArg::SheppLogan => Filter::SheppLogan,
+            FilterArg::Cosine => Filter::Cosine,
+            FilterArg::Hamming => Filter::Hamming,
+            FilterArg::Hann => Filter::Hann,
+        };
+        FbpOptions {
+            filter,
+            ..Default::default()
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -133,6 +172,9 @@ enum Method {
     Fista,
     /// Iteratively reweighted norms (l1 penalty).
     Irn,
+    /// Filtered back-projection (`reconstruct` only; `calibrate --first-image fbp` starts BCD
+    /// with it).
+    Fbp,
 }
 
 impl Method {
@@ -143,12 +185,14 @@ impl Method {
             Method::Cgls => "cgls",
             Method::Fista => "fista",
             Method::Irn => "irn",
+            Method::Fbp => "fbp",
         }
     }
 
-    /// The solver and its iteration limit.
-    fn build(self, iterations: Option<usize>) -> (LinearMethod, usize) {
-        match self {
+    /// The solver and its iteration limit (`None` for FBP, which is not an iterative solver).
+    fn build(self, iterations: Option<usize>) -> Option<(LinearMethod, usize)> {
+        Some(match self {
+            Method::Fbp => return None,
             Method::HybridLsqr => {
                 let mut o = HybridLsqrOptions::default();
                 o.max_iter = iterations.unwrap_or(o.max_iter);
@@ -179,7 +223,7 @@ impl Method {
                 let n = o.max_total_iter;
                 (LinearMethod::Irn(Irn { options: o }), n)
             }
-        }
+        })
     }
 }
 
@@ -189,6 +233,9 @@ struct CalibrateArgs {
     /// Number of blocks of consecutive views sharing one offset pair (must divide the views).
     #[arg(long, value_name = "K", default_value_t = 12)]
     blocks: usize,
+    /// The first record's image: the image solver, or filtered back-projection (faster).
+    #[arg(long, value_enum, default_value_t = FirstImageArg::ImageStep)]
+    first_image: FirstImageArg,
     /// Bound on each block's source-angle offset, degrees (default: half the mean angular step).
     #[arg(long, value_name = "DEG")]
     angle_bound: Option<f64>,
@@ -659,27 +706,42 @@ fn par(run: &RunArgs) -> Par {
 fn reconstruct(input: &InputArgs, solver: &SolverArgs, run: &RunArgs) -> Result<()> {
     let inp = load_input(input, true)?;
     let scan = &inp.scan;
-    let (method, max_iter) = solver.method.build(solver.iterations);
     let start = Instant::now();
-    let a = MatrixFreeProjector::new(scan.grid, scan.geometry.clone())?;
-    let problem = LinearProblem::new(&a, &scan.sinogram).with_par(par(run));
-    let res = {
-        let mut bar = Bar::new(max_iter, "reconstruct", run.quiet);
-        method.solve(&problem, &mut bar)?
+    let (x, solver_name, max_iter, iterations, stop) = match solver.method.build(solver.iterations)
+    {
+        None => {
+            let fbp = Fbp::new(&scan.geometry, &scan.grid, &solver.fbp_options())?;
+            let x = fbp.reconstruct(&scan.sinogram, par(run))?;
+            (
+                x,
+                "fbp".to_string(),
+                0,
+                0,
+                "filtered back-projection".to_string(),
+            )
+        }
+        Some((method, max_iter)) => {
+            let a = MatrixFreeProjector::new(scan.grid, scan.geometry.clone())?;
+            let problem = LinearProblem::new(&a, &scan.sinogram).with_par(par(run));
+            let mut bar = Bar::new(max_iter, "reconstruct", run.quiet);
+            let res = method.solve(&problem, &mut bar)?;
+            let (iterations, stop) = (res.info.iterations, res.info.stop.to_string());
+            (res.x, method.name().to_string(), max_iter, iterations, stop)
+        }
     };
     let seconds = start.elapsed().as_secs_f64();
-    let residual = rel_residual(scan.grid, &scan.geometry, &res.x, &scan.sinogram, par(run))?;
+    let residual = rel_residual(scan.grid, &scan.geometry, &x, &scan.sinogram, par(run))?;
     let (rows, cols) = (scan.grid.ny(), scan.grid.nx());
-    let files = write_array(&run.out, "reconstruction", rows, cols, &res.x)?;
+    let files = write_array(&run.out, "reconstruction", rows, cols, &x)?;
     let mut report = inp.report();
     let extra = json!({
         "command": "reconstruct",
         "tomocal_version": env!("CARGO_PKG_VERSION"),
         "method": solver.method.name(),
-        "solver": method.name(),
+        "solver": solver_name,
         "max_iterations": max_iter,
-        "iterations": res.info.iterations,
-        "stop": res.info.stop.to_string(),
+        "iterations": iterations,
+        "stop": stop,
         "relative_residual": residual,
         "seconds": seconds,
         "outputs": { "image": files },
@@ -688,10 +750,8 @@ fn reconstruct(input: &InputArgs, solver: &SolverArgs, run: &RunArgs) -> Result<
     write_report(&run.out, &report)?;
     if !run.quiet {
         eprintln!(
-            "reconstructed {rows} x {cols} with {} in {} iterations ({seconds:.2} s), relative \
-             residual {residual:.4e}; wrote {}",
-            method.name(),
-            res.info.iterations,
+            "reconstructed {rows} x {cols} with {solver_name} in {iterations} iterations \
+             ({seconds:.2} s), relative residual {residual:.4e}; wrote {}",
             run.out.display()
         );
     }
@@ -751,7 +811,13 @@ fn calibrate(
     }
     let bounds = Bounds::per_block(&layout, angle_bound.to_radians(), distance_bound)?;
     let problem = BcdProblem::measured(scan, layout, &bounds)?;
-    let (method, max_iter) = solver.method.build(solver.iterations);
+    let Some((method, max_iter)) = solver.method.build(solver.iterations) else {
+        return usage(
+            "--method fbp: calibrate needs an iterative image solver; start it with FBP by \
+             --first-image fbp"
+                .into(),
+        );
+    };
     let options = BcdOptions {
         max_iter: c.max_records,
         stop_tol: c.stop_tol,
@@ -759,6 +825,10 @@ fn calibrate(
             GeometryStepArg::Auto => GeometryStep::default(),
             GeometryStepArg::PerBlock => GeometryStep::PerBlock,
             GeometryStepArg::Varpro => GeometryStep::VariableProjection(VarProOptions::default()),
+        },
+        first_image: match c.first_image {
+            FirstImageArg::ImageStep => FirstImage::ImageStep,
+            FirstImageArg::Fbp => FirstImage::Fbp(solver.fbp_options()),
         },
         par: par(run),
         ..Default::default()

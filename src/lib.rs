@@ -17,6 +17,8 @@ pub mod model;
 pub mod nonlinear;
 pub mod observe;
 pub mod phantom;
+#[cfg(feature = "plot")]
+pub mod plot;
 pub mod problem;
 pub mod projector;
 pub mod resample;

@@ -34,7 +34,7 @@
 #[path = "common/mod.rs"]
 mod common;
 
-use common::{box_plot, load_image};
+use common::load_image;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -369,7 +369,13 @@ fn benchmark() -> Result<()> {
     };
     write("table.md", &table)?;
     write("outcomes.csv", &csv)?;
-    box_plot(&out.join("ratio.png"), &groups)?;
+    let mut plot = tomocal::plot::BoxPlot::new("image error / floor per draw (gauge-free)")
+        .y_label("image error / floor")
+        .reference(1.1, "success line 1.1");
+    for (name, ratios) in groups {
+        plot = plot.group(&name, ratios);
+    }
+    plot.write_png(out.join("ratio.png"))?;
     println!(
         "\nwrote table.md, outcomes.csv and ratio.png to {}",
         out.display()

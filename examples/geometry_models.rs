@@ -379,8 +379,20 @@ fn htc() -> tomocal::Result<()> {
         message: e.to_string(),
     })?;
     let path = dir.join("htc_side_by_side.png");
-    let refs: Vec<&[f64]> = pictures.iter().map(|x| x.as_slice()).collect();
-    common::mosaic(&path, s.grid.nx(), &refs, (0.0, 0.04))?;
+    let labels = [
+        "1 start: 3 px and 0.5 deg off",
+        "2 recovered by calibrate_model",
+        "3 stated geometry",
+    ];
+    let mut panels = tomocal::plot::Panels::new(s.grid)
+        .title("HTC ta: global detector shift and tilt, started 3 px and 0.5 deg off")
+        .units("attenuation (1/mm)")
+        .range(0.0, 0.04)
+        .scale_bar(tomocal::plot::ScaleBar::physical("mm"));
+    for (label, x) in labels.iter().zip(&pictures) {
+        panels = panels.panel(label, x);
+    }
+    panels.write_png(&path)?;
     println!(
         "\nwrote {} (start 3 px and 0.5 deg off | recovered | stated; 0 .. 0.04 / mm)",
         path.display()

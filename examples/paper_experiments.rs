@@ -24,7 +24,6 @@ mod common;
 #[path = "paper/setup.rs"]
 mod setup;
 
-use common::{line_plot, mosaic, Series};
 use setup::{
     floor, opt, problem, run_bcd, solvers, window, write_history, write_text, Accel, Args,
     Interval, Run, USAGE,
@@ -35,6 +34,7 @@ use std::time::Instant;
 use tomocal::accel::NoAcceleration;
 use tomocal::bcd::{FixedPointOn, TruthErrors};
 use tomocal::linear::{HybridLsqr, LinearMethod};
+use tomocal::plot::{Convergence, Panels};
 use tomocal::problem::{PhantomChoice, TestProblem};
 use tomocal::{Error, Par, Result};
 
@@ -260,23 +260,15 @@ fn speedup(args: &Args) -> Result<()> {
         "paper serial",
         "paper parallel (12 workers)",
     ];
-    let series: Vec<Series> = labels
-        .iter()
-        .zip(curves)
-        .filter(|(_, c)| !c.is_empty())
-        .map(|(l, c)| Series {
-            label: l,
-            points: c,
-        })
-        .collect();
-    line_plot(
-        &dir.join("times.png"),
-        "BCD run time vs image size",
-        "N",
-        "seconds (log)",
-        &series,
-        true,
-    )?;
+    let mut plot = Convergence::new("BCD run time vs image size")
+        .x_label("image size N (N x N pixels)")
+        .y_label("seconds");
+    for (l, c) in labels.iter().zip(curves) {
+        if !c.is_empty() {
+            plot = plot.series(l, c.into_iter().map(|(x, y)| (x as usize, y)));
+        }
+    }
+    plot.write_png(dir.join("times.png"))?;
     finish_table(&dir, &t)
 }
 
@@ -380,37 +372,39 @@ fn accelerators(args: &Args) -> Result<Vec<Run>> {
             opt(paper_t, 0),
         );
     }
-    error_plots(&dir, "acceleration", &runs)?;
+    error_plots(&dir, "acceleration", &runs, Some(floor_err))?;
     // Irons-Tuck pays two sweeps per record: the fair axis is the number of sweeps.
-    let per_sweep: Vec<Series> = runs
-        .iter()
-        .map(|r| {
-            let mut g = 0usize;
-            Series {
-                label: &r.label,
-                points: r
-                    .res
-                    .history
-                    .iter()
-                    .filter_map(|h| {
-                        g += h.g_evals;
-                        h.errors.map(|e| (g as f64, e.image))
-                    })
-                    .collect(),
-            }
-        })
-        .collect();
-    line_plot(
-        &dir.join("errors_image_vs_sweeps.png"),
-        "acceleration: image error per sweep",
-        "evaluations of g (sweeps, the initial reconstruction counted as 1)",
-        "relative error",
-        &per_sweep,
-        false,
+    let mut per_sweep = Convergence::new("acceleration: image error per sweep")
+        .x_label("evaluations of g (sweeps, the initial reconstruction counted as 1)")
+        .y_label("relative image error")
+        .floor(floor_err, &format!("true geometry ({floor_err:.4})"));
+    for r in &runs {
+        let mut g = 0usize;
+        let points: Vec<(usize, f64)> = r
+            .res
+            .history
+            .iter()
+            .filter_map(|h| {
+                g += h.g_evals;
+                h.errors.map(|e| (g, e.image))
+            })
+            .collect();
+        per_sweep = per_sweep.series(&r.label, points);
+    }
+    per_sweep.write_png(dir.join("errors_image_vs_sweeps.png"))?;
+    let mut imgs: Vec<(String, &[f64])> = vec![
+        ("true".into(), &p.x_true),
+        ("true geometry".into(), &x_floor),
+        ("nominal geometry".into(), &runs[0].res.x_initial),
+    ];
+    imgs.extend(runs.iter().map(|r| (r.label.clone(), r.res.x.as_slice())));
+    panels(
+        &dir.join("images.png"),
+        "acceleration: reconstructions",
+        p.grid,
+        &imgs,
+        window(&p.x_true),
     )?;
-    let mut imgs: Vec<&[f64]> = vec![&p.x_true, &x_floor, &runs[0].res.x_initial];
-    imgs.extend(runs.iter().map(|r| r.res.x.as_slice()));
-    mosaic(&dir.join("images.png"), n, &imgs, window(&p.x_true))?;
     let _ = writeln!(
         t,
         "\nPlots: `errors_image.png`, `errors_angle.png`, `errors_R.png`, `errors_param.png` \
@@ -427,7 +421,9 @@ fn e_first(r: &Run) -> TruthErrors {
         .expect("test problems carry the truth")
 }
 
-fn error_plots(dir: &Path, what: &str, runs: &[Run]) -> Result<()> {
+/// Four plots (image, angle, R and combined parameter error against the BCD record), one series
+/// per run; `floor` (the image error with the true geometry) as a dashed line on the image plot.
+fn error_plots(dir: &Path, what: &str, runs: &[Run], floor: Option<f64>) -> Result<()> {
     type Pick = fn(&TruthErrors) -> f64;
     let kinds: [(&str, &str, Pick); 4] = [
         ("image", "image", |e| e.image),
@@ -436,23 +432,39 @@ fn error_plots(dir: &Path, what: &str, runs: &[Run]) -> Result<()> {
         ("param", "parameter (combined)", |e| e.combined),
     ];
     for (file, name, f) in kinds {
-        let series: Vec<Series> = runs
-            .iter()
-            .map(|r| Series {
-                label: &r.label,
-                points: r.curve(f),
-            })
-            .collect();
-        line_plot(
-            &dir.join(format!("errors_{file}.png")),
-            &format!("{what}: {name} error"),
-            "iteration (BCD record)",
-            "relative error",
-            &series,
-            false,
-        )?;
+        let mut plot = Convergence::new(&format!("{what}: {name} error"))
+            .x_label("BCD record (1: the nominal geometry)")
+            .y_label("relative error");
+        for r in runs {
+            plot = plot.series(
+                &r.label,
+                r.curve(f).into_iter().map(|(x, y)| (x as usize, y)),
+            );
+        }
+        if let (Some(fe), "image") = (floor, file) {
+            plot = plot.floor(fe, &format!("true geometry ({fe:.4})"));
+        }
+        plot.write_png(dir.join(format!("errors_{file}.png")))?;
     }
     Ok(())
+}
+
+/// Labelled panels (row-major, in the order given) on one colour range.
+fn panels(
+    path: &Path,
+    title: &str,
+    grid: tomocal::geometry::ImageGrid,
+    images: &[(String, &[f64])],
+    (lo, hi): (f64, f64),
+) -> Result<()> {
+    let mut p = Panels::new(grid)
+        .title(title)
+        .units("attenuation")
+        .range(lo, hi);
+    for (label, x) in images {
+        p = p.panel(label, x);
+    }
+    p.write_png(path)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -529,7 +541,7 @@ fn fixedpoint(args: &Args, reuse: Option<&[Run]>) -> Result<()> {
         all_runs.push(x_run);
         all_runs.push(w_run);
     }
-    error_plots(&dir, "fixed point on x vs (x, p)", &all_runs)?;
+    error_plots(&dir, "fixed point on x vs (x, p)", &all_runs, None)?;
     let _ = writeln!(
         t,
         "\nPlots: `errors_image.png`, `errors_angle.png`, `errors_R.png`, `errors_param.png`."
@@ -626,9 +638,20 @@ fn solvers_cmp(args: &Args) -> Result<()> {
             path: sub.display().to_string(),
             message: e.to_string(),
         })?;
-        error_plots(&sub, &format!("solvers, width {w}"), &runs)?;
-        let refs: Vec<&[f64]> = images.iter().map(Vec::as_slice).collect();
-        mosaic(&sub.join("images.png"), n, &refs, (0.0, 1.0))?;
+        error_plots(&sub, &format!("solvers, width {w}"), &runs, None)?;
+        let mut refs: Vec<(String, &[f64])> = vec![("true".into(), images[0].as_slice())];
+        refs.extend(
+            runs.iter()
+                .zip(&images[1..])
+                .map(|(r, x)| (r.label.clone(), x.as_slice())),
+        );
+        panels(
+            &sub.join("images.png"),
+            &format!("solvers, width {w}: reconstructions"),
+            p.grid,
+            &refs,
+            (0.0, 1.0),
+        )?;
     }
     let _ = writeln!(
         t,
@@ -704,29 +727,33 @@ fn stopping(args: &Args) -> Result<()> {
         );
     }
     let _ = writeln!(t, "| paper | AA one iteration before BCD | | | | | | | |");
-    error_plots(&dir, "stopping rule", &runs)?;
-    let change: Vec<Series> = runs
-        .iter()
-        .map(|r| Series {
-            label: &r.label,
-            points: r
-                .res
-                .history
-                .iter()
-                .filter_map(|h| h.rel_change.map(|c| (h.iter as f64, c)))
-                .collect(),
-        })
-        .collect();
-    line_plot(
-        &dir.join("rel_change.png"),
-        &format!("relative change of the image (tolerance {tol})"),
-        "iteration (BCD record)",
-        "||x_k - x_(k-1)|| / ||x_(k-1)||",
-        &change,
-        true,
+    error_plots(&dir, "stopping rule", &runs, None)?;
+    let mut change = Convergence::new(&format!("relative change of the image (tolerance {tol})"))
+        .x_label("BCD record")
+        .y_label("||x_k - x_(k-1)|| / ||x_(k-1)||")
+        .floor(tol, &format!("tolerance {tol}"));
+    for r in &runs {
+        let points: Vec<(usize, f64)> = r
+            .res
+            .history
+            .iter()
+            .filter_map(|h| h.rel_change.map(|c| (h.iter, c)))
+            .collect();
+        change = change.series(&r.label, points);
+    }
+    change.write_png(dir.join("rel_change.png"))?;
+    let imgs: Vec<(String, &[f64])> = vec![
+        ("true".into(), &p.x_true),
+        ("BCD".into(), &runs[0].res.x),
+        ("AA".into(), &runs[1].res.x),
+    ];
+    panels(
+        &dir.join("images.png"),
+        "stopping rule: reconstructions",
+        p.grid,
+        &imgs,
+        window(&p.x_true),
     )?;
-    let imgs: Vec<&[f64]> = vec![&p.x_true, &runs[0].res.x, &runs[1].res.x];
-    mosaic(&dir.join("images.png"), n, &imgs, window(&p.x_true))?;
     let _ = writeln!(
         t,
         "\nPlots: `errors_*.png`, `rel_change.png`; `images.png` shows true | BCD | AA."

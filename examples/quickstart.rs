@@ -15,14 +15,14 @@
 #[path = "common/mod.rs"]
 mod common;
 
-use common::{line_plot, mosaic, out_dir, Series};
+use common::out_dir;
 use std::time::Instant;
 use tomocal::accel::{Anderson, NoAcceleration};
 use tomocal::bcd::{Bcd, BcdOptions, BcdProblem, Progress};
-use tomocal::io::write_png;
 use tomocal::linear::{HybridLsqr, LinearProblem, LinearSolver};
 use tomocal::nonlinear::ImplicitFiltering;
 use tomocal::observe::NoObserver;
+use tomocal::plot::{Convergence, ImageFigure, Panels, ScaleBar};
 use tomocal::problem::TestProblemOptions;
 use tomocal::Result;
 
@@ -112,67 +112,78 @@ fn run() -> Result<()> {
         );
     }
 
-    // The paper's five figures.
-    let window = (0.0, 1.0);
-    write_png(out.join("1_true_image.png"), n, n, &p.x_true, Some(window))?;
-    write_png(
-        out.join("2_true_geometry.png"),
-        n,
-        n,
-        &floor.x,
-        Some(window),
-    )?;
-    write_png(
-        out.join("3_initial_geometry.png"),
-        n,
-        n,
-        &res.x_initial,
-        Some(window),
-    )?;
-    write_png(out.join("4_after_bcd.png"), n, n, &res.x, Some(window))?;
-    write_png(out.join("6_paper_method.png"), n, n, &paper.x, Some(window))?;
-    let curve = |f: fn(&tomocal::bcd::TruthErrors) -> f64| -> Vec<(f64, f64)> {
-        res.history
+    // The paper's five figures, titled, with a colour bar and a scale bar, on one colour range.
+    let (lo, hi) = (0.0, 1.0);
+    let units = "attenuation (phantom units)";
+    let figure = |file: &str, title: &str, x: &[f64]| -> Result<()> {
+        ImageFigure::new(x, p.grid)
+            .title(title)
+            .units(units)
+            .range(lo, hi)
+            .scale_bar(ScaleBar::pixels())
+            .write_png(out.join(file))
+    };
+    let images: [(&str, &str, &[f64]); 5] = [
+        ("1_true_image.png", "1 true image", &p.x_true),
+        ("2_true_geometry.png", "2 true geometry (floor)", &floor.x),
+        (
+            "3_initial_geometry.png",
+            "3 nominal geometry",
+            &res.x_initial,
+        ),
+        ("4_after_bcd.png", "4 BCD, tomocal's default", &res.x),
+        ("6_paper_method.png", "6 BCD, the paper's method", &paper.x),
+    ];
+    let errors = [
+        format!("{n} x {n} Shepp-Logan"),
+        format!("image error {floor_err:.4}"),
+        format!("image error {:.4}", first.image),
+        format!(
+            "image error {:.4}, {} records",
+            ours.image,
+            res.history.len()
+        ),
+        format!(
+            "image error {:.4}, {} records",
+            theirs.image,
+            paper.history.len()
+        ),
+    ];
+    for ((file, title, x), err) in images.iter().zip(&errors) {
+        figure(file, &format!("{title}: {err}"), x)?;
+    }
+    let curve = |r: &tomocal::bcd::BcdResult,
+                 f: fn(&tomocal::bcd::TruthErrors) -> f64|
+     -> Vec<(usize, f64)> {
+        r.history
             .iter()
-            .filter_map(|r| r.errors.map(|e| (r.iter as f64, f(&e))))
+            .filter_map(|h| h.errors.map(|e| (h.iter, f(&e))))
             .collect()
     };
-    line_plot(
-        &out.join("5_errors.png"),
-        "BCD on the appendix problem",
-        "iteration",
-        "relative error",
-        &[
-            Series {
-                label: "image",
-                points: curve(|e| e.image),
-            },
-            Series {
-                label: "parameters",
-                points: curve(|e| e.combined),
-            },
-            Series {
-                label: "distance R",
-                points: curve(|e| e.distance),
-            },
-            Series {
-                label: "angle",
-                points: curve(|e| e.angle),
-            },
-        ],
-        false,
-    )?;
-    mosaic(
-        &out.join("mosaic.png"),
-        n,
-        &[&p.x_true, &floor.x, &res.x_initial, &paper.x, &res.x],
-        window,
-    )?;
+    Convergence::new("BCD on the appendix problem: relative errors")
+        .x_label("BCD record (1: the reconstruction with the nominal geometry)")
+        .y_label("relative error")
+        .series("image", curve(&res, |e| e.image))
+        .series("parameters", curve(&res, |e| e.combined))
+        .series("distance R", curve(&res, |e| e.distance))
+        .series("angle", curve(&res, |e| e.angle))
+        .series("image, the paper's method", curve(&paper, |e| e.image))
+        .floor(floor_err, &format!("image, true geometry ({floor_err:.4})"))
+        .write_png(out.join("5_errors.png"))?;
+    // The mosaic: the five images in the order of their file numbers, row-major.
+    let mut mosaic = Panels::new(p.grid)
+        .title("appendix problem: reconstructions (numbers as in the file names)")
+        .units(units)
+        .range(lo, hi)
+        .columns(3);
+    for (_, title, x) in &images {
+        mosaic = mosaic.panel(title, x);
+    }
+    mosaic.write_png(out.join("mosaic.png"))?;
     println!();
     println!(
         "wrote 1_true_image.png, 2_true_geometry.png, 3_initial_geometry.png, 4_after_bcd.png, \
-         5_errors.png, 6_paper_method.png and mosaic.png (true | true geometry | nominal | paper's \
-         BCD | tomocal's BCD) to {} in {:.1} s",
+         5_errors.png, 6_paper_method.png and mosaic.png (panels 1, 2, 3 | 4, 6) to {} in {:.1} s",
         out.display(),
         start.elapsed().as_secs_f64()
     );

@@ -33,7 +33,7 @@
 mod common;
 
 use std::fmt::Write as _;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 use tomocal::accel::{Anderson, FixedPointAccelerator, NoAcceleration};
 use tomocal::bcd::{
@@ -41,12 +41,13 @@ use tomocal::bcd::{
 };
 use tomocal::data::{Corruption, MeasuredScan, Reduction};
 use tomocal::geometry::{FanBeam, ImageGrid, ParamLayout};
-use tomocal::io::{read_npy, write_png};
+use tomocal::io::read_npy;
 use tomocal::linear::{
     Cgls, CglsOptions, Fista, FistaOptions, HybridLsqr, LinearProblem, LinearSolver,
 };
 use tomocal::nonlinear::{BoundedLeastSquares, ImplicitFiltering, TrustRegionReflective};
 use tomocal::observe::{NoObserver, Observer};
+use tomocal::plot::{ImageFigure, Panels, ScaleBar};
 use tomocal::projector::MatrixFreeProjector;
 use tomocal::{Bounds, Error, LinearOperator, Par, Result};
 
@@ -54,8 +55,20 @@ const USAGE: &str = "usage: real_data [--full] [--seed S] [--sweep S1,S2,..] [--
 [--iters K] [--coarse K] [--solver imfil|trf|varpro] [--accel none|aa|aa-stacked] [--fista-iters K] \
 [--data DIR] [--out DIR] [--quiet]";
 
-/// Gray window of the PNGs, attenuation in 1/mm (acrylic is about 0.032 / mm).
+/// Colour range of the figures, attenuation in 1/mm (acrylic is about 0.032 / mm).
 const WINDOW: (f64, f64) = (0.0, 0.04);
+/// The colour bar's label of the figures.
+const UNITS: &str = "attenuation (1/mm)";
+
+/// One reconstruction as a figure: title, the colour bar over [`WINDOW`], a scale bar in mm.
+fn figure(path: &Path, title: &str, grid: ImageGrid, x: &[f64]) -> Result<()> {
+    ImageFigure::new(x, grid)
+        .title(title)
+        .units(UNITS)
+        .range(WINDOW.0, WINDOW.1)
+        .scale_bar(ScaleBar::physical("mm"))
+        .write_png(path)
+}
 
 #[derive(Debug, Clone)]
 struct Args {
@@ -624,12 +637,11 @@ fn run() -> Result<()> {
         "stated geometry, hybrid LSQR: {} iterations, {:.1} s, misfit {:.5}",
         hybrid.iterations, hybrid.seconds, hybrid.misfit
     );
-    write_png(
-        args.out.join("stated_hybrid_lsqr.png"),
-        n,
-        n,
+    figure(
+        &args.out.join("stated_hybrid_lsqr.png"),
+        &format!("{}: stated geometry, hybrid LSQR", scan.file),
+        grid,
         &hybrid.x,
-        Some(WINDOW),
     )?;
 
     if let Some(seeds) = &args.sweep {
@@ -685,12 +697,11 @@ fn run() -> Result<()> {
         "stated geometry, FISTA (x >= 0): {} iterations, {:.1} s, misfit {:.5}",
         fista.iterations, fista.seconds, fista.misfit
     );
-    write_png(
-        args.out.join("stated_fista.png"),
-        n,
-        n,
+    figure(
+        &args.out.join("stated_fista.png"),
+        &format!("{}: stated geometry, FISTA (x >= 0)", scan.file),
+        grid,
         &fista.x,
-        Some(WINDOW),
     )?;
     let cgls_solver = Cgls::new(CglsOptions {
         max_iter: 30,
@@ -698,12 +709,11 @@ fn run() -> Result<()> {
         ..Default::default()
     })?;
     let cgls = reconstruct(&cgls_solver, grid, stated, b)?;
-    write_png(
-        args.out.join("stated_cgls30.png"),
-        n,
-        n,
+    figure(
+        &args.out.join("stated_cgls30.png"),
+        &format!("{}: stated geometry, CGLS (30 iterations)", scan.file),
+        grid,
         &cgls.x,
-        Some(WINDOW),
     )?;
     let reference = args.data_dir().join("reference_cgls_small_256.npy");
     let astra = if !args.full && reference.is_file() {
@@ -817,20 +827,30 @@ fn run() -> Result<()> {
         rel_diff(&e.corrupted.x, &hybrid.x),
         rel_diff(&e.res.x, &hybrid.x)
     );
-    write_png(
-        args.out.join("corrupted.png"),
-        n,
-        n,
+    figure(
+        &args.out.join("corrupted.png"),
+        &format!("{}: corrupted geometry (seed {})", scan.file, e.seed),
+        grid,
         &e.corrupted.x,
-        Some(WINDOW),
     )?;
-    write_png(args.out.join("recovered.png"), n, n, &e.res.x, Some(WINDOW))?;
-    common::mosaic(
-        &args.out.join("side_by_side.png"),
-        n,
-        &[&hybrid.x, &e.corrupted.x, &e.res.x],
-        WINDOW,
+    figure(
+        &args.out.join("recovered.png"),
+        &format!("{}: geometry recovered by BCD", scan.file),
+        grid,
+        &e.res.x,
     )?;
+    Panels::new(grid)
+        .title(&format!("{}: hybrid LSQR reconstructions", scan.file))
+        .units(UNITS)
+        .range(WINDOW.0, WINDOW.1)
+        .scale_bar(ScaleBar::physical("mm"))
+        .panel("1 stated geometry", &hybrid.x)
+        .panel(
+            &format!("2 corrupted geometry (seed {})", e.seed),
+            &e.corrupted.x,
+        )
+        .panel("3 recovered by BCD", &e.res.x)
+        .write_png(args.out.join("side_by_side.png"))?;
 
     writeln!(
         md,

@@ -69,6 +69,11 @@ pub(crate) fn font(size: f64) -> FontDesc<'static> {
 
 /// Width and height in pixels of `text` at `size`.
 pub(crate) fn text_size(text: &str, size: f64) -> (i32, i32) {
+    // Layouts are measured before anything is drawn: the font must be there already (without
+    // it plotters measures every text as 0 x 0).
+    if super::ensure_font().is_err() {
+        return (0, 0);
+    }
     font(size)
         .box_size(text)
         .map(|(w, h)| (w as i32, h as i32))

@@ -388,6 +388,7 @@ fn htc() -> tomocal::Result<()> {
         .title("HTC ta: global detector shift and tilt, started 3 px and 0.5 deg off")
         .units("attenuation (1/mm)")
         .range(0.0, 0.04)
+        .columns(3)
         .scale_bar(tomocal::plot::ScaleBar::physical("mm"));
     for (label, x) in labels.iter().zip(&pictures) {
         panels = panels.panel(label, x);

@@ -843,6 +843,7 @@ fn run() -> Result<()> {
         .title(&format!("{}: hybrid LSQR reconstructions", scan.file))
         .units(UNITS)
         .range(WINDOW.0, WINDOW.1)
+        .columns(3)
         .scale_bar(ScaleBar::physical("mm"))
         .panel("1 stated geometry", &hybrid.x)
         .panel(

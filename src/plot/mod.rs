@@ -324,13 +324,6 @@ impl ScaleBar {
                 bad(l.to_string())
             }
             ScaleBar::Pixels { length: Some(l) } if *l == 0 || *l > nx => bad(format!("{l} px")),
-            ScaleBar::Physical { length: None, .. } | ScaleBar::Pixels { length: None }
-                if nx < 4 =>
-            {
-                bad(format!(
-                    "automatic, for an image {nx} pixels wide (give a length)"
-                ))
-            }
             _ => Ok(()),
         }
     }

@@ -449,7 +449,7 @@ fn error_plots(dir: &Path, what: &str, runs: &[Run], floor: Option<f64>) -> Resu
     Ok(())
 }
 
-/// Labelled panels (row-major, in the order given) on one colour range.
+/// Labelled panels (row-major, in the order given) on one colour range, scale bar in pixels.
 fn panels(
     path: &Path,
     title: &str,
@@ -457,10 +457,13 @@ fn panels(
     images: &[(String, &[f64])],
     (lo, hi): (f64, f64),
 ) -> Result<()> {
+    // one row up to 4 panels, else two rows
+    let n = images.len();
     let mut p = Panels::new(grid)
         .title(title)
         .units("attenuation")
-        .range(lo, hi);
+        .range(lo, hi)
+        .columns(if n <= 4 { n } else { n.div_ceil(2) });
     for (label, x) in images {
         p = p.panel(label, x);
     }

@@ -26,28 +26,46 @@ pub(crate) fn nice_step(raw: f64) -> f64 {
 }
 
 /// Ticks of a linear axis over `[lo, hi]` (`lo < hi`, both finite): the multiples of a nice step
-/// that lie in the range, at most about `max_ticks` of them, all labelled with the decimals the
-/// step needs (`0.00, 0.01, ...`; `0, 5, 10`).
+/// that lie in the range, at most about `max_ticks` of them and at least 2 (a finer step when
+/// needed), all labelled with the decimals the step needs (`0.00, 0.01, ...`; `0, 5, 10`).
 pub(crate) fn linear_ticks(lo: f64, hi: f64, max_ticks: usize) -> Vec<Tick> {
-    let step = nice_step((hi - lo) / (max_ticks.max(2) - 1) as f64);
-    let decimals = if step >= 1.0 {
-        0
+    let mut step = nice_step((hi - lo) / (max_ticks.max(2) - 1) as f64);
+    loop {
+        let first = (lo / step - 1e-9).ceil() as i64;
+        let last = (hi / step + 1e-9).floor() as i64;
+        if last - first >= 1 || step < (hi - lo) * 1e-6 {
+            let decimals = if step >= 1.0 {
+                0
+            } else {
+                (-(step.log10() + 1e-9).floor()) as usize
+            };
+            return (first..=last)
+                .map(|k| {
+                    let v = k as f64 * step;
+                    let v = if v == 0.0 { 0.0 } else { v }; // no "-0.00"
+                    Tick {
+                        value: v,
+                        major: true,
+                        label: Some(format!("{v:.decimals$}")),
+                    }
+                })
+                .collect();
+        }
+        step = finer_nice_step(step);
+    }
+}
+
+/// The next nice step below `step` (10 -> 5 -> 2 -> 1 -> 0.5 ...).
+fn finer_nice_step(step: f64) -> f64 {
+    let base = 10f64.powf((step.log10() + 1e-9).floor());
+    let m = (step / base).round();
+    if m >= 5.0 {
+        2.0 * base
+    } else if m >= 2.0 {
+        base
     } else {
-        (-step.log10().floor()) as usize
-    };
-    let first = (lo / step - 1e-9).ceil() as i64;
-    let last = (hi / step + 1e-9).floor() as i64;
-    (first..=last)
-        .map(|k| {
-            let v = k as f64 * step;
-            let v = if v == 0.0 { 0.0 } else { v }; // no "-0.00"
-            Tick {
-                value: v,
-                major: true,
-                label: Some(format!("{v:.decimals$}")),
-            }
-        })
-        .collect()
+        0.5 * base
+    }
 }
 
 /// Ticks of an integer axis over `[lo, hi]`: multiples of 1, 2, 5, 10, 20, ... (never a
@@ -207,6 +225,11 @@ mod tests {
         assert_eq!(labels(&t), ["0.00", "0.01", "0.02", "0.03", "0.04"]);
         let t = linear_ticks(-0.2, 1.0, 6);
         assert_eq!(labels(&t), ["0.0", "0.5", "1.0"]);
+        // a short bar over an awkward range still gets two labelled ticks
+        let t = linear_ticks(0.51, 0.99, 3);
+        assert_eq!(labels(&t), ["0.6", "0.8"]);
+        let t = linear_ticks(-3e-7, 4e-7, 8);
+        assert_eq!(labels(&t)[0], "-0.0000003");
     }
 
     #[test]

@@ -260,7 +260,9 @@ fn speedup(args: &Args) -> Result<()> {
         "paper serial",
         "paper parallel (12 workers)",
     ];
+    let sizes: Vec<usize> = curves[0].iter().map(|&(x, _)| x as usize).collect();
     let mut plot = Convergence::new("BCD run time vs image size")
+        .x_ticks(sizes)
         .x_label("image size N (N x N pixels)")
         .y_label("seconds");
     for (l, c) in labels.iter().zip(curves) {

@@ -31,6 +31,7 @@ const FLOOR_COLOR: [u8; 3] = [80, 80, 80];
 ///     .series("image", image)
 ///     .series("angle", angle)
 ///     .floor(0.1, "floor (true geometry)")
+///     .x_ticks([0, 1, 2, 3])
 ///     .size(800, 500);
 /// let fig = plot.render()?;
 /// assert_eq!((fig.width(), fig.height()), (800, 500));
@@ -54,6 +55,7 @@ pub struct Convergence {
     series: Vec<(String, Vec<(usize, f64)>)>,
     floor: Option<(f64, String)>,
     size: (u32, u32),
+    x_ticks: Option<Vec<usize>>,
 }
 
 impl Convergence {
@@ -67,6 +69,7 @@ impl Convergence {
             series: Vec::new(),
             floor: None,
             size: (900, 560),
+            x_ticks: None,
         }
     }
 
@@ -93,6 +96,13 @@ impl Convergence {
     /// `label` in the legend.
     pub fn floor(mut self, value: f64, label: &str) -> Self {
         self.floor = Some((value, label.to_string()));
+        self
+    }
+
+    /// Ticks at these x values (e.g. the image sizes of a timing plot) instead of the automatic
+    /// ones (multiples of 1, 2, 5, 10, ... over the data); values outside the data are dropped.
+    pub fn x_ticks(mut self, ticks: impl IntoIterator<Item = usize>) -> Self {
+        self.x_ticks = Some(ticks.into_iter().collect());
         self
     }
 
@@ -162,10 +172,17 @@ impl Convergence {
             (lo, hi),
             &legend,
         )?;
-        let xt: Vec<(f64, String)> = ticks::integer_ticks(xmin as i64, xmax as i64, 12)
-            .into_iter()
-            .map(|v| (v as f64, v.to_string()))
-            .collect();
+        let xt: Vec<(f64, String)> = match &self.x_ticks {
+            Some(t) => t
+                .iter()
+                .filter(|&&v| (xmin..=xmax).contains(&v))
+                .map(|&v| (v as f64, v.to_string()))
+                .collect(),
+            None => ticks::integer_ticks(xmin as i64, xmax as i64, 12)
+                .into_iter()
+                .map(|v| (v as f64, v.to_string()))
+                .collect(),
+        };
         let xpx = |x: f64| {
             frame.left + ((x - x0) / (x1 - x0) * f64::from(frame.right - frame.left)).round() as i32
         };

@@ -535,7 +535,7 @@ impl MeasuredScan {
             grid_pixel_size_mm: d.grid_pixel_size_mm * r.grid_bin as f64,
         };
         let shape = vec![keep.len(), n_new];
-        Self::from_parts(
+        let mut reduced = Self::from_parts(
             description,
             NpyArray {
                 shape,
@@ -543,7 +543,12 @@ impl MeasuredScan {
             },
             &self.file,
             &self.file,
-        )
+        )?;
+        // the kept views as this scan has them (moved by `with_offsets`, if it was), not as the
+        // file states them
+        let views = keep.iter().map(|&v| self.geometry.views()[v]).collect();
+        reduced.geometry = reduced.geometry.with_views(views)?;
+        Ok(reduced)
     }
 
     /// The same scan with its stated geometry moved by `offsets` (`[dtheta_0, dR_0, ...]` per
@@ -565,6 +570,10 @@ impl MeasuredScan {
     /// assert_eq!(v0.distance, scan.geometry.views()[0].distance + 5.0);
     /// assert_eq!(v359.angle, scan.geometry.views()[359].angle + 0.01);
     /// assert!(scan.with_offsets(&layout, &[0.0; 3]).is_err());
+    /// // a reduction keeps the moved views (the description stays the file's statement)
+    /// let half = moved.reduced(&tomocal::data::Reduction::uniform(2))?;
+    /// assert_eq!(half.geometry.views()[0], v0);
+    /// assert_eq!(half.description, scan.reduced(&tomocal::data::Reduction::uniform(2))?.description);
     /// # Ok::<(), tomocal::Error>(())
     /// ```
     pub fn with_offsets(&self, layout: &ParamLayout, offsets: &[f64]) -> Result<Self> {

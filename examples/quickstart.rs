@@ -3,7 +3,13 @@
 //! The problem (Meyer et al., appendix): a 64 x 64 modified Shepp-Logan phantom, 180 fan-beam
 //! views over 0:2:358 degrees with the source 2 image widths from the centre, an arc detector
 //! with 91 rays, and 4 blocks of 45 views whose source angle and distance are off by unknown
-//! amounts drawn from U(-0.125, 0.125) (degrees and image widths), plus 1% Gaussian noise.
+//! amounts drawn from U(-0.125, 0.125) (degrees and image widths), plus 1% Gaussian noise. The
+//! data are exact line integrals of the analytic phantom (as a scanner measures), not the
+//! projector's product of the pixel image (the paper's inverse crime, `DataModel::SameGrid`).
+//!
+//! A common magnification and rotation of the whole fan (the gauge) leaves such data unchanged,
+//! so BCD holds them at the nominal (`Gauge::Nominal`) and the results are scored gauge-free, as
+//! the protocol of `docs/calibration.md` scores them; the fixed-frame errors are printed beside.
 //!
 //! It reconstructs with the true geometry (the floor), with the nominal geometry (what one gets
 //! without calibration), and with BCD (bounds +-0.25): tomocal's default (hybrid LSQR for the
@@ -19,12 +25,13 @@ use common::out_dir;
 use std::time::Instant;
 use tomocal::accel::{Anderson, NoAcceleration};
 use tomocal::bcd::{Bcd, BcdOptions, BcdProblem, Progress};
+use tomocal::calibration::score;
 use tomocal::linear::{HybridLsqr, LinearProblem, LinearSolver};
 use tomocal::nonlinear::ImplicitFiltering;
 use tomocal::observe::NoObserver;
 use tomocal::plot::{Convergence, ImageFigure, Panels, ScaleBar};
-use tomocal::problem::TestProblemOptions;
-use tomocal::Result;
+use tomocal::problem::{DataModel, TestProblemOptions};
+use tomocal::{Par, Result};
 
 fn main() {
     common::report(run());
@@ -33,7 +40,13 @@ fn main() {
 fn run() -> Result<()> {
     let out = out_dir("out/quickstart")?;
     let start = Instant::now();
-    let p = TestProblemOptions::appendix(5).build()?;
+    // Data as a scanner would measure them: exact line integrals of the analytic phantom, not the
+    // projector's own product of its pixel image (which would hand BCD the gauge, see below).
+    let p = TestProblemOptions {
+        data: DataModel::ExactLineIntegrals,
+        ..TestProblemOptions::appendix(5)
+    }
+    .build()?;
     let n = p.grid.nx();
     println!(
         "appendix problem: {n} x {n} image, {} views x {} rays, {} blocks, noise {:.3}",
@@ -73,30 +86,57 @@ fn run() -> Result<()> {
     println!("{res}");
 
     let first = res.history[0].errors.expect("truth known");
-    let last = |r: &tomocal::bcd::BcdResult| {
-        r.history
-            .last()
-            .and_then(|h| h.errors)
-            .expect("truth known")
-    };
-    let (ours, theirs) = (last(&res), last(&paper));
-    println!("| reconstruction | image error | R error | angle error | time (s) |");
-    println!("|---|---|---|---|---|");
-    println!("| true geometry (floor) | {floor_err:.4} | 0 | 0 | |");
-    println!("| nominal geometry | {:.4} | 1 | 1 | |", first.image);
+    // Scored as the protocol scores (docs/calibration.md): a common magnification and rotation of
+    // the whole fan (the gauge) leaves exact data unchanged, so the errors that count are those
+    // left once the similarity that best maps the estimate onto the truth is removed.
+    let width = p.options.distance_perturbation;
+    let ours_scored = score(
+        &bcd.linear,
+        &p,
+        &res,
+        width,
+        res.elapsed.as_secs_f64(),
+        Par::rayon(0),
+    )?;
+    let theirs_scored = score(
+        &bcd.linear,
+        &p,
+        &paper,
+        width,
+        paper.elapsed.as_secs_f64(),
+        Par::rayon(0),
+    )?;
     println!(
-        "| BCD, the paper's method (per-block imfil + Anderson) | {:.4} | {:.4} | {:.4} | {:.1} |",
-        theirs.image,
-        theirs.distance,
-        theirs.angle,
-        paper.elapsed.as_secs_f64()
+        "| reconstruction | image error (gauge-free) | image error (fixed frame) | worst R error, gauge-free (widths) | worst angle error, gauge-free (deg) | gauge: scale, rotation (deg) | time (s) |"
     );
+    println!("|---|---|---|---|---|---|---|");
     println!(
-        "| BCD, tomocal (its default) | {:.4} | {:.4} | {:.4} | {:.1} |",
-        ours.image,
-        ours.distance,
-        ours.angle,
-        res.elapsed.as_secs_f64()
+        "| true geometry (floor) | {:.4} | {floor_err:.4} | 0 | 0 | | |",
+        ours_scored.floor_gauge_free
+    );
+    println!("| nominal geometry | | {:.4} | | | | |", first.image);
+    for (name, o) in [
+        (
+            "BCD, the paper's method (per-block imfil + Anderson)",
+            &theirs_scored,
+        ),
+        ("BCD, tomocal (its default)", &ours_scored),
+    ] {
+        println!(
+            "| {name} | {:.4} | {:.4} | {:.4} | {:.4} | {:.4}, {:+.4} | {:.1} |",
+            o.image_gauge_free,
+            o.image,
+            o.gauge_distance_abs,
+            o.gauge_angle_abs_deg,
+            o.gauge_scale,
+            o.gauge_rotation_deg,
+            o.seconds
+        );
+    }
+    println!(
+        "success by the protocol's criterion (gauge-free image <= 1.1 x its floor, worst R error < 0.1 x the \
+         perturbation width): paper {}, tomocal {}",
+        theirs_scored.success, ours_scored.success
     );
     println!();
     let (ta, td) = p.true_offsets_paper_units();
@@ -139,13 +179,13 @@ fn run() -> Result<()> {
         format!("image error {floor_err:.4}"),
         format!("image error {:.4}", first.image),
         format!(
-            "image error {:.4}, {} records",
-            ours.image,
+            "gauge-free error {:.4}, {} records",
+            ours_scored.image_gauge_free,
             res.history.len()
         ),
         format!(
-            "image error {:.4}, {} records",
-            theirs.image,
+            "gauge-free error {:.4}, {} records",
+            theirs_scored.image_gauge_free,
             paper.history.len()
         ),
     ];
@@ -160,10 +200,12 @@ fn run() -> Result<()> {
             .filter_map(|h| h.errors.map(|e| (h.iter, f(&e))))
             .collect()
     };
-    Convergence::new("BCD on the appendix problem: relative errors")
+    let final_gauge_free = vec![(res.history.len(), ours_scored.image_gauge_free)];
+    Convergence::new("BCD on the appendix problem: relative errors in the fixed frame")
         .x_label("BCD record (1: the reconstruction with the nominal geometry)")
-        .y_label("relative error")
+        .y_label("relative error (the gauge included)")
         .series("image", curve(&res, |e| e.image))
+        .series("image, gauge-free (final)", final_gauge_free)
         .series("parameters", curve(&res, |e| e.combined))
         .series("distance R", curve(&res, |e| e.distance))
         .series("angle", curve(&res, |e| e.angle))

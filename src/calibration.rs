@@ -401,22 +401,66 @@ where
     N: BoundedLeastSquares,
     A: FixedPointAccelerator + Clone,
 {
+    let start = Instant::now();
+    let res = bcd.run(&BcdProblem::from_test(p).with_gauge(gauge), &mut NoObserver)?;
+    let seconds = start.elapsed().as_secs_f64();
+    let outcome = score(&bcd.linear, p, &res, width, seconds, bcd.options.par)?;
+    Ok(SeedRun {
+        outcome,
+        x: res.x,
+        views: res.views,
+    })
+}
+
+/// The protocol's scores of a BCD result `res` on test problem `p` (see [`SeedOutcome`]):
+/// the floors (`linear` with the true geometry, in the fixed frame and moved by the gauge
+/// similarity), the gauge-free and strict errors, and the criterion with width `width` (image
+/// widths). `seconds` is recorded as the run's time.
+///
+/// # Errors
+/// The errors of the floors' solves and of [`gauge_fit`]; [`Error::InvalidOption`] for a
+/// result without error records (a problem without its truth).
+///
+/// # Example
+/// ```
+/// use tomocal::bcd::{Bcd, BcdOptions, BcdProblem};
+/// use tomocal::calibration::score;
+/// use tomocal::problem::TestProblemOptions;
+/// let p = TestProblemOptions { n: 16, ..TestProblemOptions::appendix(3) }.build()?;
+/// let bcd = Bcd::default().with_options(BcdOptions { max_iter: 3, ..Default::default() });
+/// let res = bcd.run(&BcdProblem::from_test(&p), &mut tomocal::observe::NoObserver)?;
+/// let o = score(&bcd.linear, &p, &res, 0.25, 0.0, tomocal::Par::Seq)?;
+/// assert_eq!(o.records, res.history.len());
+/// assert!(o.image_gauge_free <= o.image + 1e-12 || o.gauge_scale != 1.0);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
+pub fn score<L: LinearSolver>(
+    linear: &L,
+    p: &TestProblem,
+    res: &crate::bcd::BcdResult,
+    width: f64,
+    seconds: f64,
+    par: Par,
+) -> Result<SeedOutcome> {
+    if res.history.iter().any(|r| r.errors.is_none()) {
+        return Err(Error::InvalidOption {
+            option: "res",
+            value: "a result without error records".into(),
+            expected: "the result of a run on the test problem with its truth attached",
+        });
+    }
     let a_true = p.true_operator()?;
-    let floor = bcd
-        .linear
+    let floor = linear
         .solve(
             &LinearProblem::new(&a_true, &p.b)
                 .with_x_true(&p.x_true)
-                .with_par(bcd.options.par),
+                .with_par(par),
             &mut NoObserver,
         )?
         .info
         .at_stop
         .rel_error
         .unwrap_or(f64::NAN);
-    let start = Instant::now();
-    let res = bcd.run(&BcdProblem::from_test(p).with_gauge(gauge), &mut NoObserver)?;
-    let seconds = start.elapsed().as_secs_f64();
     let errors = |k: usize| {
         res.history[k]
             .errors
@@ -451,12 +495,11 @@ where
         .map(|v| ViewParams::new(v.angle + alpha, s * v.distance))
         .collect();
     let a_moved = MatrixFreeProjector::new(p.grid, p.truth.with_views(moved_views)?)?;
-    let floor_gauge_free = bcd
-        .linear
+    let floor_gauge_free = linear
         .solve(
             &LinearProblem::new(&a_moved, &p.b)
                 .with_x_true(&moved)
-                .with_par(bcd.options.par),
+                .with_par(par),
             &mut NoObserver,
         )?
         .info
@@ -469,30 +512,26 @@ where
     // iterate, which an accelerator may have extrapolated)
     let image_strict = relative_error(&res.x, &p.x_true);
     let success_strict = image_strict <= 1.1 * floor && distance_abs < 0.1 * width;
-    Ok(SeedRun {
-        outcome: SeedOutcome {
-            seed: p.options.seed,
-            floor,
-            initial_image: errors(0).image,
-            image_gauge_free,
-            floor_gauge_free,
-            gauge_distance_abs,
-            gauge_angle_abs_deg: abs_max(&gauge_fit.angle_residual).to_degrees(),
-            gauge_scale: gauge_fit.scale,
-            gauge_rotation_deg: gauge_fit.rotation.to_degrees(),
-            image: image_strict,
-            angle_rel: last.angle,
-            distance_rel: last.distance,
-            distance_abs,
-            angle_abs_deg,
-            angle_abs_steps: angle_abs_deg / step,
-            records: res.history.len(),
-            seconds,
-            success,
-            success_strict,
-        },
-        x: res.x,
-        views: res.views,
+    Ok(SeedOutcome {
+        seed: p.options.seed,
+        floor,
+        initial_image: errors(0).image,
+        image_gauge_free,
+        floor_gauge_free,
+        gauge_distance_abs,
+        gauge_angle_abs_deg: abs_max(&gauge_fit.angle_residual).to_degrees(),
+        gauge_scale: gauge_fit.scale,
+        gauge_rotation_deg: gauge_fit.rotation.to_degrees(),
+        image: image_strict,
+        angle_rel: last.angle,
+        distance_rel: last.distance,
+        distance_abs,
+        angle_abs_deg,
+        angle_abs_steps: angle_abs_deg / step,
+        records: res.history.len(),
+        seconds,
+        success,
+        success_strict,
     })
 }
 

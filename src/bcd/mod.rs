@@ -479,6 +479,12 @@ pub struct BcdProblem<'a> {
 
 impl<'a> BcdProblem<'a> {
     /// The BCD problem of a test problem, with its truth attached for error records.
+    ///
+    /// The gauge is the default ([`Gauge::Nominal`]), right for data a scanner could measure
+    /// ([`crate::problem::DataModel::ExactLineIntegrals`], finer grids). Data made by the same
+    /// projector on the same grid (`DataModel::SameGrid`, the paper's and the default) do show
+    /// the common magnification and rotation (the inverse crime), so holding them at the nominal
+    /// then fits a wrong geometry: reproduce the paper with `.with_gauge(Gauge::Free)`.
     pub fn from_test(p: &'a TestProblem) -> Self {
         Self {
             grid: p.grid,

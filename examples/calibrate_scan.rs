@@ -1,10 +1,11 @@
 //! Calibrating a measured scan in a few lines. It loads the HTC 2022 scan that ships with the
 //! tests (or the folder and file given as arguments), lets the source distance of 6 of its 12
 //! blocks of views drift by 2% (the angles stay: a disc-like object cannot show them, see
-//! docs/real-data.md), recovers the drift by BCD and writes the images into `out/calibrate_scan/`.
+//! docs/real-data.md), recovers the drift by BCD and writes a figure to `out/calibrate_scan/`.
 use tomocal::bcd::{Bcd, BcdProblem, Progress};
 use tomocal::data::{Corruption, MeasuredScan, Reduction};
-use tomocal::{geometry::ParamLayout, io::write_png, Bounds};
+use tomocal::plot::{Panels, ScaleBar};
+use tomocal::{geometry::ParamLayout, Bounds};
 
 fn main() -> tomocal::Result<()> {
     let arg = |i: usize, default: &str| std::env::args().nth(i).unwrap_or(default.into());
@@ -28,16 +29,12 @@ fn main() -> tomocal::Result<()> {
         println!("{block}   (drift to undo: {:+.4} mm)", -drift[2 * k + 1]);
     }
 
-    let out = std::path::Path::new("out/calibrate_scan");
-    std::fs::create_dir_all(out).ok(); // a folder that cannot be made fails the writes below
-    let n = drifted.grid.nx();
-    write_png(
-        out.join("1_drifted_geometry.png"),
-        n,
-        n,
-        &res.x_initial,
-        None,
-    )?;
-    write_png(out.join("2_calibrated.png"), n, n, &res.x, None)?;
-    Ok(())
+    std::fs::create_dir_all("out/calibrate_scan").ok(); // if it fails, the write says why
+    Panels::new(drifted.grid)
+        .title("HTC 2022 ta, 2% distance drift on 6 of 12 blocks")
+        .panel("stated geometry, drifted", &res.x_initial)
+        .panel("calibrated by BCD", &res.x)
+        .units("attenuation (1/mm)")
+        .scale_bar(ScaleBar::physical("mm"))
+        .write_png("out/calibrate_scan/before_after.png")
 }

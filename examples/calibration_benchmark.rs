@@ -39,7 +39,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 use tomocal::accel::{Anderson, NoAcceleration};
-use tomocal::bcd::{Bcd, BcdOptions, Gauge, GeometryStep, VarProOptions};
+use tomocal::bcd::{Bcd, BcdOptions, FirstImage, Gauge, GeometryStep, VarProOptions};
 use tomocal::calibration::{run_family, Family, SeedOutcome, Summary};
 use tomocal::linear::{GcvWeight, HybridLsqr, HybridLsqrOptions, RegParam};
 use tomocal::nonlinear::ImplicitFiltering;
@@ -156,6 +156,14 @@ fn run(
             seeds,
         ),
         "tomocal-noaa" => run_family(&ours(options(GeometryStep::default())), fam, seeds),
+        "tomocal-fbp" => {
+            // the first record's image by filtered back-projection instead of the image step
+            let o = BcdOptions {
+                first_image: FirstImage::Fbp(Default::default()),
+                ..options(GeometryStep::default())
+            };
+            run_family(&ours_aa(o), fam, seeds)
+        }
         "per-block" => run_family(&ours_aa(options(GeometryStep::PerBlock)), fam, seeds),
         "varpro-aa" => run_family(
             &ours_aa(options(GeometryStep::VariableProjection(
@@ -214,7 +222,7 @@ fn run(
         other => Err(Error::InvalidOption {
             option: "--methods",
             value: other.into(),
-            expected: "tomocal, tomocal-exact, tomocal-noaa, per-block, varpro-aa, consistent, fixed-lambda, distance-only, varpro, no-outliers, free-gauge, paper",
+            expected: "tomocal, tomocal-exact, tomocal-noaa, tomocal-fbp, per-block, varpro-aa, consistent, fixed-lambda, distance-only, varpro, no-outliers, free-gauge, paper",
         }),
     }
 }

@@ -5,6 +5,7 @@ use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use tomocal::data::{MeasuredScan, Reduction};
+use tomocal::fbp::{FbpOptions, Filter};
 use tomocal::geometry::astra::import_vec_views;
 use tomocal::geometry::FanFlatVec;
 use tomocal::io::{read_npy, write_npy};
@@ -122,6 +123,54 @@ fn reconstruct_matches_the_library() {
         assert!(r["seconds"].as_f64().unwrap() >= 0.0);
         assert!(out.join("reconstruction.png").exists());
     }
+}
+
+#[test]
+fn fbp_matches_the_library_and_calibrate_starts_from_it() {
+    let scan = small_scan();
+    let dir_s = ta();
+    let out = tmp("recon-fbp");
+    let o = out.to_str().unwrap();
+    #[rustfmt::skip]
+    ok(&["reconstruct", "--scan", &dir_s, "--file", "sinogram_small.npy", "--reduce", "4",
+         "--method", "fbp", "--filter", "hann", "--out", o, "--quiet"]);
+    let x = read_npy(out.join("reconstruction.npy")).unwrap();
+    let options = FbpOptions {
+        filter: Filter::Hann,
+        ..Default::default()
+    };
+    let lib =
+        tomocal::fbp::reconstruct(&scan.geometry, &scan.grid, &scan.sinogram, &options).unwrap();
+    assert_eq!(x.data, lib);
+    let r = report(&out);
+    assert_eq!(
+        (r["method"].as_str(), r["iterations"].as_u64()),
+        (Some("fbp"), Some(0))
+    );
+    // calibrate refuses FBP as its image solver and takes it as its first image
+    let err = fails(&[
+        "calibrate",
+        "--scan",
+        &dir_s,
+        "--file",
+        "sinogram_small.npy",
+        "--method",
+        "fbp",
+    ]);
+    assert!(err.contains("--first-image fbp"), "{err}");
+    let cal = tmp("cal-fbp");
+    #[rustfmt::skip]
+    ok(&["calibrate", "--scan", &dir_s, "--file", "sinogram_small.npy", "--reduce", "4", "--blocks", "6",
+         "--max-records", "2", "--first-image", "fbp", "--out", cal.to_str().unwrap(), "--quiet"]);
+    let initial = read_npy(cal.join("uncalibrated.npy")).unwrap();
+    let default = tomocal::fbp::reconstruct(
+        &scan.geometry,
+        &scan.grid,
+        &scan.sinogram,
+        &Default::default(),
+    )
+    .unwrap();
+    assert_eq!(initial.data, default);
 }
 
 #[test]

@@ -107,6 +107,21 @@ impl Filter {
 }
 
 /// How redundant measurements are weighted.
+///
+/// # Example
+/// ```
+/// use tomocal::fbp::{Fbp, FbpOptions, ShortScan};
+/// use tomocal::geometry::{Detector, FanBeam, ImageGrid};
+/// let grid = ImageGrid::square(16)?;
+/// let detector = Detector::flat(32, 1.0, 64.0)?;
+/// // 240 degrees of views: a missing wedge, so Auto takes Parker weights
+/// let short: Vec<f64> = (0..120).map(|k| 2.0 * k as f64).collect();
+/// let scan = FanBeam::from_degrees(&short, 32.0, detector)?;
+/// assert!(Fbp::new(&scan, &grid, &FbpOptions::default())?.is_short_scan());
+/// let never = FbpOptions { short_scan: ShortScan::Never, ..Default::default() };
+/// assert!(!Fbp::new(&scan, &grid, &never)?.is_short_scan());
+/// # Ok::<(), tomocal::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum ShortScan {
     /// Parker weights when the views leave a missing wedge (a gap between neighbouring angles
@@ -127,6 +142,15 @@ pub enum ShortScan {
 /// | `filter` | `RamLak` | window of the ramp filter ([`Filter`]) | |
 /// | `cutoff` | 1 | highest frequency kept, as a fraction of the detector's Nyquist frequency | (0, 1] |
 /// | `short_scan` | `Auto` | redundancy weighting ([`ShortScan`]) | |
+///
+/// # Example
+/// ```
+/// use tomocal::fbp::{FbpOptions, Filter, ShortScan};
+/// let o = FbpOptions::default();
+/// assert_eq!((o.filter, o.cutoff, o.short_scan), (Filter::RamLak, 1.0, ShortScan::Auto));
+/// assert!(FbpOptions { cutoff: 0.0, ..o }.validate().is_err());
+/// assert!(FbpOptions { filter: Filter::Hann, cutoff: 0.5, ..o }.validate().is_ok());
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FbpOptions {
     /// The ramp filter's window.

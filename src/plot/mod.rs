@@ -85,6 +85,14 @@ fn font_family() -> plotters::style::FontFamily<'static> {
 
 /// The Okabe–Ito palette (colour-blind safe), in the order the series of a plot take it:
 /// blue, vermillion, bluish green, reddish purple, orange, sky blue, black, yellow.
+///
+/// # Example
+/// ```
+/// use tomocal::plot::OKABE_ITO;
+/// assert_eq!(OKABE_ITO[0], [0x00, 0x72, 0xB2]); // the first series is blue
+/// // eight distinct colours
+/// assert!((0..8).all(|i| (i + 1..8).all(|j| OKABE_ITO[i] != OKABE_ITO[j])));
+/// ```
 pub const OKABE_ITO: [[u8; 3]; 8] = [
     [0x00, 0x72, 0xB2],
     [0xD5, 0x5E, 0x00],

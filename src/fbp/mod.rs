@@ -429,7 +429,8 @@ impl Fbp {
     ///
     /// # Errors
     /// [`Error::DimensionMismatch`] for a sinogram of the wrong length, [`Error::NonFinite`]
-    /// naming its first NaN or infinity, [`Error::Allocation`] when the buffers do not fit.
+    /// naming its first NaN or infinity (or the first pixel that overflowed), [`Error::Allocation`]
+    /// when the buffers do not fit.
     pub fn reconstruct(&self, sinogram: &[f64], par: Par) -> Result<Vec<f64>> {
         let mut out = zeros(self.grid.len(), "FBP image")?;
         self.reconstruct_into(sinogram, &mut out, par)?;
@@ -447,6 +448,9 @@ impl Fbp {
         ensure_finite("sinogram", sinogram)?;
         let filtered = self.filter(sinogram, par)?;
         self.backproject(&filtered, out, par);
+        // finite data can still overflow in the filter's weights (a detector pixel a few orders
+        // of magnitude above the underflow limit, data near f64::MAX): an error, not NaN pixels
+        ensure_finite("FBP image (the filter or back-projection overflowed)", out)?;
         Ok(())
     }
 

@@ -15,6 +15,7 @@
 
 mod driver;
 mod files;
+mod first_hour;
 mod geometry;
 mod models;
 mod runner;
@@ -25,7 +26,7 @@ mod solvers;
 #[ignore = "the long run: 40 times every count, about five minutes on 2 cores"]
 fn long_run() {
     runner::LONG.store(true, std::sync::atomic::Ordering::SeqCst);
-    let properties: [(&str, fn()); 32] = [
+    let properties: [(&str, fn()); 35] = [
         ("image_grids", geometry::image_grids),
         ("detectors", geometry::detectors),
         ("scans", geometry::scans),
@@ -82,6 +83,12 @@ fn long_run() {
         ("vector_scans", models::vector_scans),
         ("geometry_models", models::geometry_models),
         ("model_calibrations", models::model_calibrations),
+        (
+            "filtered_back_projections",
+            first_hour::filtered_back_projections,
+        ),
+        ("astra_geometries", first_hour::astra_geometries),
+        ("figures", first_hour::figures),
     ];
     let start = std::time::Instant::now();
     for (name, property) in properties {

@@ -23,6 +23,7 @@ use tomocal::linear::{
 };
 use tomocal::nonlinear::ImplicitFiltering;
 use tomocal::observe::{Control, Observer, ProgressEvent};
+use tomocal::plot::{ImageFigure, ScaleBar};
 use tomocal::projector::MatrixFreeProjector;
 use tomocal::{Bounds, LinearOperator, Par};
 
@@ -622,6 +623,24 @@ fn write_array(out: &Path, name: &str, rows: usize, cols: usize, data: &[f64]) -
     Ok(json!([npy, png]))
 }
 
+/// An image as `.npy` and plain `.png` (`write_array`), and a figure `{name}_figure.png` with a
+/// title, a colour bar in 1/`unit` and a scale bar in `unit`.
+fn write_image(out: &Path, name: &str, title: &str, inp: &Input, data: &[f64]) -> Result<Value> {
+    let grid = inp.scan.grid;
+    let mut files = write_array(out, name, grid.ny(), grid.nx(), data)?;
+    let figure = format!("{name}_figure.png");
+    let unit = if inp.unit == "mm" { "mm" } else { "units" };
+    ImageFigure::new(data, grid)
+        .title(title)
+        .units(&format!("attenuation (1/{unit})"))
+        .scale_bar(ScaleBar::physical(unit))
+        .write_png(out.join(&figure))?;
+    if let Value::Array(list) = &mut files {
+        list.push(Value::from(figure));
+    }
+    Ok(files)
+}
+
 fn write_report(out: &Path, report: &Value) -> Result<()> {
     let path = out.join("report.json");
     let text = serde_json::to_string_pretty(report).expect("JSON values serialize");
@@ -732,7 +751,8 @@ fn reconstruct(input: &InputArgs, solver: &SolverArgs, run: &RunArgs) -> Result<
     let seconds = start.elapsed().as_secs_f64();
     let residual = rel_residual(scan.grid, &scan.geometry, &x, &scan.sinogram, par(run))?;
     let (rows, cols) = (scan.grid.ny(), scan.grid.nx());
-    let files = write_array(&run.out, "reconstruction", rows, cols, &x)?;
+    let title = format!("{}: {solver_name}", inp.scan.file);
+    let files = write_image(&run.out, "reconstruction", &title, &inp, &x)?;
     let mut report = inp.report();
     let extra = json!({
         "command": "reconstruct",
@@ -859,10 +879,17 @@ fn calibrate(
     let b = &scan.sinogram;
     let residual0 = rel_residual(scan.grid, &scan.geometry, &res.x_initial, b, par(run))?;
     let residual = rel_residual(scan.grid, &calibrated, &res.x, b, par(run))?;
-    let (rows, cols) = (scan.grid.ny(), scan.grid.nx());
     let out = &run.out;
-    let image = write_array(out, "calibrated", rows, cols, &res.x)?;
-    let initial = write_array(out, "uncalibrated", rows, cols, &res.x_initial)?;
+    let file = &inp.scan.file;
+    let image = write_image(
+        out,
+        "calibrated",
+        &format!("{file}: calibrated"),
+        &inp,
+        &res.x,
+    )?;
+    let title = format!("{file}: stated geometry (first image)");
+    let initial = write_image(out, "uncalibrated", &title, &inp, &res.x_initial)?;
     let geometry_path = out.join("calibrated_geometry.astra.json");
     let calibrated_astra = inp.astra(&calibrated)?;
     std::fs::write(&geometry_path, calibrated_astra.to_json_string() + "\n")

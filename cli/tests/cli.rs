@@ -122,6 +122,11 @@ fn reconstruct_matches_the_library() {
         assert!(r["relative_residual"].as_f64().unwrap() < 0.05);
         assert!(r["seconds"].as_f64().unwrap() >= 0.0);
         assert!(out.join("reconstruction.png").exists());
+        let figure = tomocal::io::read_png(out.join("reconstruction_figure.png")).unwrap();
+        assert!(
+            figure.cols > 384 && figure.rows > 384,
+            "a titled, scaled figure"
+        );
     }
 }
 

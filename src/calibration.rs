@@ -431,7 +431,13 @@ where
 /// let res = bcd.run(&BcdProblem::from_test(&p), &mut tomocal::observe::NoObserver)?;
 /// let o = score(&bcd.linear, &p, &res, 0.25, 0.0, tomocal::Par::Seq)?;
 /// assert_eq!(o.records, res.history.len());
-/// assert!(o.image_gauge_free <= o.image + 1e-12 || o.gauge_scale != 1.0);
+/// // the strict image error is the returned image's, against the true image
+/// let d: Vec<f64> = res.x.iter().zip(&p.x_true).map(|(a, b)| a - b).collect();
+/// let strict = tomocal::linop::norm2(&d) / tomocal::linop::norm2(&p.x_true);
+/// assert!((o.image - strict).abs() <= 1e-12 * strict);
+/// // success is the criterion of the module docs
+/// let criterion = o.image_gauge_free <= 1.1 * o.floor_gauge_free && o.gauge_distance_abs < 0.1 * 0.25;
+/// assert_eq!(o.success, criterion);
 /// # Ok::<(), tomocal::Error>(())
 /// ```
 pub fn score<L: LinearSolver>(

@@ -45,7 +45,7 @@ use crate::linear::{LinearProblem, LinearSolver};
 use crate::linop::{norm2, AdjointCheck, LinearOperator};
 use crate::nonlinear::{BoundedLeastSquares, Residuals};
 use crate::observe::{Control, NoObserver, Observer, ProgressEvent, Stage};
-use crate::problem::TestProblem;
+use crate::problem::{DataModel, TestProblem};
 use crate::projector::{MatrixFreeProjector, SparseProjector, ViewProjector};
 use crate::Par;
 use rayon::prelude::*;
@@ -388,6 +388,24 @@ pub enum Gauge {
 }
 
 impl Gauge {
+    /// The gauge that data made by `model` call for: [`Gauge::Free`] for
+    /// [`DataModel::SameGrid`] (the inverse crime shows the common offsets), else
+    /// [`Gauge::Nominal`].
+    ///
+    /// # Example
+    /// ```
+    /// use tomocal::bcd::Gauge;
+    /// use tomocal::problem::DataModel;
+    /// assert_eq!(Gauge::for_data(DataModel::SameGrid), Gauge::Free);
+    /// assert_eq!(Gauge::for_data(DataModel::FineGrid { factor: 4 }), Gauge::Nominal);
+    /// ```
+    pub fn for_data(model: DataModel) -> Self {
+        match model {
+            DataModel::SameGrid => Gauge::Free,
+            _ => Gauge::Nominal,
+        }
+    }
+
     /// Projects `p` onto the gauge's constraints and the bounds, alternating and ending with the
     /// bounds so that `p` always respects them. `start` is the run's starting offsets (for
     /// [`Gauge::Reference`]).
@@ -480,11 +498,24 @@ pub struct BcdProblem<'a> {
 impl<'a> BcdProblem<'a> {
     /// The BCD problem of a test problem, with its truth attached for error records.
     ///
-    /// The gauge is the default ([`Gauge::Nominal`]), right for data a scanner could measure
-    /// ([`crate::problem::DataModel::ExactLineIntegrals`], finer grids). Data made by the same
-    /// projector on the same grid (`DataModel::SameGrid`, the paper's and the default) do show
-    /// the common magnification and rotation (the inverse crime), so holding them at the nominal
-    /// then fits a wrong geometry: reproduce the paper with `.with_gauge(Gauge::Free)`.
+    /// The gauge follows the data model ([`Gauge::for_data`]): [`Gauge::Nominal`] for data a
+    /// scanner could measure ([`crate::problem::DataModel::ExactLineIntegrals`], finer grids),
+    /// [`Gauge::Free`] for data made by the same projector on the same grid
+    /// (`DataModel::SameGrid`, the paper's and the default), which do show the common
+    /// magnification and rotation (the inverse crime): holding those at the nominal would fit
+    /// a wrong geometry. `.with_gauge(..)` overrides it.
+    ///
+    /// # Example
+    /// ```
+    /// use tomocal::bcd::{BcdProblem, Gauge};
+    /// use tomocal::problem::{DataModel, TestProblemOptions};
+    /// let paper = TestProblemOptions { n: 16, ..Default::default() }.build()?;
+    /// assert_eq!(BcdProblem::from_test(&paper).gauge, Gauge::Free);
+    /// let honest = TestProblemOptions { n: 16, data: DataModel::ExactLineIntegrals, ..Default::default() }
+    ///     .build()?;
+    /// assert_eq!(BcdProblem::from_test(&honest).gauge, Gauge::Nominal);
+    /// # Ok::<(), tomocal::Error>(())
+    /// ```
     pub fn from_test(p: &'a TestProblem) -> Self {
         Self {
             grid: p.grid,
@@ -495,7 +526,7 @@ impl<'a> BcdProblem<'a> {
             p0: None,
             x_true: Some(&p.x_true),
             p_true: Some(&p.true_offsets),
-            gauge: Gauge::default(),
+            gauge: Gauge::for_data(p.options.data),
         }
     }
 
@@ -660,9 +691,10 @@ impl<'a> BcdProblem<'a> {
     /// ```
     /// use tomocal::bcd::{BcdProblem, Gauge};
     /// let p = tomocal::problem::TestProblemOptions { n: 8, ..Default::default() }.build().unwrap();
-    /// let free = BcdProblem::from_test(&p).with_gauge(Gauge::Free);
-    /// assert_eq!(free.gauge, Gauge::Free);
-    /// assert_eq!(BcdProblem::from_test(&p).gauge, Gauge::Nominal);
+    /// // same-grid data: from_test leaves the gauge free; anchor it at the nominal
+    /// assert_eq!(BcdProblem::from_test(&p).gauge, Gauge::Free);
+    /// let anchored = BcdProblem::from_test(&p).with_gauge(Gauge::Nominal);
+    /// assert_eq!(anchored.gauge, Gauge::Nominal);
     /// ```
     pub fn with_gauge(mut self, gauge: Gauge) -> Self {
         self.gauge = gauge;
@@ -1127,7 +1159,7 @@ where
     /// Saves `state` when a checkpoint is due (every `every` records, and at the end).
     fn save_checkpoint(&self, state: &BcdState, at_end: bool) -> Result<()> {
         match &self.checkpoints {
-            Some(c) if at_end || state.records() % c.every == 0 => state.save(&c.dir),
+            Some(c) if at_end || state.records().is_multiple_of(c.every) => state.save(&c.dir),
             _ => Ok(()),
         }
     }

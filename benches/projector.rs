@@ -1,7 +1,7 @@
 //! Projector benchmarks: matrix-free forward and adjoint, one view, sparse assembly and products.
 //! 180 views (0:2:358 degrees), arc detector with round(sqrt(2) N) rays, R = 2 image widths.
 
-use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
+use criterion::{criterion_group, criterion_main, BatchSize, BenchmarkId, Criterion};
 use std::time::Duration;
 use tomocal::geometry::ViewParams;
 use tomocal::problem::TestProblemOptions;
@@ -49,8 +49,13 @@ fn projector(c: &mut Criterion) {
         g.bench_with_input(BenchmarkId::new("sparse_adjoint", n), &n, |b, _| {
             b.iter(|| s.apply_adjoint(&p.b, &mut x, Par::rayon(0)))
         });
+        // the clone is made outside the timing (it copies and faults in the whole matrix)
         g.bench_with_input(BenchmarkId::new("sparse_transpose", n), &n, |b, _| {
-            b.iter(|| s.clone().with_transpose(Par::rayon(0)).unwrap())
+            b.iter_batched(
+                || s.clone(),
+                |s| s.with_transpose(Par::rayon(0)).unwrap(),
+                BatchSize::LargeInput,
+            )
         });
         let st = s.clone().with_transpose(Par::rayon(0)).unwrap();
         g.bench_with_input(

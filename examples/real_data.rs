@@ -448,7 +448,7 @@ fn recovery(layout: &ParamLayout, est: &[f64], truth: &[f64]) -> Result<Recovery
     };
     let odd = |v: &[f64]| -> Vec<f64> { (0..h).map(|k| v[k] - v[k + h]).collect() };
     let even = |v: &[f64]| -> Vec<f64> { (0..h).map(|k| v[k] + v[k + h]).collect() };
-    let (split_ok, nan) = (nb % 2 == 0, f64::NAN);
+    let (split_ok, nan) = (nb.is_multiple_of(2), f64::NAN);
     let max_abs = |e: &[f64], t: &[f64]| {
         e.iter()
             .zip(t)

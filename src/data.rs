@@ -499,7 +499,7 @@ impl MeasuredScan {
             return bad("view_step", 0, "at least 1");
         }
         let n = self.n_pixels();
-        if r.pixel_bin == 0 || n % r.pixel_bin != 0 {
+        if r.pixel_bin == 0 || !n.is_multiple_of(r.pixel_bin) {
             return bad(
                 "pixel_bin",
                 r.pixel_bin,

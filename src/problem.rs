@@ -382,7 +382,7 @@ impl TestProblemOptions {
                 "a relative noise level in [0, 100]",
             );
         }
-        if self.n_blocks == 0 || self.angles_deg.len() % self.n_blocks != 0 {
+        if self.n_blocks == 0 || !self.angles_deg.len().is_multiple_of(self.n_blocks) {
             return bad(
                 "n_blocks",
                 format!("{} (for {} views)", self.n_blocks, self.angles_deg.len()),

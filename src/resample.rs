@@ -39,7 +39,7 @@ use crate::error::{Error, Result};
 /// ```
 pub fn box_average(img: &[f64], m: usize, n: usize) -> Result<Vec<f64>> {
     crate::error::ensure_len("image", m * m, img.len())?;
-    if n == 0 || m % n != 0 {
+    if n == 0 || !m.is_multiple_of(n) {
         return Err(Error::InvalidOption {
             option: "n",
             value: format!("{n} (for an image of side {m})"),

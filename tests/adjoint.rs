@@ -7,7 +7,7 @@ use common::{random_scan, random_vec, rel_diff};
 use proptest::prelude::*;
 use tomocal::geometry::ImageGrid;
 use tomocal::linop::adjoint_defect;
-use tomocal::projector::{MatrixFreeProjector, SparseProjector};
+use tomocal::projector::{CompactProjector, MatrixFreeProjector, SparseProjector};
 use tomocal::{LinearOperator, Par};
 
 #[derive(Debug, Clone)]
@@ -78,6 +78,49 @@ proptest! {
         st.apply_adjoint(&y, &mut b4, Par::rayon(0));
         prop_assert_eq!(&b3, &b4);
         prop_assert!(rel_diff(&b1, &b3) <= 1e-12);
+    }
+
+    #[test]
+    fn compact_storage_is_adjoint_deterministic_and_f32_close(c in cases()) {
+        // oracle: the f64 matrix; the compact one differs from it by the f32 rounding of each
+        // weight (2^-24 relative), so entry i of A x is within 2^-24 (|A| |x|)_i of it
+        let grid = ImageGrid::new(c.nx, c.ny, c.pixel_size).unwrap();
+        let scan = random_scan(&grid, c.n_views, c.n_rays, c.flat, c.seed);
+        let sp = SparseProjector::build(grid, &scan, Par::Seq).unwrap();
+        let cp = CompactProjector::build(grid, &scan, Par::rayon(0)).unwrap();
+        let ct = CompactProjector::from_sparse(&sp.clone().with_transpose(Par::Seq).unwrap(), Par::Seq).unwrap();
+        prop_assert_eq!(cp.nnz(), sp.nnz());
+        let x = random_vec(grid.len(), c.seed ^ 1);
+        let y = random_vec(scan.data_len(), c.seed ^ 2);
+        let abs = |v: &[f64]| v.iter().map(|e| e.abs()).collect::<Vec<f64>>();
+        let close = |got: &[f64], want: &[f64], bound: &[f64]| {
+            got.iter().zip(want).zip(bound).all(|((g, w), b)| (g - w).abs() <= 6.0e-8 * b + 1e-14 * b.max(1.0))
+        };
+        for par in [Par::Seq, Par::rayon(0)] {
+            prop_assert!(adjoint_defect(&cp, &x, &y, par) <= 1e-12);
+            prop_assert!(adjoint_defect(&ct, &x, &y, par) <= 1e-12);
+        }
+        let (mut want, mut bound) = (vec![0.0; y.len()], vec![0.0; y.len()]);
+        sp.apply(&x, &mut want, Par::Seq);
+        sp.apply(&abs(&x), &mut bound, Par::Seq);
+        let (mut f1, mut f2) = (vec![0.0; y.len()], vec![0.0; y.len()]);
+        cp.apply(&x, &mut f1, Par::Seq);
+        ct.apply(&x, &mut f2, Par::rayon(0));
+        prop_assert_eq!(&f1, &f2);
+        prop_assert!(close(&f1, &want, &bound));
+        let (mut want, mut bound) = (vec![0.0; x.len()], vec![0.0; x.len()]);
+        sp.apply_adjoint(&y, &mut want, Par::Seq);
+        sp.apply_adjoint(&abs(&y), &mut bound, Par::Seq);
+        let (mut b1, mut b2) = (vec![0.0; x.len()], vec![0.0; x.len()]);
+        let (mut b3, mut b4) = (vec![0.0; x.len()], vec![0.0; x.len()]);
+        cp.apply_adjoint(&y, &mut b1, Par::Seq);
+        cp.apply_adjoint(&y, &mut b2, Par::rayon(0));
+        ct.apply_adjoint(&y, &mut b3, Par::Seq);
+        ct.apply_adjoint(&y, &mut b4, Par::rayon(0));
+        prop_assert_eq!(&b1, &b2);
+        prop_assert_eq!(&b3, &b4);
+        prop_assert!(close(&b1, &want, &bound));
+        prop_assert!(close(&b3, &want, &bound));
     }
 }
 

@@ -33,27 +33,11 @@ pixel units here (lengths / pixel size), so its image is divided by the pixel si
 """
 import json
 import os
-import subprocess
 import sys
 import time
 
 
-def ensure_astra():
-    try:
-        import astra  # noqa: F401
-        import numpy  # noqa: F401
-        return
-    except ImportError:
-        pass
-    venv = os.environ.get("ASTRA_VENV", "/tmp/tomocal-astra-venv")
-    py = os.path.join(venv, "bin", "python")
-    if os.path.abspath(sys.executable) == os.path.abspath(py):
-        sys.exit("astra is not importable even in the venv " + venv)
-    if not os.path.exists(py):
-        subprocess.check_call([sys.executable, "-m", "venv", venv])
-        subprocess.check_call([py, "-m", "pip", "install", "-q", "astra-toolbox", "numpy"])
-    os.execv(py, [py] + sys.argv)
-
+from astra_venv import ensure_astra  # noqa: E402 (the venv helper beside this script)
 
 ensure_astra()
 import astra  # noqa: E402

@@ -16,32 +16,13 @@ needs PyPI. Checked with astra-toolbox 2.5.0.
 """
 import json
 import os
-import subprocess
-import sys
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 OUT = os.path.join(HERE, "..", "..", "tests", "data", "astra")
-VENV = os.environ.get("ASTRA_VENV", "/tmp/tomocal-astra-venv")
 
+from astra_venv import ensure_astra  # noqa: E402 (the venv helper beside this script)
 
-def ensure_venv():
-    """Re-runs this script inside a venv that has astra-toolbox and numpy."""
-    try:
-        import astra  # noqa: F401
-        import numpy  # noqa: F401
-        return
-    except ImportError:
-        pass
-    py = os.path.join(VENV, "bin", "python")
-    if os.path.abspath(sys.executable) == os.path.abspath(py):
-        sys.exit("astra-toolbox is not importable in " + VENV)
-    if not os.path.exists(py):
-        subprocess.check_call([sys.executable, "-m", "venv", VENV])
-    subprocess.check_call([py, "-m", "pip", "install", "-q", "astra-toolbox", "numpy"])
-    os.execv(py, [py] + sys.argv)
-
-
-ensure_venv()
+ensure_astra()
 import astra  # noqa: E402
 import numpy as np  # noqa: E402
 

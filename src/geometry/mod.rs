@@ -930,7 +930,7 @@ impl ParamLayout {
     /// # Errors
     /// [`Error::InvalidOption`] when `n_blocks` is zero or does not divide `n_views`.
     pub fn blocks(n_views: usize, n_blocks: usize) -> Result<Self> {
-        if n_blocks == 0 || n_views == 0 || n_views % n_blocks != 0 {
+        if n_blocks == 0 || n_views == 0 || !n_views.is_multiple_of(n_blocks) {
             return Err(Error::InvalidOption {
                 option: "n_blocks",
                 value: format!("{n_blocks} (for {n_views} views)"),

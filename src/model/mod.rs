@@ -332,7 +332,7 @@ impl GeometryModel {
             Sharing::PerView => n_views,
             Sharing::Global => 1,
             Sharing::Blocks(n) => {
-                if n == 0 || n_views % n != 0 {
+                if n == 0 || !n_views.is_multiple_of(n) {
                     return Err(Error::InvalidOption {
                         option: "sharing",
                         value: format!("Blocks({n}) for {n_views} views"),

@@ -9,8 +9,16 @@
 //!   views, deterministic. The default for reconstruction, since geometry changes cost nothing.
 //! - [`SparseProjector`]: the same matrix assembled once in CSR (sprs), for repeated solves with a
 //!   fixed geometry or for export.
+//! - [`CompactProjector`]: the same matrix with `f32` weights and `u16` column steps, half the
+//!   bytes (about 6 per nonzero), for matrices that the `f64` form does not fit in memory; the
+//!   products stay `f64` and agree with the `f64` matrix to `6e-8` relative.
 //! - [`ViewProjector`]: the projection of one view with any [`ViewParams`], no matrix: the call the
 //!   geometry fits make tens of thousands of times per sweep.
+//!
+//! The matrix-free projectors trace neighbouring rays of a view four at a time in AVX2 lanes
+//! where the processor has them (checked at run time; [`simd_enabled`]), with the scalar
+//! kernel's operations in its order: results are bit for bit those of the scalar path, which
+//! `TOMOCAL_NO_SIMD=1` selects (for measurements, or to rule the lanes out).
 //!
 //! # Example
 //! ```
@@ -38,16 +46,21 @@
 //! ```
 
 mod derivative;
+mod lanes;
 pub mod siddon;
 
+mod compact;
 mod matrix_free;
 mod sparse;
+mod transpose;
 mod vec_projector;
 
+pub use compact::CompactProjector;
 pub use derivative::line_sensitivity;
 #[cfg(test)]
 pub(crate) use derivative::row_gradients_with;
 pub(crate) use derivative::{ray_moments, rigid_fan_gradient, row_gradients};
+pub use lanes::simd_enabled;
 pub use matrix_free::MatrixFreeProjector;
 pub use sparse::SparseProjector;
 pub use vec_projector::VecProjector;
@@ -145,14 +158,18 @@ impl ViewProjector {
 
     #[inline]
     pub(crate) fn forward_view_unchecked(&self, view: &ViewParams, x: &[f64], out: &mut [f64]) {
+        let ray = self.ray_of(view);
+        lanes::forward(&self.frame, ray, x, out, true);
+    }
+
+    /// Ray `j` of a view with parameters `view` (the rotated reference direction from its source).
+    #[inline]
+    fn ray_of(&self, view: &ViewParams) -> impl Fn(usize) -> Ray + '_ {
         let (s, c) = view.sin_cos();
         let origin = view.source();
-        for (o, &d) in out.iter_mut().zip(&self.reference) {
-            let ray = Ray {
-                origin,
-                direction: rotate_snap(d, s, c),
-            };
-            *o = siddon::ray_sum(&self.frame, &ray, x);
+        move |j| Ray {
+            origin,
+            direction: rotate_snap(self.reference[j], s, c),
         }
     }
 
@@ -223,17 +240,8 @@ impl ViewProjector {
     /// `out += A(view)^T y` for one view (sequential, accumulating).
     #[inline]
     pub(crate) fn adjoint_view_acc(&self, view: &ViewParams, y: &[f64], out: &mut [f64]) {
-        let (s, c) = view.sin_cos();
-        let origin = view.source();
-        for (&w, &d) in y.iter().zip(&self.reference) {
-            if w != 0.0 {
-                let ray = Ray {
-                    origin,
-                    direction: rotate_snap(d, s, c),
-                };
-                siddon::ray_scatter(&self.frame, &ray, w, out);
-            }
-        }
+        debug_assert_eq!(y.len(), self.n_rays());
+        lanes::adjoint(&self.frame, self.ray_of(view), y, out, true);
     }
 }
 

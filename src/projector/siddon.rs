@@ -151,27 +151,131 @@ fn clip(xo: f64, yo: f64, ux: f64, uy: f64, nx: f64, ny: f64) -> Option<(f64, f6
     (t_out - t_in > MIN_SEGMENT).then_some((t_in, t_out))
 }
 
-/// A line in mirrored pixel coordinates, ready to be walked (see [`trace_bands`]).
-#[derive(Clone, Copy)]
-struct Walk {
+/// A line in mirrored pixel coordinates, ready to be walked band by band (see [`trace_bands`]).
+///
+/// Both coordinates grow along the walk (mirrored axes run their cells backwards), so one loop
+/// serves all directions. Rays whose walks have the same [`Walk::layout`] map band and cell
+/// indices to the same pixels, which is what lets [`super::lanes`] trace four of them at once.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Walk {
     /// Major- and minor-axis coordinates of the ray origin (both grow along the ray).
-    mo: f64,
-    inv_um: f64,
-    no: f64,
-    un: f64,
-    inv_un: f64,
-    t_out: f64,
-    n_minor: isize,
+    pub mo: f64,
+    pub inv_um: f64,
+    pub no: f64,
+    pub un: f64,
+    pub inv_un: f64,
+    pub t_in: f64,
+    pub t_out: f64,
+    pub n_minor: isize,
     /// Pixel of (band j, minor cell c) is `base + j * band_stride + c * stride`.
-    base: isize,
-    band_stride: isize,
-    stride: isize,
+    pub base: isize,
+    pub band_stride: isize,
+    pub stride: isize,
+    /// Bands `j0..j1` meet the line; `j0 + 1..jl` are interior (see [`Walk::has_interior`]).
+    pub j0: isize,
+    pub j1: isize,
+    pub jl: isize,
 }
 
 impl Walk {
+    /// The walk of `ray` across `frame`, or `None` when the line misses the image.
+    #[inline(always)]
+    pub fn new(frame: &GridFrame, ray: &Ray) -> Option<Self> {
+        let xo = (ray.origin[0] - frame.x_left) * frame.inv_h;
+        let yo = (ray.origin[1] - frame.y_bottom) * frame.inv_h;
+        // -0.0 would flip the sign tests below; axis-parallel components are +0.0 from here on
+        let [ux, uy] = ray.direction.map(|u| if u == 0.0 { 0.0 } else { u });
+        let (nx, ny) = (frame.nx as isize, frame.ny as isize);
+        let (t_in, t_out) = clip(xo, yo, ux, uy, nx as f64, ny as f64)?;
+        // Major axis: rows (y) for steep lines, columns (x) otherwise.
+        let rows_major = uy.abs() >= ux.abs();
+        let (mut mo, mut um, n_major, mut no, mut un, n_minor) = if rows_major {
+            (yo, uy, ny, xo, ux, nx)
+        } else {
+            (xo, ux, nx, yo, uy, ny)
+        };
+        let (mut band_stride, mut stride) = if rows_major { (-nx, 1) } else { (1, -nx) };
+        let mut base = (ny - 1) * nx;
+        // Mirror axes so that both coordinates grow along the ray. A mirrored axis runs its
+        // cells backwards (negated stride, base at its far end).
+        if um < 0.0 {
+            base += (n_major - 1) * band_stride;
+            band_stride = -band_stride;
+            mo = n_major as f64 - mo;
+            um = -um;
+        }
+        if un < 0.0 {
+            base += (n_minor - 1) * stride;
+            stride = -stride;
+            no = n_minor as f64 - no;
+            un = -un;
+        }
+        let inv_um = 1.0 / um;
+        let inv_un = 1.0 / un; // +inf for lines parallel to the major axis: they never cross
+        let j0 = ((mo + t_in * um).floor() as isize).clamp(0, n_major - 1);
+        let j1 = ((mo + t_out * um).ceil() as isize).clamp(j0, n_major);
+        // Interior bands j0 + 1 .. jl end on a band boundary no later than t_out (checked in
+        // floating point, so `fmin(tb, t_out) == tb` there exactly) and are about 1/um >= 1 long.
+        let mut jl = j1 - 1;
+        while jl > j0 + 1 && (jl as f64 - mo) * inv_um > t_out {
+            jl -= 1;
+        }
+        Some(Self {
+            mo,
+            inv_um,
+            no,
+            un,
+            inv_un,
+            t_in,
+            t_out,
+            n_minor,
+            base,
+            band_stride,
+            stride,
+            j0,
+            j1,
+            jl,
+        })
+    }
+
+    /// Whether bands `j0 + 1..jl` take the interior loop (otherwise every band is general).
+    #[inline(always)]
+    pub fn has_interior(&self) -> bool {
+        self.n_minor >= 2 && self.jl > self.j0 + 1
+    }
+
+    /// What decides the pixel of (band, cell): walks with equal layouts share it.
+    #[inline(always)]
+    pub fn layout(&self) -> [isize; 4] {
+        [self.base, self.band_stride, self.stride, self.n_minor]
+    }
+
+    /// Walks the whole line: `emit(pixel_a, len_a, pixel_b, len_b)` once per band, in band order.
+    #[inline(always)]
+    pub fn walk(&self, mut emit: impl FnMut(usize, f64, usize, f64)) {
+        if !self.has_interior() {
+            let mut ta = self.t_in;
+            for j in self.j0..self.j1 {
+                ta = self.general(j, ta, &mut emit);
+            }
+            return;
+        }
+        let ta = self.general(self.j0, self.t_in, &mut emit);
+        let ta = self.interior(self.j0 + 1, self.jl, ta, &mut emit);
+        self.tail(self.jl, ta, &mut emit);
+    }
+
+    /// Bands `from..j1` (the general ones at the end): the last part of [`Walk::walk`].
+    #[inline(always)]
+    pub fn tail(&self, from: isize, mut ta: f64, emit: &mut impl FnMut(usize, f64, usize, f64)) {
+        for j in from..self.j1 {
+            ta = self.general(j, ta, emit);
+        }
+    }
+
     /// Band `j`, clipped to `[ta, min(band end, t_out)]`; returns where the next band starts.
     #[inline(always)]
-    fn general(&self, j: isize, ta: f64, emit: &mut impl FnMut(usize, f64, usize, f64)) -> f64 {
+    pub fn general(&self, j: isize, ta: f64, emit: &mut impl FnMut(usize, f64, usize, f64)) -> f64 {
         let tb = fmin((j as f64 + 1.0 - self.mo) * self.inv_um, self.t_out);
         if tb - ta > MIN_SEGMENT {
             // truncation is floor for the non-negative coordinate; clamp against rounding
@@ -192,6 +296,63 @@ impl Walk {
         }
         tb
     }
+
+    /// Interior bands `from..to` (within `j0 + 1..jl`), the line entering band `from` at `ta`;
+    /// returns where band `to` starts. Each band's minor cell comes from the line's minor
+    /// coordinate at the band's start (no loop-carried dependency between bands), so a walk can
+    /// be split into pieces anywhere and give the same numbers.
+    #[inline(always)]
+    pub fn interior(
+        &self,
+        from: isize,
+        to: isize,
+        mut ta: f64,
+        emit: &mut impl FnMut(usize, f64, usize, f64),
+    ) -> f64 {
+        let Self {
+            mo,
+            inv_um,
+            no,
+            un,
+            inv_un,
+            band_stride,
+            stride,
+            ..
+        } = *self;
+        let nm2 = (self.n_minor - 2) as f64;
+        let mut jf = from as f64; // j as a float, exact
+        let mut band = self.base + from * band_stride;
+        for _ in from..to {
+            jf += 1.0;
+            let tb = (jf - mo) * inv_um;
+            // Minor cell at the band start, clamped to 0..=n_minor - 2 so that both c and c + 1
+            // are cells. When the line is really in cell n_minor - 1, ts <= ta and the whole band
+            // goes to c + 1; the clamp at 0 only absorbs rounding below the image's edge.
+            let v = fmin(fmax(no + ta * un, 0.0), nm2);
+            // SAFETY: `fmax(.., 0.0)` maps NaN to 0.0 and the value is clamped to
+            // [0, n_minor - 2], so it is finite and representable as an isize.
+            let c: isize = unsafe { v.to_int_unchecked() };
+            let ts = ((c + 1) as f64 - no) * inv_un;
+            // NaN (0 * inf, a parallel line on a cell edge) fails both comparisons: split = ta.
+            let split = fmin(fmax(ts, ta), tb);
+            let (mut la, mut lb) = (split - ta, tb - split);
+            // The merges of `general`. Whether a band crosses a minor grid line (one length
+            // exactly 0 or not) is a coin flip that a branch on `< MIN_SEGMENT` would
+            // mispredict, and a zero length needs no merge (adding 0.0 changes nothing), so only
+            // a true sliver, 0 < min(la, lb) < MIN_SEGMENT, takes the (rare, well-predicted)
+            // branch.
+            if is_sliver(fmin(la, lb)) {
+                merge_slivers(&mut la, &mut lb);
+            }
+            let pa = band + c * stride;
+            debug_assert!((0..self.n_minor - 1).contains(&c));
+            debug_assert!(pa >= 0 && pa + stride >= 0);
+            emit(pa as usize, la, (pa + stride) as usize, lb);
+            ta = tb;
+            band += band_stride;
+        }
+        ta
+    }
 }
 
 /// Walks the line `ray` band by band along its major axis and calls
@@ -205,112 +366,11 @@ impl Walk {
 ///
 /// The first band and the last one or two (which may be clipped by the image box) take the
 /// general path; the interior bands, whose ends are both band boundaries, take a leaner loop with
-/// the same arithmetic. The minor cell of every band is computed from the line's minor
-/// coordinate at the band's start (no loop-carried dependency between bands).
+/// the same arithmetic.
 #[inline(always)]
-pub(crate) fn trace_bands(
-    frame: &GridFrame,
-    ray: &Ray,
-    mut emit: impl FnMut(usize, f64, usize, f64),
-) {
-    let xo = (ray.origin[0] - frame.x_left) * frame.inv_h;
-    let yo = (ray.origin[1] - frame.y_bottom) * frame.inv_h;
-    // -0.0 would flip the sign tests below; axis-parallel components are +0.0 from here on
-    let [ux, uy] = ray.direction.map(|u| if u == 0.0 { 0.0 } else { u });
-    let (nx, ny) = (frame.nx as isize, frame.ny as isize);
-    let Some((t_in, t_out)) = clip(xo, yo, ux, uy, nx as f64, ny as f64) else {
-        return;
-    };
-    // Major axis: rows (y) for steep lines, columns (x) otherwise. Pixel of (band j, minor
-    // cell c) is base + j * band_stride + c * stride.
-    let rows_major = uy.abs() >= ux.abs();
-    let (mut mo, mut um, n_major, mut no, mut un, n_minor) = if rows_major {
-        (yo, uy, ny, xo, ux, nx)
-    } else {
-        (xo, ux, nx, yo, uy, ny)
-    };
-    let (mut band_stride, mut stride) = if rows_major { (-nx, 1) } else { (1, -nx) };
-    let mut base = (ny - 1) * nx;
-    // Mirror axes so that both coordinates grow along the ray: one loop serves all directions.
-    // A mirrored axis runs its cells backwards (negated stride, base at its far end).
-    if um < 0.0 {
-        base += (n_major - 1) * band_stride;
-        band_stride = -band_stride;
-        mo = n_major as f64 - mo;
-        um = -um;
-    }
-    if un < 0.0 {
-        base += (n_minor - 1) * stride;
-        stride = -stride;
-        no = n_minor as f64 - no;
-        un = -un;
-    }
-    let inv_um = 1.0 / um;
-    let inv_un = 1.0 / un; // +inf for lines parallel to the major axis: they never cross
-    let j0 = ((mo + t_in * um).floor() as isize).clamp(0, n_major - 1);
-    let j1 = ((mo + t_out * um).ceil() as isize).clamp(j0, n_major);
-
-    let walk = Walk {
-        mo,
-        inv_um,
-        no,
-        un,
-        inv_un,
-        t_out,
-        n_minor,
-        base,
-        band_stride,
-        stride,
-    };
-
-    // Interior bands j0 + 1 .. jl end on a band boundary no later than t_out (checked in
-    // floating point, so `fmin(tb, t_out) == tb` there exactly) and are about 1/um >= 1 long.
-    let mut jl = j1 - 1;
-    while jl > j0 + 1 && (jl as f64 - mo) * inv_um > t_out {
-        jl -= 1;
-    }
-    if n_minor < 2 || jl <= j0 + 1 {
-        let mut ta = t_in;
-        for j in j0..j1 {
-            ta = walk.general(j, ta, &mut emit);
-        }
-        return;
-    }
-    let mut ta = walk.general(j0, t_in, &mut emit);
-    let nm2 = (n_minor - 2) as f64;
-    let mut jf = (j0 + 1) as f64; // j as a float, exact
-    let mut band = base + (j0 + 1) * band_stride;
-    for _ in j0 + 1..jl {
-        jf += 1.0;
-        let tb = (jf - mo) * inv_um;
-        // Minor cell at the band start, clamped to 0..=n_minor - 2 so that both c and c + 1
-        // are cells. When the line is really in cell n_minor - 1, ts <= ta and the whole band
-        // goes to c + 1; the clamp at 0 only absorbs rounding below the image's edge.
-        let v = fmin(fmax(no + ta * un, 0.0), nm2);
-        // SAFETY: `fmax(.., 0.0)` maps NaN to 0.0 and the value is clamped to
-        // [0, n_minor - 2], so it is finite and representable as an isize.
-        let c: isize = unsafe { v.to_int_unchecked() };
-        let ts = ((c + 1) as f64 - no) * inv_un;
-        // NaN (0 * inf, a parallel line on a cell edge) fails both comparisons: split = ta.
-        let split = fmin(fmax(ts, ta), tb);
-        let (mut la, mut lb) = (split - ta, tb - split);
-        // The merges of `general`. Whether a band crosses a minor grid line (one length exactly
-        // 0 or not) is a coin flip that a branch on `< MIN_SEGMENT` would mispredict, and a zero
-        // length needs no merge (adding 0.0 changes nothing), so only a true sliver,
-        // 0 < min(la, lb) < MIN_SEGMENT, takes the (rare, well-predicted) branch.
-        if is_sliver(fmin(la, lb)) {
-            merge_slivers(&mut la, &mut lb);
-        }
-        let pa = band + c * stride;
-        debug_assert!((0..n_minor - 1).contains(&c));
-        debug_assert!(pa >= 0 && pa + stride >= 0);
-        debug_assert!(((pa + stride) as usize) < frame.nx * frame.ny);
-        emit(pa as usize, la, (pa + stride) as usize, lb);
-        ta = tb;
-        band += band_stride;
-    }
-    for j in jl..j1 {
-        ta = walk.general(j, ta, &mut emit);
+pub(crate) fn trace_bands(frame: &GridFrame, ray: &Ray, emit: impl FnMut(usize, f64, usize, f64)) {
+    if let Some(walk) = Walk::new(frame, ray) {
+        walk.walk(emit);
     }
 }
 
@@ -331,11 +391,12 @@ pub(crate) fn trace(frame: &GridFrame, ray: &Ray, mut emit: impl FnMut(usize, f6
     });
 }
 
-/// `sum_k x[pixel_k] * length_k` along `ray`, in world units.
+/// `sum_k x[pixel_k] * length_k` along `ray`, in world units: one ray at a time, the oracle of
+/// the projectors' lanes (`super::lanes`).
 ///
 /// # Panics
 /// If `x` is shorter than the grid.
-#[inline]
+#[cfg(test)]
 pub(crate) fn ray_sum(frame: &GridFrame, ray: &Ray, x: &[f64]) -> f64 {
     assert!(
         x.len() >= frame.nx * frame.ny,
@@ -348,26 +409,6 @@ pub(crate) fn ray_sum(frame: &GridFrame, ray: &Ray, x: &[f64]) -> f64 {
         unsafe { acc += x.get_unchecked(pa) * la + x.get_unchecked(pb) * lb }
     });
     acc * frame.h
-}
-
-/// `out[pixel_k] += w * length_k` along `ray` (world units).
-///
-/// # Panics
-/// If `out` is shorter than the grid.
-#[inline]
-pub(crate) fn ray_scatter(frame: &GridFrame, ray: &Ray, w: f64, out: &mut [f64]) {
-    assert!(
-        out.len() >= frame.nx * frame.ny,
-        "image shorter than the grid"
-    );
-    let wh = w * frame.h;
-    trace_bands(frame, ray, |pa, la, pb, lb| {
-        // SAFETY: as in `ray_sum`: indices lie inside the grid, which `out` covers.
-        unsafe {
-            *out.get_unchecked_mut(pa) += wh * la;
-            *out.get_unchecked_mut(pb) += wh * lb;
-        }
-    });
 }
 
 #[cfg(test)]

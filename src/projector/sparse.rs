@@ -1,4 +1,7 @@
 use super::siddon::GridFrame;
+use super::transpose::{
+    column_pointers, group_count, tile_width, transpose_csr, Csr, CsrTranspose,
+};
 use super::{count_ray, deterministic_adjoint, trace_ray_into, ViewProjector};
 use crate::error::{Error, Result};
 use crate::geometry::{FanBeam, ImageGrid, Ray, VecScan};
@@ -16,10 +19,14 @@ use sprs::CsMatI;
 /// never visits a pixel twice), so no global triplet sort is needed.
 ///
 /// [`SparseProjector::with_transpose`] also stores `A^T` (a counting sort of the entries by
-/// column), so that the adjoint is a gather, one dot product per pixel, instead of a scatter
-/// into per-thread partial images: 2.2-2.7x faster (N = 64..256), for twice the memory (12 bytes
-/// per nonzero each) and about 3x the assembly time. It pays when the adjoint is applied more
-/// than a few dozen times per matrix (an iterative solve); BCD's image step uses it.
+/// column in `O(nnz + rows)`), so that the adjoint is a gather, one dot product per pixel,
+/// instead of a scatter into per-thread partial images. Measured on the test problem (180
+/// views, `docs/benchmarks.md`): the gather is 1.2-1.8x faster at N = 64..256 on two threads
+/// and 2.2-2.9x at N = 512..1024 on one, for twice the memory (12 bytes per nonzero each), and
+/// building the transpose takes 0.6-2.3x the assembly time (one thread, N = 64..1024), so it pays
+/// after 15-60 adjoints (N = 1024..256): an iterative solve; BCD's image step uses it.
+/// [`CompactProjector`](super::CompactProjector) stores the same matrix in half the bytes
+/// (`f32` weights).
 ///
 /// # Example
 /// ```
@@ -45,74 +52,22 @@ pub struct SparseProjector {
 }
 
 /// `A^T` in CSR form: for every pixel, the rows that cross it (ascending) and their lengths.
-#[derive(Debug, Clone)]
-struct Transpose {
-    indptr: Vec<u32>,
-    rows: Vec<u32>,
-    values: Vec<f64>,
+type Transpose = CsrTranspose<f64>;
+
+/// `A^T` of `matrix` in `O(nnz + rows)` (see the `transpose` module); the same for every `par`.
+fn transpose_of(matrix: &CsMatI<f64, u32>, par: Par) -> Result<Transpose> {
+    let ip = matrix.indptr();
+    let src = Csr {
+        indptr: ip.raw_storage(),
+        indices: matrix.indices(),
+        values: matrix.data(),
+    };
+    let indptr = column_pointers(matrix.cols(), matrix.indices().iter().map(|&c| c as usize))?;
+    let tile = tile_width(matrix.rows(), matrix.cols(), matrix.nnz());
+    transpose_csr(&src, indptr, tile, group_count(par), par)
 }
 
-impl Transpose {
-    /// A counting sort of `matrix`'s entries by column; within a column the rows come out in
-    /// ascending order because the rows are visited in order. The columns are cut into tiles of
-    /// `TILE` columns that are filled independently (in parallel with `par`): a tile keeps only
-    /// `TILE` write cursors live, where one pass over all columns scatters every entry to a random
-    /// place in memory (measured at N = 256: the tiles are about 15% faster than one pass; both are
-    /// bound by the writes, about 3.5x the assembly).
-    fn of(matrix: &CsMatI<f64, u32>, par: Par) -> Result<Self> {
-        const TILE: usize = 2048;
-        let ip = matrix.indptr();
-        let ip = ip.raw_storage();
-        let (indices, data) = (matrix.indices(), matrix.data());
-        let n_cols = matrix.cols();
-        let mut indptr = vec![0u32; n_cols + 1];
-        for &c in indices {
-            indptr[c as usize + 1] += 1;
-        }
-        for j in 0..n_cols {
-            indptr[j + 1] += indptr[j];
-        }
-        let mut rows = filled(indices.len(), 0u32, "transpose row indices")?;
-        let mut values = filled(indices.len(), 0.0, "transpose values")?;
-        // each tile's entries are one contiguous range of the output
-        let mut jobs = Vec::new();
-        let (mut rows_rest, mut values_rest) = (&mut rows[..], &mut values[..]);
-        for c0 in (0..n_cols).step_by(TILE) {
-            let c1 = (c0 + TILE).min(n_cols);
-            let len = (indptr[c1] - indptr[c0]) as usize;
-            let (r, r_rest) = std::mem::take(&mut rows_rest).split_at_mut(len);
-            let (v, v_rest) = std::mem::take(&mut values_rest).split_at_mut(len);
-            (rows_rest, values_rest) = (r_rest, v_rest);
-            jobs.push((c0, c1, r, v));
-        }
-        let fill = |(c0, c1, out_rows, out_values): (usize, usize, &mut [u32], &mut [f64])| {
-            let base = indptr[c0];
-            let mut next: Vec<u32> = indptr[c0..c1].iter().map(|&p| p - base).collect();
-            for row in 0..matrix.rows() {
-                let (a, b) = (ip[row] as usize, ip[row + 1] as usize);
-                // the row's columns are sorted: find the part inside the tile
-                let cols = &indices[a..b];
-                let lo = a + cols.partition_point(|&c| (c as usize) < c0);
-                let hi = a + cols.partition_point(|&c| (c as usize) < c1);
-                for k in lo..hi {
-                    let slot = &mut next[indices[k] as usize - c0];
-                    out_rows[*slot as usize] = row as u32; // rows fit in u32: checked at assembly
-                    out_values[*slot as usize] = data[k];
-                    *slot += 1;
-                }
-            }
-        };
-        match par {
-            Par::Seq => jobs.into_iter().for_each(fill),
-            Par::Rayon(_) => jobs.into_par_iter().for_each(fill),
-        }
-        Ok(Self {
-            indptr,
-            rows,
-            values,
-        })
-    }
-
+impl CsrTranspose<f64> {
     #[inline]
     fn column_dot(&self, col: usize, y: &[f64]) -> f64 {
         let (a, b) = (self.indptr[col] as usize, self.indptr[col + 1] as usize);
@@ -176,7 +131,7 @@ impl SparseProjector {
         )
     }
 
-    fn check_sizes(grid: &ImageGrid, rows: usize) -> Result<()> {
+    pub(super) fn check_sizes(grid: &ImageGrid, rows: usize) -> Result<()> {
         if grid.len() > u32::MAX as usize {
             return Err(Error::InvalidOption {
                 option: "grid",
@@ -203,31 +158,12 @@ impl SparseProjector {
         par: Par,
     ) -> Result<Self> {
         let frame = GridFrame::new(&grid);
-        // Pass 1: the number of nonzeros of every row (a trace without stores), so that pass 2
-        // can write each view's rows straight into the final arrays: no growing, no copying.
-        let count_view = |i: usize| -> Vec<u32> {
-            rays_of(i)
-                .iter()
-                .map(|ray| count_ray(&frame, ray) as u32)
-                .collect()
-        };
-        let counts: Vec<Vec<u32>> = match par {
-            Par::Seq => (0..n_views).map(count_view).collect(),
-            Par::Rayon(_) => (0..n_views).into_par_iter().map(count_view).collect(),
-        };
-        let nnz: usize = counts.iter().flatten().map(|&c| c as usize).sum();
-        if nnz > u32::MAX as usize {
-            return Err(Error::InvalidOption {
-                option: "grid",
-                value: format!("{nnz} nonzeros"),
-                expected: "at most u32::MAX nonzeros for a sparse matrix",
-            });
-        }
+        let (counts, nnz) = row_counts(&frame, n_views, &rays_of, par)?;
         let mut indptr = Vec::with_capacity(n_views * n_rays + 1);
         indptr.push(0u32);
         let mut acc = 0u32;
         for &c in counts.iter().flatten() {
-            acc += c; // no overflow: the total fits in u32 (checked above)
+            acc += c; // no overflow: the total fits in u32 (checked by row_counts)
             indptr.push(acc);
         }
         let mut indices = filled(nnz, 0u32, "sparse matrix column indices")?;
@@ -243,19 +179,13 @@ impl SparseProjector {
             jobs.push((i, c, idx, val));
         }
         let fill_view = |(i, c, idx, val): (usize, &Vec<u32>, &mut [u32], &mut [f64])| {
-            let (mut row_idx, mut row_val) = (Vec::new(), Vec::new());
             let mut start = 0;
-            for (ray, &k) in rays_of(i).iter().zip(c) {
-                let k = k as usize;
-                // the same trace as in pass 1, so the same k entries
-                let written = trace_ray_into(&frame, ray, &mut row_idx, &mut row_val);
-                assert_eq!(written, k, "pass 1 and pass 2 disagree (internal error)");
-                let (ri, rv) = (&mut row_idx[..k], &mut row_val[..k]);
-                sort_row(ri, rv);
+            sorted_rows(&frame, &rays_of(i), c, |ri, rv| {
+                let k = ri.len();
                 idx[start..start + k].copy_from_slice(ri);
                 val[start..start + k].copy_from_slice(rv);
                 start += k;
-            }
+            });
         };
         match par {
             Par::Seq => jobs.into_iter().for_each(fill_view),
@@ -299,7 +229,7 @@ impl SparseProjector {
     /// ```
     pub fn with_transpose(mut self, par: Par) -> Result<Self> {
         if self.transpose.is_none() {
-            self.transpose = Some(Transpose::of(&self.matrix, par)?);
+            self.transpose = Some(transpose_of(&self.matrix, par)?);
         }
         Ok(self)
     }
@@ -312,6 +242,42 @@ impl SparseProjector {
     /// Number of stored nonzeros.
     pub fn nnz(&self) -> usize {
         self.matrix.nnz()
+    }
+
+    /// Bytes held by the matrix (and its transpose, when stored): 12 per nonzero (`f64` weight,
+    /// `u32` index) and 4 per row, for each of the two.
+    ///
+    /// # Example
+    /// ```
+    /// use tomocal::geometry::{Detector, FanBeam, ImageGrid};
+    /// use tomocal::projector::SparseProjector;
+    /// use tomocal::Par;
+    /// // the central ray of a view at 0 degrees crosses the 8 x 8 image over one column
+    /// let scan = FanBeam::from_degrees(&[0.0], 20.0, Detector::arc(1, 0.5)?)?;
+    /// let a = SparseProjector::build(ImageGrid::square(8)?, &scan, Par::Seq)?;
+    /// assert_eq!((a.nnz(), a.storage_bytes()), (8, 8 * 12 + 2 * 4));
+    /// let t = a.with_transpose(Par::Seq)?; // 64 columns: 65 pointers
+    /// assert_eq!(t.storage_bytes(), 2 * 8 * 12 + 2 * 4 + 65 * 4);
+    /// # Ok::<(), tomocal::Error>(())
+    /// ```
+    pub fn storage_bytes(&self) -> usize {
+        let a = 12 * self.matrix.nnz() + 4 * (self.matrix.rows() + 1);
+        a + self
+            .transpose
+            .as_ref()
+            .map_or(0, |t| 12 * t.rows.len() + 4 * t.indptr.len())
+    }
+
+    pub(super) fn stored_transpose(&self) -> Option<&CsrTranspose<f64>> {
+        self.transpose.as_ref()
+    }
+
+    pub(super) fn n_views(&self) -> usize {
+        self.n_views
+    }
+
+    pub(super) fn n_rays(&self) -> usize {
+        self.n_rays
     }
 
     #[inline]
@@ -377,6 +343,56 @@ impl LinearOperator for SparseProjector {
                 .enumerate()
                 .for_each(|(j, o)| *o = t.column_dot(j, y)),
         }
+    }
+}
+
+/// Pass 1 of an assembly: the number of nonzeros of every row, view by view (a trace without
+/// stores), so that pass 2 can write each view's rows straight into the final arrays; and their
+/// total, which must fit in `u32`.
+pub(super) fn row_counts(
+    frame: &GridFrame,
+    n_views: usize,
+    rays_of: &(impl Fn(usize) -> Vec<Ray> + Sync),
+    par: Par,
+) -> Result<(Vec<Vec<u32>>, usize)> {
+    let count_view = |i: usize| -> Vec<u32> {
+        rays_of(i)
+            .iter()
+            .map(|ray| count_ray(frame, ray) as u32)
+            .collect()
+    };
+    let counts: Vec<Vec<u32>> = match par {
+        Par::Seq => (0..n_views).map(count_view).collect(),
+        Par::Rayon(_) => (0..n_views).into_par_iter().map(count_view).collect(),
+    };
+    let nnz: usize = counts.iter().flatten().map(|&c| c as usize).sum();
+    if nnz > u32::MAX as usize {
+        return Err(Error::InvalidOption {
+            option: "grid",
+            value: format!("{nnz} nonzeros"),
+            expected: "at most u32::MAX nonzeros for a sparse matrix",
+        });
+    }
+    Ok((counts, nnz))
+}
+
+/// Pass 2 of an assembly for one view: every ray traced again and its entries put in column
+/// order, then handed to `row(columns, lengths)`, rays in order (`counts` from pass 1).
+pub(super) fn sorted_rows(
+    frame: &GridFrame,
+    rays: &[Ray],
+    counts: &[u32],
+    mut row: impl FnMut(&[u32], &[f64]),
+) {
+    let (mut row_idx, mut row_val) = (Vec::new(), Vec::new());
+    for (ray, &k) in rays.iter().zip(counts) {
+        let k = k as usize;
+        // the same trace as in pass 1, so the same k entries
+        let written = trace_ray_into(frame, ray, &mut row_idx, &mut row_val);
+        assert_eq!(written, k, "pass 1 and pass 2 disagree (internal error)");
+        let (ri, rv) = (&mut row_idx[..k], &mut row_val[..k]);
+        sort_row(ri, rv);
+        row(ri, rv);
     }
 }
 
@@ -461,6 +477,37 @@ mod tests {
                         assert!(a.0 == b.0 && (a.1 - b.1).abs() <= 1e-12, "{a:?} {b:?}");
                     }
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn stored_transpose_is_sprs_transpose_entry_for_entry_for_any_thread_count() {
+        // oracle: sprs' own transpose of the assembled matrix; several tiles and column groups
+        // (N = 48: 2304 columns, more than one tile of 2048), arc and flat detectors
+        for det in [
+            Detector::arc(67, 0.9).unwrap(),
+            Detector::flat(70, 1.0, 96.0).unwrap(),
+        ] {
+            let grid = ImageGrid::square(48).unwrap();
+            let angles: Vec<f64> = (0..24).map(|k| 15.0 * k as f64 + 0.7).collect();
+            let scan = FanBeam::from_degrees(&angles, 96.0, det).unwrap();
+            let a = SparseProjector::build(grid, &scan, Par::Seq).unwrap();
+            let want = a.matrix().transpose_view().to_csr();
+            let want = CsrTranspose {
+                indptr: want.indptr().raw_storage().to_vec(),
+                rows: want.indices().to_vec(),
+                values: want.data().to_vec(),
+            };
+            let seq = a.clone().with_transpose(Par::Seq).unwrap();
+            assert_eq!(seq.transpose.as_ref(), Some(&want));
+            for threads in [1, 2, 3, 5] {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .unwrap();
+                let par = pool.install(|| a.clone().with_transpose(Par::rayon(0)).unwrap());
+                assert_eq!(par.transpose.as_ref(), Some(&want), "{threads} threads");
             }
         }
     }

@@ -1,4 +1,5 @@
-use super::siddon::{self, GridFrame};
+use super::lanes;
+use super::siddon::GridFrame;
 use super::{deterministic_adjoint, for_each_view};
 use crate::error::Result;
 use crate::geometry::{pixel_coordinate, row_ray, FanFlatVec, ImageGrid, VecScan};
@@ -74,9 +75,8 @@ impl VecProjector {
 
     pub(crate) fn forward_row_unchecked(&self, row: &FanFlatVec, x: &[f64], out: &mut [f64]) {
         let n = out.len();
-        for (j, o) in out.iter_mut().enumerate() {
-            *o = siddon::ray_sum(&self.frame, &row_ray(row, pixel_coordinate(j, n)), x);
-        }
+        let ray = |j| row_ray(row, pixel_coordinate(j, n));
+        lanes::forward(&self.frame, ray, x, out, true);
     }
 
     /// The derivative of every ray of `row` in image `x` with respect to the row's six numbers
@@ -151,12 +151,8 @@ impl LinearOperator for VecProjector {
         let rows = self.scan.rows();
         let n = self.scan.n_pixels();
         deterministic_adjoint(rows.len(), out, par, |i, buf| {
-            for (j, &w) in y[i * n..(i + 1) * n].iter().enumerate() {
-                if w != 0.0 {
-                    let ray = row_ray(&rows[i], pixel_coordinate(j, n));
-                    siddon::ray_scatter(&self.frame, &ray, w, buf);
-                }
-            }
+            let ray = |j| row_ray(&rows[i], pixel_coordinate(j, n));
+            lanes::adjoint(&self.frame, ray, &y[i * n..(i + 1) * n], buf, true);
         });
     }
 }

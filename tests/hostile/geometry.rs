@@ -5,7 +5,9 @@ use proptest::prelude::*;
 use tomocal::geometry::{Detector, FanBeam, FanFlatVec, ImageGrid, ParamLayout, Ray, ViewParams};
 use tomocal::limits::{MAX_DISTANCE_RATIO, MAX_GRID_SIDE, MAX_RAYS, MAX_VIEWS};
 use tomocal::phantom::{Ellipse, Frame, Gaussian, Phantom, Shape};
-use tomocal::projector::{ray_weights, MatrixFreeProjector, SparseProjector, ViewProjector};
+use tomocal::projector::{
+    ray_weights, CompactProjector, MatrixFreeProjector, SparseProjector, ViewProjector,
+};
 use tomocal::{Bounds, Error, LinearOperator, Par};
 
 fn side_ok(n: usize) -> bool {
@@ -301,7 +303,7 @@ pub(crate) fn projectors_on_hostile_scans() {
         1..5,
     );
     check(
-        "MatrixFreeProjector/SparseProjector",
+        "MatrixFreeProjector/SparseProjector/CompactProjector",
         10_000,
         (views, any::<bool>()),
         |(views, flat)| {
@@ -319,19 +321,27 @@ pub(crate) fn projectors_on_hostile_scans() {
             let valid = scan.validate_for(&grid).is_ok();
             let mf = MatrixFreeProjector::new(grid, scan.clone());
             let sp = SparseProjector::build(grid, &scan, Par::Seq);
+            let cp = CompactProjector::build(grid, &scan, Par::Seq);
             prop_assert_eq!(mf.is_ok(), valid);
             prop_assert_eq!(sp.is_ok(), valid);
-            if let (Ok(mf), Ok(sp)) = (mf, sp) {
+            prop_assert_eq!(cp.is_ok(), valid);
+            if let (Ok(mf), Ok(sp), Ok(cp)) = (mf, sp, cp) {
                 let sp = sp.with_transpose(Par::rayon(0)).unwrap();
+                let cp = cp.with_transpose(Par::rayon(0)).unwrap();
                 let x: Vec<f64> = (0..20).map(|k| (k as f64 * 0.37).sin()).collect();
                 let (mut a, mut b) = (vec![0.0; mf.nrows()], vec![0.0; mf.nrows()]);
+                let mut c = vec![0.0; mf.nrows()];
                 mf.apply(&x, &mut a, Par::Seq);
                 sp.apply(&x, &mut b, Par::rayon(0));
-                for (u, v) in a.iter().zip(&b) {
+                cp.apply(&x, &mut c, Par::Seq);
+                // |x| <= 1 and the row sums (chords) stay below 7: f32 weights are within 2^-24
+                for ((u, v), w) in a.iter().zip(&b).zip(&c) {
                     prop_assert!(u.is_finite() && (u - v).abs() <= 1e-12 * u.abs().max(1.0));
+                    prop_assert!((u - w).abs() <= 7.0 * 6e-8 + 1e-12, "{u} vs {w}");
                 }
                 let y: Vec<f64> = (0..mf.nrows()).map(|k| (k as f64 * 0.11).cos()).collect();
                 prop_assert!(tomocal::linop::adjoint_defect(&sp, &x, &y, Par::Seq) < 1e-13);
+                prop_assert!(tomocal::linop::adjoint_defect(&cp, &x, &y, Par::Seq) < 1e-13);
             }
             Ok(())
         },

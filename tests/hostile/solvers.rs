@@ -97,7 +97,7 @@ fn solver(
     brk: &Break,
 ) -> (LinearMethod, Option<&'static str>) {
     let (reorth, no_stop) = flags;
-    let noise = (kind % 2 == 0).then_some(0.05);
+    let noise = kind.is_multiple_of(2).then_some(0.05);
     match kind {
         0 | 1 => {
             let mut o = LsqrOptions {

@@ -1,0 +1,562 @@
+//! The rays of a view traced four at a time, in the lanes of an AVX2 register.
+//!
+//! Neighbouring rays of a fan usually walk the image the same way (same major axis, same
+//! directions: the same [`Walk::layout`]) over almost the same bands. Four such rays are traced
+//! together over the bands they share: one band per step, each lane doing exactly the scalar
+//! interior arithmetic ([`Walk::interior`]: the same operations in the same order, no fused
+//! multiply-add), and the two pixel values of each lane fetched together (one 16-byte load along
+//! a row, two scalar loads along a column). The bands before and after the shared range go
+//! through the scalar code, lane by lane. So every ray sum equals the
+//! scalar kernel's bit for bit, and the adjoint adds to every pixel the same numbers in the same
+//! order (the lanes of a band are scattered in ray order; a pixel lies in one band only).
+//!
+//! Without AVX2 (checked once at run time), or with the environment variable `TOMOCAL_NO_SIMD`
+//! set, everything takes the scalar path; [`simd_enabled`] tells which.
+
+use super::siddon::{GridFrame, Walk};
+use crate::geometry::Ray;
+use std::sync::OnceLock;
+
+/// Whether the projectors trace rays in SIMD lanes on this machine (AVX2 found at run time and
+/// `TOMOCAL_NO_SIMD` not set). Both paths give bit-identical results; only the speed differs.
+///
+/// # Example
+/// ```
+/// let on = tomocal::projector::simd_enabled();
+/// if std::env::var_os("TOMOCAL_NO_SIMD").is_some() {
+///     assert!(!on);
+/// } else {
+///     #[cfg(target_arch = "x86_64")]
+///     assert_eq!(on, std::arch::is_x86_feature_detected!("avx2"));
+///     #[cfg(not(target_arch = "x86_64"))]
+///     assert!(!on);
+/// }
+/// ```
+pub fn simd_enabled() -> bool {
+    static ON: OnceLock<bool> = OnceLock::new();
+    *ON.get_or_init(|| std::env::var_os("TOMOCAL_NO_SIMD").is_none() && has_avx2())
+}
+
+#[cfg(target_arch = "x86_64")]
+fn has_avx2() -> bool {
+    std::arch::is_x86_feature_detected!("avx2")
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn has_avx2() -> bool {
+    false
+}
+
+/// Fewest shared bands for which four rays are traced together (below it the lanes' set-up
+/// costs more than it saves).
+const MIN_SHARED: isize = 4;
+
+/// `out[j] = h * sum_k x[pixel_k] * length_k` along `ray(j)`, for every `j < out.len()`.
+///
+/// # Panics
+/// If `x` is shorter than the grid.
+pub(crate) fn forward(
+    frame: &GridFrame,
+    ray: impl Fn(usize) -> Ray,
+    x: &[f64],
+    out: &mut [f64],
+    simd: bool,
+) {
+    assert!(
+        x.len() >= frame.nx * frame.ny,
+        "image shorter than the grid"
+    );
+    #[cfg(target_arch = "x86_64")]
+    if simd && simd_enabled() {
+        // SAFETY: AVX2 was detected at run time; x covers the grid (asserted above).
+        unsafe { avx2::forward(frame, &ray, x, out) };
+        return;
+    }
+    let _ = simd;
+    for (j, o) in out.iter_mut().enumerate() {
+        *o = scalar_sum(frame, Walk::new(frame, &ray(j)).as_ref(), x);
+    }
+}
+
+/// `out[pixel_k] += h * y[j] * length_k` along `ray(j)`, for every `j < y.len()` with
+/// `y[j] != 0`, in ray order.
+///
+/// # Panics
+/// If `out` is shorter than the grid.
+pub(crate) fn adjoint(
+    frame: &GridFrame,
+    ray: impl Fn(usize) -> Ray,
+    y: &[f64],
+    out: &mut [f64],
+    simd: bool,
+) {
+    assert!(
+        out.len() >= frame.nx * frame.ny,
+        "image shorter than the grid"
+    );
+    #[cfg(target_arch = "x86_64")]
+    if simd && simd_enabled() {
+        // SAFETY: AVX2 was detected at run time; out covers the grid (asserted above).
+        unsafe { avx2::adjoint(frame, &ray, y, out) };
+        return;
+    }
+    let _ = simd;
+    for (j, &w) in y.iter().enumerate() {
+        if w != 0.0 {
+            scalar_scatter(frame, Walk::new(frame, &ray(j)).as_ref(), w, out);
+        }
+    }
+}
+
+/// One ray's sum, the scalar way (the oracle of the lanes).
+#[inline(always)]
+fn scalar_sum(frame: &GridFrame, walk: Option<&Walk>, x: &[f64]) -> f64 {
+    let mut acc = 0.0;
+    if let Some(w) = walk {
+        w.walk(|pa, la, pb, lb| {
+            // SAFETY: walks only emit indices of cells inside the grid, which x covers (the
+            // callers assert it).
+            unsafe { acc += x.get_unchecked(pa) * la + x.get_unchecked(pb) * lb }
+        });
+    }
+    acc * frame.h
+}
+
+/// One ray's scatter, the scalar way.
+#[inline(always)]
+fn scalar_scatter(frame: &GridFrame, walk: Option<&Walk>, w: f64, out: &mut [f64]) {
+    let wh = w * frame.h;
+    if let Some(walk) = walk {
+        walk.walk(|pa, la, pb, lb| {
+            // SAFETY: as in `scalar_sum`: indices lie inside the grid, which `out` covers.
+            unsafe {
+                *out.get_unchecked_mut(pa) += wh * la;
+                *out.get_unchecked_mut(pb) += wh * lb;
+            }
+        });
+    }
+}
+
+/// Four walks that can share lanes over bands `start..end`, or `None`.
+fn shared_bands(walks: &[Option<Walk>; 4]) -> Option<(isize, isize)> {
+    let first = walks[0].as_ref()?;
+    let (mut start, mut end) = (isize::MIN, isize::MAX);
+    for w in walks {
+        let w = w.as_ref()?;
+        if !w.has_interior() || w.layout() != first.layout() {
+            return None;
+        }
+        start = start.max(w.j0 + 1);
+        end = end.min(w.jl);
+    }
+    (end - start >= MIN_SHARED).then_some((start, end))
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::{scalar_scatter, scalar_sum, shared_bands, GridFrame, Ray, Walk};
+    use crate::projector::siddon::MIN_SEGMENT;
+    use std::arch::x86_64::*;
+
+    /// The lanes' copy of four walks' constants.
+    struct Lanes {
+        mo: __m256d,
+        inv_um: __m256d,
+        no: __m256d,
+        un: __m256d,
+        inv_un: __m256d,
+        nm2: __m256d,
+        stride: isize,
+        band_stride: isize,
+        base: isize,
+    }
+
+    /// One band in four lanes: where the lines leave it, each lane's minor cell and lengths.
+    struct Band {
+        tb: __m256d,
+        c: __m128i,
+        la: __m256d,
+        lb: __m256d,
+        /// Pixel of cell 0 of the band (the same in all lanes).
+        first: isize,
+    }
+
+    impl Lanes {
+        #[target_feature(enable = "avx2")]
+        fn of(w: &[Walk; 4]) -> Self {
+            let v = |f: fn(&Walk) -> f64| _mm256_setr_pd(f(&w[0]), f(&w[1]), f(&w[2]), f(&w[3]));
+            Self {
+                mo: v(|w| w.mo),
+                inv_um: v(|w| w.inv_um),
+                no: v(|w| w.no),
+                un: v(|w| w.un),
+                inv_un: v(|w| w.inv_un),
+                nm2: _mm256_set1_pd((w[0].n_minor - 2) as f64),
+                stride: w[0].stride,
+                band_stride: w[0].band_stride,
+                base: w[0].base,
+            }
+        }
+
+        /// Band `j` in all four lanes, the lines entering it at `ta`. Each operation is the
+        /// scalar one of [`Walk::interior`], in its order.
+        #[target_feature(enable = "avx2")]
+        #[inline]
+        fn band(&self, j: isize, ta: __m256d) -> Band {
+            let zero = _mm256_setzero_pd();
+            let jf = _mm256_set1_pd((j + 1) as f64);
+            let tb = _mm256_mul_pd(_mm256_sub_pd(jf, self.mo), self.inv_um);
+            // minpd/maxpd return their second operand unless the comparison holds: the same
+            // as `fmin(a, b)` / `fmax(a, b)`, NaN included
+            let v = _mm256_add_pd(self.no, _mm256_mul_pd(ta, self.un));
+            let v = _mm256_min_pd(_mm256_max_pd(v, zero), self.nm2);
+            let c = _mm256_cvttpd_epi32(v);
+            let c1 = _mm256_cvtepi32_pd(_mm_add_epi32(c, _mm_set1_epi32(1)));
+            let ts = _mm256_mul_pd(_mm256_sub_pd(c1, self.no), self.inv_un);
+            let split = _mm256_min_pd(_mm256_max_pd(ts, ta), tb);
+            let (mut la, mut lb) = (_mm256_sub_pd(split, ta), _mm256_sub_pd(tb, split));
+            // merge_slivers where some lane has a sliver, 0 < min(la, lb) < MIN_SEGMENT (rare);
+            // a merge of a zero length changes nothing, so the other lanes may take it too
+            let least = _mm256_min_pd(la, lb);
+            let min_seg = _mm256_set1_pd(MIN_SEGMENT);
+            let sliver = _mm256_and_pd(
+                _mm256_cmp_pd::<_CMP_GT_OQ>(least, zero),
+                _mm256_cmp_pd::<_CMP_LT_OQ>(least, min_seg),
+            );
+            if _mm256_movemask_pd(sliver) != 0 {
+                let m = _mm256_cmp_pd::<_CMP_LT_OQ>(lb, min_seg);
+                la = _mm256_add_pd(la, _mm256_and_pd(m, lb));
+                lb = _mm256_andnot_pd(m, lb);
+                let m = _mm256_cmp_pd::<_CMP_LT_OQ>(la, min_seg);
+                lb = _mm256_add_pd(lb, _mm256_and_pd(m, la));
+                la = _mm256_andnot_pd(m, la);
+            }
+            Band {
+                tb,
+                c,
+                la,
+                lb,
+                first: self.base + j * self.band_stride,
+            }
+        }
+
+        /// Each lane's pixels `pa = first + c * stride` and `pb = pa + stride`.
+        #[target_feature(enable = "avx2")]
+        #[inline]
+        fn pixels(&self, b: &Band) -> ([i64; 4], [i64; 4]) {
+            let mut c = [0i32; 4];
+            // SAFETY: c holds four i32, the size of an __m128i
+            unsafe { _mm_storeu_si128(c.as_mut_ptr().cast(), b.c) };
+            let pa = c.map(|c| (b.first + c as isize * self.stride) as i64);
+            (pa, pa.map(|p| p + self.stride as i64))
+        }
+
+        /// `(x[pa], x[pb])` of every lane. Along a row (stride +-1) the two pixels are
+        /// neighbours in memory: one 16-byte load per lane. Along a column, eight scalar loads.
+        ///
+        /// # Safety
+        /// Every lane's `pa` and `pb` must index `x` (interior cells do).
+        #[target_feature(enable = "avx2")]
+        #[inline]
+        unsafe fn fetch(&self, x: &[f64], b: &Band) -> (__m256d, __m256d) {
+            let p = x.as_ptr();
+            if self.stride == 1 || self.stride == -1 {
+                let mut c = [0i32; 4];
+                _mm_storeu_si128(c.as_mut_ptr().cast(), b.c);
+                // the lower of the two pixels: pa when stride = +1, pb = pa - 1 when -1
+                let lo = if self.stride == 1 {
+                    c.map(|c| b.first + c as isize)
+                } else {
+                    c.map(|c| b.first - c as isize - 1)
+                };
+                let pair = |k: usize| _mm_loadu_pd(p.offset(lo[k]));
+                let v02 = _mm256_insertf128_pd::<1>(_mm256_castpd128_pd256(pair(0)), pair(2));
+                let v13 = _mm256_insertf128_pd::<1>(_mm256_castpd128_pd256(pair(1)), pair(3));
+                // unpacklo/hi interleave within 128-bit halves: lanes come out as 0, 1, 2, 3
+                let (low, high) = (_mm256_unpacklo_pd(v02, v13), _mm256_unpackhi_pd(v02, v13));
+                if self.stride == 1 {
+                    (low, high)
+                } else {
+                    (high, low)
+                }
+            } else {
+                // scalar loads beat two vgatherqpd here (the forward about 10% faster at
+                // N = 128..512 on the project's AMD EPYC, docs/benchmarks.md)
+                let (pa, pb) = self.pixels(b);
+                let four = |q: [i64; 4]| {
+                    let lo = _mm_loadh_pd(
+                        _mm_load_sd(p.offset(q[0] as isize)),
+                        p.offset(q[1] as isize),
+                    );
+                    let hi = _mm_loadh_pd(
+                        _mm_load_sd(p.offset(q[2] as isize)),
+                        p.offset(q[3] as isize),
+                    );
+                    _mm256_insertf128_pd::<1>(_mm256_castpd128_pd256(lo), hi)
+                };
+                (four(pa), four(pb))
+            }
+        }
+    }
+
+    /// See [`super::forward`].
+    ///
+    /// # Safety
+    /// AVX2 must be available and `x` must cover the grid.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn forward(
+        frame: &GridFrame,
+        ray: &impl Fn(usize) -> Ray,
+        x: &[f64],
+        out: &mut [f64],
+    ) {
+        let n = out.len();
+        let mut groups = out.chunks_exact_mut(4);
+        for (g, o) in groups.by_ref().enumerate() {
+            let walks: [Option<Walk>; 4] =
+                std::array::from_fn(|k| Walk::new(frame, &ray(4 * g + k)));
+            let Some((start, end)) = shared_bands(&walks) else {
+                for (o, w) in o.iter_mut().zip(&walks) {
+                    *o = scalar_sum(frame, w.as_ref(), x);
+                }
+                continue;
+            };
+            let walks = walks.map(|w| w.expect("shared_bands checked every walk"));
+            let (mut acc, mut ta) = ([0.0f64; 4], [0.0f64; 4]);
+            for k in 0..4 {
+                let w = &walks[k];
+                let mut a = 0.0;
+                let mut emit = |pa: usize, la: f64, pb: usize, lb: f64| {
+                    // SAFETY: walks emit indices inside the grid, which x covers
+                    a += unsafe { x.get_unchecked(pa) * la + x.get_unchecked(pb) * lb };
+                };
+                let t = w.general(w.j0, w.t_in, &mut emit);
+                ta[k] = w.interior(w.j0 + 1, start, t, &mut emit);
+                acc[k] = a;
+            }
+            let lanes = Lanes::of(&walks);
+            let mut tav = _mm256_loadu_pd(ta.as_ptr());
+            let mut accv = _mm256_loadu_pd(acc.as_ptr());
+            for j in start..end {
+                let b = lanes.band(j, tav);
+                // SAFETY: interior cells c and c + 1 lie inside the grid, which x covers
+                let (xa, xb) = lanes.fetch(x, &b);
+                let sum = _mm256_add_pd(_mm256_mul_pd(xa, b.la), _mm256_mul_pd(xb, b.lb));
+                accv = _mm256_add_pd(accv, sum);
+                tav = b.tb;
+            }
+            _mm256_storeu_pd(ta.as_mut_ptr(), tav);
+            _mm256_storeu_pd(acc.as_mut_ptr(), accv);
+            for k in 0..4 {
+                let w = &walks[k];
+                let mut a = acc[k];
+                let mut emit = |pa: usize, la: f64, pb: usize, lb: f64| {
+                    // SAFETY: as above
+                    a += unsafe { x.get_unchecked(pa) * la + x.get_unchecked(pb) * lb };
+                };
+                let t = w.interior(end, w.jl, ta[k], &mut emit);
+                w.tail(w.jl, t, &mut emit);
+                o[k] = a * frame.h;
+            }
+        }
+        let rest = groups.into_remainder();
+        let done = n - rest.len();
+        for (j, o) in rest.iter_mut().enumerate() {
+            *o = scalar_sum(frame, Walk::new(frame, &ray(done + j)).as_ref(), x);
+        }
+    }
+
+    /// See [`super::adjoint`].
+    ///
+    /// # Safety
+    /// AVX2 must be available and `out` must cover the grid.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn adjoint(
+        frame: &GridFrame,
+        ray: &impl Fn(usize) -> Ray,
+        y: &[f64],
+        out: &mut [f64],
+    ) {
+        let mut groups = y.chunks_exact(4);
+        for (g, w4) in groups.by_ref().enumerate() {
+            if w4.iter().all(|&w| w == 0.0) {
+                continue;
+            }
+            let walks: [Option<Walk>; 4] =
+                std::array::from_fn(|k| Walk::new(frame, &ray(4 * g + k)));
+            let Some((start, end)) = shared_bands(&walks) else {
+                for (&w, walk) in w4.iter().zip(&walks) {
+                    if w != 0.0 {
+                        scalar_scatter(frame, walk.as_ref(), w, out);
+                    }
+                }
+                continue;
+            };
+            // A lane whose weight is zero adds (+-0) * length = +-0 to its pixels: no change
+            // to any sum, as if it had been skipped like the scalar path skips it.
+            let walks = walks.map(|w| w.expect("shared_bands checked every walk"));
+            let wh: [f64; 4] = std::array::from_fn(|k| w4[k] * frame.h);
+            let mut ta = [0.0f64; 4];
+            for k in 0..4 {
+                let w = &walks[k];
+                let mut emit = |pa: usize, la: f64, pb: usize, lb: f64| {
+                    // SAFETY: walks emit indices inside the grid, which out covers
+                    unsafe {
+                        *out.get_unchecked_mut(pa) += wh[k] * la;
+                        *out.get_unchecked_mut(pb) += wh[k] * lb;
+                    }
+                };
+                let t = w.general(w.j0, w.t_in, &mut emit);
+                ta[k] = w.interior(w.j0 + 1, start, t, &mut emit);
+            }
+            let lanes = Lanes::of(&walks);
+            let whv = _mm256_loadu_pd(wh.as_ptr());
+            let mut tav = _mm256_loadu_pd(ta.as_ptr());
+            let (mut wa, mut wb) = ([0.0f64; 4], [0.0f64; 4]);
+            for j in start..end {
+                let b = lanes.band(j, tav);
+                let (pa, pb) = lanes.pixels(&b);
+                _mm256_storeu_pd(wa.as_mut_ptr(), _mm256_mul_pd(whv, b.la));
+                _mm256_storeu_pd(wb.as_mut_ptr(), _mm256_mul_pd(whv, b.lb));
+                for k in 0..4 {
+                    // SAFETY: interior cells lie inside the grid, which out covers
+                    *out.get_unchecked_mut(pa[k] as usize) += wa[k];
+                    *out.get_unchecked_mut(pb[k] as usize) += wb[k];
+                }
+                tav = b.tb;
+            }
+            _mm256_storeu_pd(ta.as_mut_ptr(), tav);
+            for k in 0..4 {
+                let w = &walks[k];
+                let mut emit = |pa: usize, la: f64, pb: usize, lb: f64| {
+                    // SAFETY: as above
+                    unsafe {
+                        *out.get_unchecked_mut(pa) += wh[k] * la;
+                        *out.get_unchecked_mut(pb) += wh[k] * lb;
+                    }
+                };
+                let t = w.interior(end, w.jl, ta[k], &mut emit);
+                w.tail(w.jl, t, &mut emit);
+            }
+        }
+        let done = y.len() - groups.remainder().len();
+        for (j, &w) in y.iter().enumerate().skip(done) {
+            if w != 0.0 {
+                scalar_scatter(frame, Walk::new(frame, &ray(j)).as_ref(), w, out);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::ImageGrid;
+    use rand::{Rng, SeedableRng};
+
+    /// Fans of `n_rays` rays from random sources (near and far, any angle, some views exactly
+    /// on the axes), on grids of odd and even, square and oblong shapes.
+    fn fans(seed: u64) -> Vec<(GridFrame, Vec<Ray>)> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut out = Vec::new();
+        for (nx, ny) in [(2, 2), (3, 7), (16, 16), (33, 20), (64, 64), (128, 97)] {
+            let grid = ImageGrid::new(nx, ny, 0.7).unwrap();
+            let r_image = 0.5 * 0.7 * ((nx * nx + ny * ny) as f64).sqrt();
+            for v in 0..12 {
+                let angle = if v % 4 == 0 {
+                    std::f64::consts::FRAC_PI_2 * (v / 4) as f64
+                } else {
+                    rng.random_range(0.0..std::f64::consts::TAU)
+                };
+                let dist = r_image * rng.random_range(1.05..4.0);
+                let src = [dist * angle.cos(), dist * angle.sin()];
+                let half = (r_image / dist).asin() * rng.random_range(0.8..1.3);
+                let n_rays = rng.random_range(1..3 * nx.max(ny));
+                let rays = (0..n_rays)
+                    .map(|j| {
+                        let a = angle + std::f64::consts::PI - half
+                            + 2.0 * half * (j as f64 + 0.5) / n_rays as f64;
+                        Ray {
+                            origin: src,
+                            direction: [a.cos(), a.sin()],
+                        }
+                    })
+                    .collect();
+                out.push((GridFrame::new(&grid), rays));
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn lanes_equal_the_scalar_kernel_bit_for_bit() {
+        if !simd_enabled() {
+            eprintln!("no AVX2 here (or TOMOCAL_NO_SIMD set): both paths are scalar");
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let mut grouped = 0;
+        for (frame, rays) in fans(11) {
+            let n_pix = frame.nx * frame.ny;
+            let x: Vec<f64> = (0..n_pix).map(|_| rng.random_range(-1.0..2.0)).collect();
+            let ray = |j: usize| rays[j];
+            let (mut fast, mut slow) = (vec![0.0; rays.len()], vec![0.0; rays.len()]);
+            forward(&frame, ray, &x, &mut fast, true);
+            forward(&frame, ray, &x, &mut slow, false);
+            for (j, (a, b)) in fast.iter().zip(&slow).enumerate() {
+                assert_eq!(a.to_bits(), b.to_bits(), "ray {j}: {a} vs {b}");
+            }
+            // zeros among the weights exercise the lanes' handling of skipped rays
+            let y: Vec<f64> = (0..rays.len())
+                .map(|_| {
+                    if rng.random_bool(0.2) {
+                        0.0
+                    } else {
+                        rng.random_range(-1.0..1.0)
+                    }
+                })
+                .collect();
+            let (mut fast, mut slow) = (vec![0.5; n_pix], vec![0.5; n_pix]);
+            adjoint(&frame, ray, &y, &mut fast, true);
+            adjoint(&frame, ray, &y, &mut slow, false);
+            for (p, (a, b)) in fast.iter().zip(&slow).enumerate() {
+                assert_eq!(a.to_bits(), b.to_bits(), "pixel {p}: {a} vs {b}");
+            }
+            let walks: Vec<_> = rays.iter().map(|r| Walk::new(&frame, r)).collect();
+            grouped += walks
+                .chunks_exact(4)
+                .filter(|w| shared_bands(&[w[0], w[1], w[2], w[3]]).is_some())
+                .count();
+        }
+        // the test means something only if many groups took the lanes
+        assert!(grouped > 500, "only {grouped} groups shared bands");
+    }
+
+    #[test]
+    fn lanes_agree_with_the_exact_oracle_on_a_constant_image() {
+        // a constant image's ray sum is the chord through the image box, computed directly
+        for (frame, rays) in fans(5) {
+            let x = vec![1.0; frame.nx * frame.ny];
+            let mut out = vec![0.0; rays.len()];
+            forward(&frame, |j| rays[j], &x, &mut out, true);
+            let (w, h) = (frame.nx as f64 * frame.h, frame.ny as f64 * frame.h);
+            for (r, &got) in rays.iter().zip(&out) {
+                let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
+                for (o, d, half) in [
+                    (r.origin[0], r.direction[0], w / 2.0),
+                    (r.origin[1], r.direction[1], h / 2.0),
+                ] {
+                    if d != 0.0 {
+                        let (a, b) = ((-half - o) / d, (half - o) / d);
+                        lo = lo.max(a.min(b));
+                        hi = hi.min(a.max(b));
+                    }
+                }
+                let chord = (hi - lo).max(0.0);
+                assert!(
+                    (got - chord).abs() < 1e-9 * chord.max(1.0),
+                    "{got} vs {chord}"
+                );
+            }
+        }
+    }
+}

@@ -1,0 +1,1169 @@
+//! `tomocal._native`: the Rust half of the Python package. It takes float64, C-contiguous numpy
+//! arrays without copying them, releases the GIL around every heavy call, and turns tomocal's
+//! errors into Python exceptions carrying the Rust message. The friendly API (ASTRA dicts,
+//! scipy operators, result classes, progress bars) is the Python half, `python/tomocal/`.
+
+use numpy::{
+    IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods,
+};
+use pyo3::create_exception;
+use pyo3::exceptions::{PyKeyboardInterrupt, PyOSError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::{PyBool, PyDict, PyList};
+use tomocal::bcd::{
+    calibrate_model_observed, BcdRecord, FirstImage, GeometryStep, ModelOptions, ModelProblem,
+    ModelRecord, VarProOptions,
+};
+use tomocal::data::MeasuredScan;
+use tomocal::fbp::Filter;
+use tomocal::geometry::astra::{import_vec_views, AstraGeometry, FanFlat, ProjGeom};
+use tomocal::geometry::{
+    Detector, FanBeam, FanFlatVec, ImageGrid, ParamLayout, VecScan, ViewParams,
+};
+use tomocal::linear::{
+    Cgls, CglsOptions, Fista, FistaOptions, HybridLsqr, HybridLsqrOptions, Irn, IrnOptions,
+    LinearRecord, Lsqr, LsqrOptions, Penalty,
+};
+use tomocal::model::{DetectorShift, DetectorTilt, GeometryModel, RigidMotion, Sharing};
+use tomocal::observe::{Control, Observer, ProgressEvent};
+use tomocal::phantom::{Frame, Phantom};
+use tomocal::projector::MatrixFreeProjector;
+use tomocal::{
+    Anderson, Bcd, BcdOptions, BcdProblem, Bounds, Fbp, FbpOptions, ImplicitFiltering,
+    LinearMethod, LinearOperator, LinearProblem, LinearSolver, NoAcceleration, Par,
+};
+
+/// `(rows, cols, pixel_size)` of an image grid.
+type GridShape = (usize, usize, f64);
+/// A detector for pickling: `(kind, a, b, c, d)` (see `Geometry::_state`).
+type DetectorState = (String, f64, f64, f64, f64);
+
+create_exception!(
+    _native,
+    TomocalError,
+    PyValueError,
+    "An error reported by tomocal (bad input, impossible geometry, ...); the message names the offending value."
+);
+
+/// tomocal's error as a Python exception: I/O errors as `OSError`, the rest as `TomocalError`.
+fn py_err(e: tomocal::Error) -> PyErr {
+    match e {
+        tomocal::Error::Io { .. } => PyOSError::new_err(e.to_string()),
+        e => TomocalError::new_err(e.to_string()),
+    }
+}
+
+trait OrPy<T> {
+    fn py(self) -> PyResult<T>;
+}
+
+impl<T> OrPy<T> for tomocal::Result<T> {
+    fn py(self) -> PyResult<T> {
+        self.map_err(py_err)
+    }
+}
+
+/// The data of a float64 array without a copy; the Python side has checked dtype, layout and
+/// shape with messages of its own, so this only guards against a direct call of `_native`.
+fn slice<'a>(a: &'a PyReadonlyArrayDyn<'_, f64>, name: &str) -> PyResult<&'a [f64]> {
+    a.as_slice().map_err(|_| {
+        PyValueError::new_err(format!(
+            "{name} is not C-contiguous: pass numpy.ascontiguousarray({name})"
+        ))
+    })
+}
+
+/// The address `slice` reads from (a test checks it is the array's own buffer: no copy).
+#[pyfunction]
+fn _data_address(a: PyReadonlyArrayDyn<'_, f64>) -> PyResult<usize> {
+    Ok(slice(&a, "array")?.as_ptr() as usize)
+}
+
+/// A flat float64 input of `len` finite values, borrowed (checked once, here, for every entry).
+fn input<'a>(
+    a: &'a PyReadonlyArrayDyn<'_, f64>,
+    name: &'static str,
+    len: usize,
+) -> PyResult<&'a [f64]> {
+    let v = slice(a, name)?;
+    check_len(name, len, v.len())?;
+    finite(name, v)?;
+    Ok(v)
+}
+
+fn finite(name: &str, v: &[f64]) -> PyResult<()> {
+    match v.iter().position(|x| !x.is_finite()) {
+        None => Ok(()),
+        Some(i) => Err(py_err(tomocal::Error::NonFinite {
+            what: name.to_string(),
+            index: i,
+            value: v[i],
+        })),
+    }
+}
+
+fn par(threads: usize) -> Par {
+    if threads == 1 {
+        Par::Seq
+    } else {
+        Par::rayon(threads)
+    }
+}
+
+fn grid(rows: usize, cols: usize, pixel_size: f64) -> PyResult<ImageGrid> {
+    ImageGrid::new(cols, rows, pixel_size).py()
+}
+
+fn array2<'py>(
+    py: Python<'py>,
+    v: Vec<f64>,
+    rows: usize,
+    cols: usize,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    v.into_pyarray(py).reshape([rows, cols])
+}
+
+// ---------------------------------------------------------------------------------------------
+// Geometry
+
+/// A fan-beam scan: tomocal's per-view geometry plus whether the user's detector pixels run in
+/// the opposite order (ASTRA `fanflat_vec` rows whose axis points the other way).
+#[pyclass(frozen, module = "tomocal._native")]
+#[derive(Clone)]
+struct Geometry {
+    scan: FanBeam,
+    reversed: bool,
+}
+
+impl Geometry {
+    fn new(scan: FanBeam) -> Self {
+        Self {
+            scan,
+            reversed: false,
+        }
+    }
+
+    /// A sinogram in the user's pixel order put into tomocal's (or back: the map is its own
+    /// inverse).
+    fn reorder(&self, mut sino: Vec<f64>) -> Vec<f64> {
+        if self.reversed {
+            sino.chunks_mut(self.scan.n_rays())
+                .for_each(|r| r.reverse());
+        }
+        sino
+    }
+
+    /// The sinogram in tomocal's order: borrowed as it is, or reordered into a copy.
+    fn sinogram_in<'a>(&self, b: &'a [f64]) -> std::borrow::Cow<'a, [f64]> {
+        if self.reversed {
+            std::borrow::Cow::Owned(self.reorder(b.to_vec()))
+        } else {
+            std::borrow::Cow::Borrowed(b)
+        }
+    }
+
+    fn proj_geom(&self) -> PyResult<ProjGeom> {
+        let g = ProjGeom::from_fan_beam(&self.scan).py()?;
+        if !self.reversed {
+            return Ok(g);
+        }
+        // the user's rows ran the other way: give them back as they came
+        let ProjGeom::FanFlatVec { det_count, vectors } = g.to_vec().py()? else {
+            unreachable!("to_vec returns vector rows")
+        };
+        let vectors = vectors
+            .into_iter()
+            .map(|mut r| {
+                r.detector_step = [-r.detector_step[0], -r.detector_step[1]];
+                r
+            })
+            .collect();
+        Ok(ProjGeom::FanFlatVec { det_count, vectors })
+    }
+}
+
+#[pymethods]
+impl Geometry {
+    /// ASTRA's parametric `fanflat` (angles in radians, lengths in ASTRA's world unit).
+    #[staticmethod]
+    fn fanflat(
+        det_width: f64,
+        det_count: usize,
+        angles: Vec<f64>,
+        source_origin: f64,
+        origin_det: f64,
+    ) -> PyResult<Self> {
+        let ff = FanFlat::new(det_width, det_count, angles, source_origin, origin_det).py()?;
+        Ok(Self::new(ff.to_fan_beam().py()?))
+    }
+
+    /// ASTRA `fanflat_vec` rows `(n_views, 6)`: source, detector centre, detector pixel step.
+    #[staticmethod]
+    fn fanflat_vec(vectors: PyReadonlyArrayDyn<'_, f64>, det_count: usize) -> PyResult<Self> {
+        let v = slice(&vectors, "vectors")?;
+        if vectors.shape().len() != 2 || vectors.shape()[1] != 6 {
+            return Err(PyValueError::new_err(format!(
+                "vectors has shape {:?}, expected (n_views, 6)",
+                vectors.shape()
+            )));
+        }
+        let rows: Vec<FanFlatVec> = v
+            .chunks(6)
+            .map(|c| FanFlatVec::from_array([c[0], c[1], c[2], c[3], c[4], c[5]]))
+            .collect();
+        let import = import_vec_views(&rows, det_count).py()?;
+        Ok(Self {
+            scan: import.geometry,
+            reversed: import.reversed,
+        })
+    }
+
+    /// The paper's arc detector: source angles (degrees), one source distance, `n_rays` rays
+    /// spread evenly over `fan_angle_deg`.
+    #[staticmethod]
+    fn arc(
+        angles_deg: Vec<f64>,
+        distance: f64,
+        n_rays: usize,
+        fan_angle_deg: f64,
+    ) -> PyResult<Self> {
+        let det = Detector::arc(n_rays, fan_angle_deg.to_radians()).py()?;
+        Ok(Self::new(
+            FanBeam::from_degrees(&angles_deg, distance, det).py()?,
+        ))
+    }
+
+    /// A flat detector in tomocal's own terms: source angles (degrees), one source distance,
+    /// `n_pixels` of `pixel_width` at `source_detector_distance`, centre shifted by `offset`.
+    #[staticmethod]
+    #[pyo3(signature = (angles_deg, distance, n_pixels, pixel_width, source_detector_distance, offset = 0.0))]
+    fn flat(
+        angles_deg: Vec<f64>,
+        distance: f64,
+        n_pixels: usize,
+        pixel_width: f64,
+        source_detector_distance: f64,
+        offset: f64,
+    ) -> PyResult<Self> {
+        let det = Detector::Flat {
+            n_pixels,
+            pixel_width,
+            source_detector_distance,
+            offset,
+        };
+        det.validate().py()?;
+        Ok(Self::new(
+            FanBeam::from_degrees(&angles_deg, distance, det).py()?,
+        ))
+    }
+
+    /// Parses ASTRA's `proj_geom` (and optional `vol_geom`) written as JSON; returns the
+    /// geometry and `(rows, cols, pixel_size)` of the volume, or None.
+    #[staticmethod]
+    fn _from_astra_json(text: &str) -> PyResult<(Self, Option<GridShape>)> {
+        let g = AstraGeometry::from_json_str(text).py()?;
+        let import = g.proj.import().py()?;
+        let grid = g.grid.map(|g| (g.ny(), g.nx(), g.pixel_size()));
+        Ok((
+            Self {
+                scan: import.geometry,
+                reversed: import.reversed,
+            },
+            grid,
+        ))
+    }
+
+    /// ASTRA's `proj_geom` as JSON: parametric `fanflat` when the scan is one, else
+    /// `fanflat_vec` (an arc detector has no ASTRA 2D equivalent and raises).
+    fn _to_astra_json(&self) -> PyResult<String> {
+        let g = AstraGeometry {
+            proj: self.proj_geom()?,
+            grid: None,
+        };
+        Ok(g.to_json_string())
+    }
+
+    /// Everything the geometry is, for pickling: per-view `(angle rad, distance)`, the detector
+    /// as `(kind, a, b, c, d)`, and the pixel order.
+    fn _state(&self) -> (Vec<(f64, f64)>, DetectorState, bool) {
+        let views = self
+            .scan
+            .views()
+            .iter()
+            .map(|v| (v.angle, v.distance))
+            .collect();
+        let det = match *self.scan.detector() {
+            Detector::Flat {
+                n_pixels,
+                pixel_width,
+                source_detector_distance,
+                offset,
+            } => (
+                "flat".into(),
+                n_pixels as f64,
+                pixel_width,
+                source_detector_distance,
+                offset,
+            ),
+            Detector::Arc { n_rays, fan_angle } => {
+                ("arc".into(), n_rays as f64, fan_angle, 0.0, 0.0)
+            }
+        };
+        (views, det, self.reversed)
+    }
+
+    /// The inverse of `_state`.
+    #[staticmethod]
+    fn _from_state(views: Vec<(f64, f64)>, det: DetectorState, reversed: bool) -> PyResult<Self> {
+        let (kind, a, b, c, d) = det;
+        let detector = match kind.as_str() {
+            "flat" => Detector::Flat {
+                n_pixels: a as usize,
+                pixel_width: b,
+                source_detector_distance: c,
+                offset: d,
+            },
+            "arc" => Detector::Arc {
+                n_rays: a as usize,
+                fan_angle: b,
+            },
+            other => return Err(PyValueError::new_err(format!("detector kind {other:?}"))),
+        };
+        let views = views
+            .into_iter()
+            .map(|(t, r)| ViewParams::new(t, r))
+            .collect();
+        Ok(Self {
+            scan: FanBeam::new(views, detector).py()?,
+            reversed,
+        })
+    }
+
+    /// The `fanflat_vec` rows `(n_views, 6)` in the user's pixel order.
+    #[getter]
+    fn vectors<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let ProjGeom::FanFlatVec { vectors, .. } = self.proj_geom()?.to_vec().py()? else {
+            unreachable!("to_vec returns vector rows")
+        };
+        let n = vectors.len();
+        let flat: Vec<f64> = vectors.iter().flat_map(|r| r.to_array()).collect();
+        array2(py, flat, n, 6)
+    }
+
+    #[getter]
+    fn n_views(&self) -> usize {
+        self.scan.n_views()
+    }
+
+    #[getter]
+    fn n_rays(&self) -> usize {
+        self.scan.n_rays()
+    }
+
+    /// Whether the user's pixel order is the reverse of tomocal's.
+    #[getter]
+    fn reversed(&self) -> bool {
+        self.reversed
+    }
+
+    /// `"flat"` or `"arc"`.
+    #[getter]
+    fn detector(&self) -> &'static str {
+        match self.scan.detector() {
+            Detector::Flat { .. } => "flat",
+            Detector::Arc { .. } => "arc",
+        }
+    }
+
+    /// The detector's parameters as a dict (lengths in the scan's unit, angles in degrees).
+    fn detector_params<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        match *self.scan.detector() {
+            Detector::Flat {
+                n_pixels,
+                pixel_width,
+                source_detector_distance,
+                offset,
+            } => {
+                d.set_item("kind", "flat")?;
+                d.set_item("n_pixels", n_pixels)?;
+                d.set_item("pixel_width", pixel_width)?;
+                d.set_item("source_detector_distance", source_detector_distance)?;
+                d.set_item("offset", offset)?;
+            }
+            Detector::Arc { n_rays, fan_angle } => {
+                d.set_item("kind", "arc")?;
+                d.set_item("n_rays", n_rays)?;
+                d.set_item("fan_angle_deg", fan_angle.to_degrees())?;
+            }
+        }
+        Ok(d)
+    }
+
+    /// tomocal's source angle of each view, degrees (`theta`, docs/conventions.md).
+    #[getter]
+    fn angles_deg<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.scan.angles_deg().into_pyarray(py)
+    }
+
+    /// Source-to-centre distance of each view.
+    #[getter]
+    fn distances<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        let d: Vec<f64> = self.scan.views().iter().map(|v| v.distance).collect();
+        d.into_pyarray(py)
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "Geometry({} views, {} {} detector pixels{})",
+            self.scan.n_views(),
+            self.scan.n_rays(),
+            self.detector(),
+            if self.reversed {
+                ", reversed pixel order"
+            } else {
+                ""
+            }
+        )
+    }
+
+    fn __eq__(&self, other: &Self) -> bool {
+        self.scan == other.scan && self.reversed == other.reversed
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Projection
+
+/// A matrix-free projector for one geometry on one grid (built once, applied many times).
+#[pyclass(frozen, module = "tomocal._native")]
+struct Projector {
+    op: MatrixFreeProjector,
+    geometry: Geometry,
+}
+
+#[pymethods]
+impl Projector {
+    #[new]
+    fn py_new(geometry: &Geometry, rows: usize, cols: usize, pixel_size: f64) -> PyResult<Self> {
+        let op =
+            MatrixFreeProjector::new(grid(rows, cols, pixel_size)?, geometry.scan.clone()).py()?;
+        Ok(Self {
+            op,
+            geometry: geometry.clone(),
+        })
+    }
+
+    /// `(n_views * n_rays, rows * cols)`.
+    #[getter]
+    fn shape(&self) -> (usize, usize) {
+        (self.op.nrows(), self.op.ncols())
+    }
+
+    /// `A x` for a flat image `x` (row-major); the sinogram, flat, in the user's pixel order.
+    #[pyo3(signature = (x, threads = 0))]
+    fn forward<'py>(
+        &self,
+        py: Python<'py>,
+        x: PyReadonlyArrayDyn<'py, f64>,
+        threads: usize,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let xs = input(&x, "image", self.op.ncols())?;
+        let y = py.detach(|| {
+            let mut y = vec![0.0; self.op.nrows()];
+            self.op.apply(xs, &mut y, par(threads));
+            self.geometry.reorder(y)
+        });
+        Ok(y.into_pyarray(py))
+    }
+
+    /// `A^T y` for a flat sinogram in the user's pixel order; the image, flat.
+    #[pyo3(signature = (y, threads = 0))]
+    fn adjoint<'py>(
+        &self,
+        py: Python<'py>,
+        y: PyReadonlyArrayDyn<'py, f64>,
+        threads: usize,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let ys = input(&y, "sinogram", self.op.nrows())?;
+        let x = py.detach(|| {
+            let ys = self.geometry.sinogram_in(ys);
+            let mut x = vec![0.0; self.op.ncols()];
+            self.op.apply_adjoint(&ys, &mut x, par(threads));
+            x
+        });
+        Ok(x.into_pyarray(py))
+    }
+
+    /// Median seconds of `reps` forward projections timed inside Rust (the yardstick of the
+    /// call-overhead measurement).
+    fn _time_forward(
+        &self,
+        py: Python<'_>,
+        x: PyReadonlyArrayDyn<'_, f64>,
+        reps: usize,
+        threads: usize,
+    ) -> PyResult<f64> {
+        let xs = input(&x, "image", self.op.ncols())?;
+        Ok(py.detach(|| {
+            median_seconds(reps, || {
+                let mut y = vec![0.0; self.op.nrows()];
+                self.op.apply(xs, &mut y, par(threads));
+                std::hint::black_box(self.geometry.reorder(y));
+            })
+        }))
+    }
+}
+
+fn median_seconds(reps: usize, mut f: impl FnMut()) -> f64 {
+    let mut t: Vec<f64> = (0..reps.max(1))
+        .map(|_| {
+            let s = std::time::Instant::now();
+            f();
+            s.elapsed().as_secs_f64()
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    t[t.len() / 2]
+}
+
+fn check_len(name: &'static str, expected: usize, found: usize) -> PyResult<()> {
+    if expected == found {
+        Ok(())
+    } else {
+        Err(py_err(tomocal::Error::DimensionMismatch {
+            what: name,
+            expected,
+            found,
+        }))
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Progress, cancellation and Ctrl-C
+
+/// Calls the user's callback (when given) with each record as a dict, checks for Ctrl-C, and
+/// stops the run when the callback returns `False`, raises, or a signal arrives.
+struct PyObserver {
+    callback: Option<Py<PyAny>>,
+    /// The exception the callback raised (re-raised after the run).
+    error: Option<PyErr>,
+    /// A KeyboardInterrupt (or another signal handler's exception) arrived.
+    interrupted: Option<PyErr>,
+    /// Records the Rust loop may not have shown (cancellation is checked between them).
+    pending_interrupt: bool,
+}
+
+impl PyObserver {
+    fn new(callback: Option<Py<PyAny>>) -> Self {
+        Self {
+            callback,
+            error: None,
+            interrupted: None,
+            pending_interrupt: false,
+        }
+    }
+
+    fn signals(&mut self, py: Python<'_>) {
+        if self.interrupted.is_none() {
+            if let Err(e) = py.check_signals() {
+                self.interrupted = Some(e);
+                self.pending_interrupt = true;
+            }
+        }
+    }
+
+    fn step(&mut self, fill: impl FnOnce(&Bound<'_, PyDict>) -> PyResult<()>) -> Control {
+        Python::attach(|py| {
+            self.signals(py);
+            if self.interrupted.is_some() || self.error.is_some() {
+                return Control::Stop;
+            }
+            let Some(cb) = &self.callback else {
+                return Control::Continue;
+            };
+            let out = (|| {
+                let d = PyDict::new(py);
+                fill(&d)?;
+                cb.call1(py, (d,))
+            })();
+            match out {
+                Ok(v)
+                    if v.bind(py).is_instance_of::<PyBool>()
+                        && !v.bind(py).is_truthy().unwrap_or(true) =>
+                {
+                    Control::Stop
+                }
+                Ok(_) => Control::Continue,
+                // Ctrl-C while the callback ran is Ctrl-C, not the callback's failure
+                Err(e) if e.is_instance_of::<PyKeyboardInterrupt>(py) => {
+                    self.interrupted = Some(e);
+                    Control::Stop
+                }
+                Err(e) => {
+                    self.error = Some(e);
+                    Control::Stop
+                }
+            }
+        })
+    }
+
+    /// After the run: the callback's exception, if it raised.
+    fn finish(&mut self) -> PyResult<bool> {
+        if let Some(e) = self.error.take() {
+            return Err(e);
+        }
+        Ok(self.interrupted.take().is_some())
+    }
+}
+
+impl Observer<LinearRecord> for PyObserver {
+    fn on_iter(&mut self, r: &LinearRecord) -> Control {
+        self.step(|d| {
+            d.set_item("iteration", r.iter)?;
+            d.set_item("relative_residual", r.rel_residual)?;
+            d.set_item("lambda", r.reg_param)?;
+            Ok(())
+        })
+    }
+}
+
+impl Observer<BcdRecord> for PyObserver {
+    fn on_iter(&mut self, r: &BcdRecord) -> Control {
+        self.step(|d| {
+            d.set_item("record", r.iter)?;
+            d.set_item("relative_residual", r.rel_residual)?;
+            d.set_item("relative_change", r.rel_change)?;
+            d.set_item("linear_iterations", r.linear_iterations)?;
+            d.set_item("lambda", r.reg_param)?;
+            d.set_item("seconds", r.elapsed.as_secs_f64())?;
+            Ok(())
+        })
+    }
+
+    fn on_progress(&mut self, _event: &ProgressEvent) {
+        // a long record still notices Ctrl-C; the run stops at the next record boundary
+        Python::attach(|py| self.signals(py));
+    }
+}
+
+impl Observer<ModelRecord> for PyObserver {
+    fn on_iter(&mut self, r: &ModelRecord) -> Control {
+        self.step(|d| {
+            d.set_item("record", r.record)?;
+            d.set_item("judged_misfit", r.judged)?;
+            Ok(())
+        })
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Solvers
+
+/// The linear solver named `method` with the options in `options` (unknown keys refused).
+fn linear_method(method: &str, options: &Bound<'_, PyDict>) -> PyResult<LinearMethod> {
+    let mut used: Vec<&str> = Vec::new();
+    // `take!(field <- "key", ...)`: each key present in `options` sets its field; all are noted
+    // as options of this method (for the message about an unknown one)
+    macro_rules! take {
+        ($($field:expr => $key:literal),* $(,)?) => {$(
+            used.push($key);
+            if let Some(v) = options.get_item($key)? {
+                $field = v.extract()?;
+            }
+        )*};
+    }
+    let m = match method {
+        "hybrid-lsqr" => {
+            let mut o = HybridLsqrOptions::default();
+            take!(o.max_iter => "max_iter", o.reorth => "reorth");
+            LinearMethod::HybridLsqr(HybridLsqr { options: o })
+        }
+        "lsqr" | "cgls" => {
+            // LSQR and CGLS take the same options with the same defaults
+            let mut o = LsqrOptions::default();
+            take!(o.max_iter => "max_iter", o.reorth => "reorth", o.res_tol => "res_tol",
+                  o.ne_tol => "ne_tol", o.noise_level => "noise_level", o.eta => "eta");
+            if method == "lsqr" {
+                LinearMethod::Lsqr(Lsqr { options: o })
+            } else {
+                LinearMethod::Cgls(Cgls {
+                    options: CglsOptions {
+                        max_iter: o.max_iter,
+                        reorth: o.reorth,
+                        res_tol: o.res_tol,
+                        ne_tol: o.ne_tol,
+                        noise_level: o.noise_level,
+                        eta: o.eta,
+                    },
+                })
+            }
+        }
+        "fista" => {
+            let mut o = FistaOptions::default();
+            let (mut tikhonov, mut l1): (Option<f64>, Option<f64>) = (None, None);
+            take!(o.max_iter => "max_iter", o.x_min => "x_min", o.x_max => "x_max",
+                  tikhonov => "tikhonov", l1 => "l1");
+            match (tikhonov, l1) {
+                (Some(_), Some(_)) => {
+                    return Err(PyValueError::new_err(
+                        "fista takes one penalty: tikhonov= or l1=, not both",
+                    ))
+                }
+                (Some(t), None) => o.penalty = Penalty::Tikhonov(t),
+                (None, Some(l)) => o.penalty = Penalty::L1(l),
+                (None, None) => {}
+            }
+            LinearMethod::Fista(Fista { options: o })
+        }
+        "irn" => {
+            let mut o = IrnOptions::default();
+            take!(o.max_total_iter => "max_iter", o.nonnegative => "nonnegative");
+            LinearMethod::Irn(Irn { options: o })
+        }
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "method '{other}': expected one of 'hybrid-lsqr', 'lsqr', 'cgls', 'fista', 'irn', 'fbp'"
+            )))
+        }
+    };
+    for key in options.keys() {
+        let key: String = key.extract()?;
+        if !used.iter().any(|u| *u == key) {
+            return Err(PyValueError::new_err(format!(
+                "option '{key}' is not an option of method '{method}' (it takes {})",
+                used.join(", ")
+            )));
+        }
+    }
+    Ok(m)
+}
+
+fn fbp_options(filter: &str) -> PyResult<FbpOptions> {
+    let filter = match filter {
+        "ram-lak" => Filter::RamLak,
+        "shepp-logan" => Filter::SheppLogan,
+        "cosine" => Filter::Cosine,
+        "hamming" => Filter::Hamming,
+        "hann" => Filter::Hann,
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "filter '{other}': expected 'ram-lak', 'shepp-logan', 'cosine', 'hamming' or 'hann'"
+            )))
+        }
+    };
+    Ok(FbpOptions {
+        filter,
+        ..Default::default()
+    })
+}
+
+/// Reconstructs `sinogram` (flat, the user's pixel order) on the grid; returns the flat image
+/// and the solver's info.
+#[pyfunction]
+#[pyo3(signature = (geometry, rows, cols, pixel_size, sinogram, method, options, threads = 0, callback = None, filter = "ram-lak"))]
+#[allow(clippy::too_many_arguments)]
+fn reconstruct<'py>(
+    py: Python<'py>,
+    geometry: &Geometry,
+    rows: usize,
+    cols: usize,
+    pixel_size: f64,
+    sinogram: PyReadonlyArrayDyn<'py, f64>,
+    method: &str,
+    options: &Bound<'py, PyDict>,
+    threads: usize,
+    callback: Option<Py<PyAny>>,
+    filter: &str,
+) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyDict>)> {
+    let g = grid(rows, cols, pixel_size)?;
+    let b = input(&sinogram, "sinogram", geometry.scan.data_len())?;
+    let info = PyDict::new(py);
+    if method == "fbp" {
+        if !options.is_empty() {
+            return Err(PyValueError::new_err(
+                "method 'fbp' takes no options but filter",
+            ));
+        }
+        let o = fbp_options(filter)?;
+        let start = std::time::Instant::now();
+        let x = py.detach(|| {
+            let b = geometry.sinogram_in(b);
+            Fbp::new(&geometry.scan, &g, &o)?.reconstruct(&b, par(threads))
+        });
+        info.set_item("seconds", start.elapsed().as_secs_f64())?;
+        info.set_item("solver", "FBP")?;
+        info.set_item("iterations", 0)?;
+        info.set_item("stop", "filtered back-projection")?;
+        info.set_item("success", true)?;
+        info.set_item("interrupted", false)?;
+        return Ok((x.py()?.into_pyarray(py), info));
+    }
+    let m = linear_method(method, options)?;
+    let mut obs = PyObserver::new(callback);
+    let start = std::time::Instant::now();
+    let res = py.detach(|| {
+        let b = geometry.sinogram_in(b);
+        let a = MatrixFreeProjector::new(g, geometry.scan.clone())?;
+        let problem = LinearProblem::new(&a, &b).with_par(par(threads));
+        m.solve(&problem, &mut obs)
+    });
+    let seconds = start.elapsed().as_secs_f64();
+    let interrupted = obs.finish()?;
+    let res = res.py()?;
+    info.set_item("seconds", seconds)?;
+    let history: Vec<f64> = res.info.history.iter().map(|r| r.rel_residual).collect();
+    info.set_item("solver", res.info.solver)?;
+    info.set_item("iterations", res.info.iterations)?;
+    info.set_item("returned_iteration", res.info.at_stop.iter)?;
+    info.set_item("stop", res.info.stop.to_string())?;
+    info.set_item("success", res.info.stop.is_success())?;
+    info.set_item("lambda", res.info.at_stop.reg_param)?;
+    info.set_item("relative_residuals", PyList::new(py, history)?)?;
+    info.set_item("forward_products", res.info.counts.forward)?;
+    info.set_item("adjoint_products", res.info.counts.adjoint)?;
+    info.set_item("interrupted", interrupted)?;
+    info.set_item("summary", res.info.to_string())?;
+    Ok((res.x.into_pyarray(py), info))
+}
+
+/// BCD calibration of (angle, distance) per block of views; returns the image, the first
+/// image, the calibrated geometry, the offsets `(n_blocks, 2)` (degrees, length) and a dict.
+#[pyfunction]
+#[pyo3(signature = (geometry, rows, cols, pixel_size, sinogram, blocks, angle_bound_deg, distance_bound, method, options, max_records = 10, stop_tol = 1e-3, geometry_step = "auto", accel = "none", first_image = "image-step", threads = 0, callback = None))]
+#[allow(clippy::too_many_arguments)]
+fn calibrate<'py>(
+    py: Python<'py>,
+    geometry: &Geometry,
+    rows: usize,
+    cols: usize,
+    pixel_size: f64,
+    sinogram: PyReadonlyArrayDyn<'py, f64>,
+    blocks: usize,
+    angle_bound_deg: f64,
+    distance_bound: f64,
+    method: &str,
+    options: &Bound<'py, PyDict>,
+    max_records: usize,
+    stop_tol: f64,
+    geometry_step: &str,
+    accel: &str,
+    first_image: &str,
+    threads: usize,
+    callback: Option<Py<PyAny>>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let g = grid(rows, cols, pixel_size)?;
+    let b = input(&sinogram, "sinogram", geometry.scan.data_len())?;
+    let m = linear_method(method, options)?;
+    let layout = ParamLayout::blocks(geometry.scan.n_views(), blocks).py()?;
+    let bounds = Bounds::per_block(&layout, angle_bound_deg.to_radians(), distance_bound).py()?;
+    let options = BcdOptions {
+        max_iter: max_records,
+        stop_tol,
+        geometry_step: match geometry_step {
+            "auto" => GeometryStep::default(),
+            "per-block" => GeometryStep::PerBlock,
+            "varpro" => GeometryStep::VariableProjection(VarProOptions::default()),
+            other => {
+                return Err(PyValueError::new_err(format!(
+                    "geometry_step '{other}': expected 'auto', 'per-block' or 'varpro'"
+                )))
+            }
+        },
+        first_image: match first_image {
+            "image-step" => FirstImage::ImageStep,
+            "fbp" => FirstImage::Fbp(FbpOptions::default()),
+            other => {
+                return Err(PyValueError::new_err(format!(
+                    "first_image '{other}': expected 'image-step' or 'fbp'"
+                )))
+            }
+        },
+        par: par(threads),
+        ..Default::default()
+    };
+    options.validate().py()?;
+    if !matches!(accel, "none" | "anderson") {
+        return Err(PyValueError::new_err(format!(
+            "accel '{accel}': expected 'none' or 'anderson'"
+        )));
+    }
+    let mut obs = PyObserver::new(callback);
+    let res = py.detach(|| {
+        let b = geometry.sinogram_in(b);
+        let problem = BcdProblem {
+            grid: g,
+            nominal: &geometry.scan,
+            layout,
+            b: &b,
+            bounds: &bounds,
+            p0: None,
+            x_true: None,
+            p_true: None,
+            gauge: Default::default(),
+        };
+        problem.validate()?;
+        let res = if accel == "anderson" {
+            Bcd::new(m, ImplicitFiltering::default(), Anderson::default())
+                .with_options(options)
+                .run(&problem, &mut obs)?
+        } else {
+            Bcd::new(m, ImplicitFiltering::default(), NoAcceleration::new())
+                .with_options(options)
+                .run(&problem, &mut obs)?
+        };
+        let calibrated = geometry.scan.with_views(res.views.clone())?;
+        let residual = |scan: &FanBeam, x: &[f64]| -> tomocal::Result<f64> {
+            let a = MatrixFreeProjector::new(g, scan.clone())?;
+            let mut r = vec![0.0; a.nrows()];
+            a.apply(x, &mut r, par(threads));
+            let num: f64 = r.iter().zip(b.iter()).map(|(p, q)| (p - q) * (p - q)).sum();
+            let den: f64 = b.iter().map(|q| q * q).sum();
+            Ok((num / den).sqrt())
+        };
+        let before = residual(&geometry.scan, &res.x_initial)?;
+        let after = residual(&calibrated, &res.x)?;
+        Ok::<_, tomocal::Error>((res, calibrated, before, after))
+    });
+    let interrupted = obs.finish()?;
+    let (res, calibrated, before, after) = res.py()?;
+    let out = PyDict::new(py);
+    out.set_item("image", res.x.clone().into_pyarray(py))?;
+    out.set_item("image_initial", res.x_initial.clone().into_pyarray(py))?;
+    out.set_item(
+        "geometry",
+        Geometry {
+            scan: calibrated,
+            reversed: geometry.reversed,
+        },
+    )?;
+    let offsets = res.block_offsets(&layout).py()?;
+    let flat: Vec<f64> = offsets
+        .iter()
+        .flat_map(|o| [o.angle_deg, o.distance])
+        .collect();
+    out.set_item("offsets", array2(py, flat, offsets.len(), 2)?)?;
+    let history = PyList::empty(py);
+    for r in &res.history {
+        let d = PyDict::new(py);
+        d.set_item("record", r.iter)?;
+        d.set_item("relative_residual", r.rel_residual)?;
+        d.set_item("relative_change", r.rel_change)?;
+        d.set_item("linear_iterations", r.linear_iterations)?;
+        d.set_item("lambda", r.reg_param)?;
+        d.set_item("seconds", r.elapsed.as_secs_f64())?;
+        history.append(d)?;
+    }
+    out.set_item("history", history)?;
+    out.set_item("stop", res.stop.to_string())?;
+    out.set_item("success", res.stop.is_success())?;
+    out.set_item("kept_start", res.kept_start)?;
+    out.set_item("relative_residual_initial", before)?;
+    out.set_item("relative_residual", after)?;
+    out.set_item("seconds", res.elapsed.as_secs_f64())?;
+    out.set_item("interrupted", interrupted)?;
+    Ok(out)
+}
+
+/// Calibration of a geometry model (detector shift, tilt, rigid motion; global or per view),
+/// exact Jacobians; returns the image, the parameters and a dict.
+#[pyfunction]
+#[pyo3(signature = (geometry, rows, cols, pixel_size, sinogram, terms, method, options, records = 12, threads = 0, callback = None))]
+#[allow(clippy::too_many_arguments)]
+fn calibrate_model<'py>(
+    py: Python<'py>,
+    geometry: &Geometry,
+    rows: usize,
+    cols: usize,
+    pixel_size: f64,
+    sinogram: PyReadonlyArrayDyn<'py, f64>,
+    terms: Vec<(String, String, f64)>,
+    method: &str,
+    options: &Bound<'py, PyDict>,
+    records: usize,
+    threads: usize,
+    callback: Option<Py<PyAny>>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let g = grid(rows, cols, pixel_size)?;
+    let b = input(&sinogram, "sinogram", geometry.scan.data_len())?;
+    let m = linear_method(method, options)?;
+    let mut model = GeometryModel::new(VecScan::from_fan_beam(&geometry.scan).py()?);
+    let mut half = Vec::new();
+    for (name, sharing, bound) in &terms {
+        let sharing = match sharing.as_str() {
+            "global" => Sharing::Global,
+            "per-view" => Sharing::PerView,
+            other => {
+                return Err(PyValueError::new_err(format!(
+                    "sharing '{other}' of '{name}': expected 'global' or 'per-view'"
+                )))
+            }
+        };
+        let before = model.n_params();
+        model = match name.as_str() {
+            "detector_shift" => model.with(DetectorShift, sharing),
+            "detector_tilt" => model.with(DetectorTilt, sharing),
+            "rigid_motion" => model.with(RigidMotion, sharing),
+            other => {
+                return Err(PyValueError::new_err(format!(
+                    "model term '{other}': expected 'detector_shift', 'detector_tilt' or 'rigid_motion'"
+                )))
+            }
+        }
+        .py()?;
+        half.extend(std::iter::repeat_n(*bound, model.n_params() - before));
+    }
+    let bounds = Bounds::around(&vec![0.0; half.len()], &half).py()?;
+    let o = ModelOptions {
+        records,
+        par: par(threads),
+        ..Default::default()
+    };
+    let mut obs = PyObserver::new(callback);
+    let res = py.detach(|| {
+        let b = geometry.sinogram_in(b);
+        let problem = ModelProblem {
+            grid: g,
+            model: &model,
+            b: &b,
+            bounds,
+            p0: None,
+        };
+        let res = calibrate_model_observed(&m, &problem, &o, &mut obs)?;
+        let rows = model.scan(&res.p)?.rows().to_vec();
+        let import = import_vec_views(&rows, geometry.scan.n_rays());
+        Ok::<_, tomocal::Error>((res, import))
+    });
+    let interrupted = obs.finish()?;
+    let (res, import) = res.py()?;
+    let out = PyDict::new(py);
+    out.set_item("image", res.x.clone().into_pyarray(py))?;
+    out.set_item("parameters", res.p.clone().into_pyarray(py))?;
+    // a tilted detector has no (angle, distance, offset) form; then only the vectors are given
+    match import {
+        Ok(i) if !i.reversed => out.set_item(
+            "geometry",
+            Geometry {
+                scan: i.geometry,
+                reversed: geometry.reversed,
+            },
+        )?,
+        _ => out.set_item("geometry", py.None())?,
+    }
+    let rows = model.scan(&res.p).py()?.rows().to_vec();
+    let n = rows.len();
+    let flat: Vec<f64> = rows
+        .iter()
+        .flat_map(|r| {
+            let mut a = r.to_array();
+            if geometry.reversed {
+                a[4] = -a[4];
+                a[5] = -a[5];
+            }
+            a
+        })
+        .collect();
+    out.set_item("vectors", array2(py, flat, n, 6)?)?;
+    out.set_item("judged_misfit", res.judged)?;
+    out.set_item("judged_misfit_initial", res.history[0].judged)?;
+    out.set_item("records", res.history.len())?;
+    out.set_item("stop", format!("{:?}", res.stop))?;
+    out.set_item("interrupted", interrupted)?;
+    Ok(out)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Data
+
+/// The modified Shepp-Logan phantom rasterized on the grid (`supersampling^2` samples a pixel).
+#[pyfunction]
+#[pyo3(signature = (rows, cols, pixel_size = 1.0, supersampling = 4))]
+fn shepp_logan<'py>(
+    py: Python<'py>,
+    rows: usize,
+    cols: usize,
+    pixel_size: f64,
+    supersampling: usize,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let g = grid(rows, cols, pixel_size)?;
+    let x = py.detach(|| {
+        Phantom::modified_shepp_logan().rasterize(&g, Frame::ImageSquare, supersampling)
+    });
+    array2(py, x.py()?, rows, cols)
+}
+
+/// Exact line integrals of the modified Shepp-Logan phantom (placed as `shepp_logan` places it)
+/// along every ray of the geometry: data no pixel projector made.
+#[pyfunction]
+#[pyo3(signature = (geometry, rows, cols, pixel_size = 1.0))]
+fn shepp_logan_sinogram<'py>(
+    py: Python<'py>,
+    geometry: &Geometry,
+    rows: usize,
+    cols: usize,
+    pixel_size: f64,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let g = grid(rows, cols, pixel_size)?;
+    let phantom = Phantom::modified_shepp_logan();
+    let y = py.detach(|| {
+        let mut y = Vec::with_capacity(geometry.scan.data_len());
+        for v in 0..geometry.scan.n_views() {
+            for ray in geometry.scan.rays(v)? {
+                y.push(phantom.line_integral(&ray, &g, Frame::ImageSquare));
+            }
+        }
+        Ok::<_, tomocal::Error>(geometry.reorder(y))
+    });
+    array2(py, y.py()?, geometry.scan.n_views(), geometry.scan.n_rays())
+}
+
+/// A measured scan (`geometry.json` + sinogram `.npy`, docs/real-data.md): the sinogram
+/// `(views, pixels)`, its geometry, `(rows, cols, pixel_size)` of the suggested grid, and the
+/// description as JSON.
+#[pyfunction]
+#[pyo3(signature = (dir, file = "sinogram.npy", view_step = 1, pixel_bin = 1, grid_bin = 1))]
+fn load_measured<'py>(
+    py: Python<'py>,
+    dir: std::path::PathBuf,
+    file: &str,
+    view_step: usize,
+    pixel_bin: usize,
+    grid_bin: usize,
+) -> PyResult<(Bound<'py, PyArray2<f64>>, Geometry, GridShape)> {
+    let scan = py.detach(|| {
+        let s = MeasuredScan::load(&dir, file)?;
+        if (view_step, pixel_bin, grid_bin) == (1, 1, 1) {
+            Ok(s)
+        } else {
+            s.reduced(&tomocal::data::Reduction {
+                view_step,
+                pixel_bin,
+                grid_bin,
+            })
+        }
+    });
+    let scan = scan.py()?;
+    let (nv, nr) = (scan.n_views(), scan.n_pixels());
+    let g = (scan.grid.ny(), scan.grid.nx(), scan.grid.pixel_size());
+    Ok((
+        array2(py, scan.sinogram, nv, nr)?,
+        Geometry::new(scan.geometry),
+        g,
+    ))
+}
+
+#[pymodule]
+fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("TomocalError", m.py().get_type::<TomocalError>())?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add_class::<Geometry>()?;
+    m.add_class::<Projector>()?;
+    m.add_function(wrap_pyfunction!(_data_address, m)?)?;
+    m.add_function(wrap_pyfunction!(reconstruct, m)?)?;
+    m.add_function(wrap_pyfunction!(calibrate, m)?)?;
+    m.add_function(wrap_pyfunction!(calibrate_model, m)?)?;
+    m.add_function(wrap_pyfunction!(shepp_logan, m)?)?;
+    m.add_function(wrap_pyfunction!(shepp_logan_sinogram, m)?)?;
+    m.add_function(wrap_pyfunction!(load_measured, m)?)?;
+    Ok(())
+}

@@ -18,7 +18,7 @@ use tomocal::data::MeasuredScan;
 use tomocal::fbp::Filter;
 use tomocal::geometry::astra::{import_vec_views, AstraGeometry, FanFlat, ProjGeom};
 use tomocal::geometry::{
-    Detector, FanBeam, FanFlatVec, ImageGrid, ParamLayout, VecScan, ViewParams,
+    Detector, FanBeam, FanFlatVec, ImageGrid, ParamLayout, Ray, VecScan, ViewParams,
 };
 use tomocal::linear::{
     Cgls, CglsOptions, Fista, FistaOptions, HybridLsqr, HybridLsqrOptions, Irn, IrnOptions,
@@ -27,7 +27,7 @@ use tomocal::linear::{
 use tomocal::model::{DetectorShift, DetectorTilt, GeometryModel, RigidMotion, Sharing};
 use tomocal::observe::{Control, Observer, ProgressEvent};
 use tomocal::phantom::{Frame, Phantom};
-use tomocal::projector::MatrixFreeProjector;
+use tomocal::projector::{MatrixFreeProjector, VecProjector};
 use tomocal::{
     Anderson, Bcd, BcdOptions, BcdProblem, Bounds, Fbp, FbpOptions, ImplicitFiltering,
     LinearMethod, LinearOperator, LinearProblem, LinearSolver, NoAcceleration, Par,
@@ -35,8 +35,6 @@ use tomocal::{
 
 /// `(rows, cols, pixel_size)` of an image grid.
 type GridShape = (usize, usize, f64);
-/// A detector for pickling: `(kind, a, b, c, d)` (see `Geometry::_state`).
-type DetectorState = (String, f64, f64, f64, f64);
 
 create_exception!(
     _native,
@@ -126,59 +124,165 @@ fn array2<'py>(
 // ---------------------------------------------------------------------------------------------
 // Geometry
 
-/// A fan-beam scan: tomocal's per-view geometry plus whether the user's detector pixels run in
-/// the opposite order (ASTRA `fanflat_vec` rows whose axis points the other way).
+/// The scan behind a `Geometry`.
+#[derive(Clone, PartialEq)]
+enum Scan {
+    /// tomocal's per-view (angle, distance) form; `reversed` when the user's detector pixels run
+    /// in the opposite order (ASTRA rows whose axis points the other way).
+    Fan { scan: FanBeam, reversed: bool },
+    /// ASTRA rows with no such form (a detector tilted against the central ray, or one that
+    /// changes from view to view), projected as they are.
+    Rows(VecScan),
+}
+
+/// A fan-beam scan in the user's pixel order.
 #[pyclass(frozen, module = "tomocal._native")]
 #[derive(Clone)]
 struct Geometry {
-    scan: FanBeam,
-    reversed: bool,
+    scan: Scan,
 }
 
 impl Geometry {
-    fn new(scan: FanBeam) -> Self {
+    fn fan(scan: FanBeam) -> Self {
         Self {
-            scan,
-            reversed: false,
+            scan: Scan::Fan {
+                scan,
+                reversed: false,
+            },
         }
+    }
+
+    /// The geometry of ASTRA rows: the per-view form when they have one, else the rows.
+    fn from_rows(rows: Vec<FanFlatVec>, n_pixels: usize) -> tomocal::Result<Self> {
+        let as_rows = VecScan::new(rows, n_pixels)?; // every row checked
+        Ok(Self {
+            scan: match import_vec_views(as_rows.rows(), n_pixels) {
+                Ok(i) => Scan::Fan {
+                    scan: i.geometry,
+                    reversed: i.reversed,
+                },
+                Err(_) => Scan::Rows(as_rows),
+            },
+        })
+    }
+
+    /// The per-view form, or an error naming `what` needs it.
+    fn fan_beam(&self, what: &str) -> PyResult<&FanBeam> {
+        match &self.scan {
+            Scan::Fan { scan, .. } => Ok(scan),
+            Scan::Rows(_) => Err(TomocalError::new_err(format!(
+                "{what} needs a geometry with one (angle, distance) per view and a common \
+                 detector; these vector rows have none (a tilted or varying detector): calibrate \
+                 them with model terms, reconstruct them with an iterative method"
+            ))),
+        }
+    }
+
+    /// The scan as vector rows in tomocal's pixel order.
+    fn vec_scan(&self) -> tomocal::Result<VecScan> {
+        match &self.scan {
+            Scan::Fan { scan, .. } => VecScan::from_fan_beam(scan),
+            Scan::Rows(v) => Ok(v.clone()),
+        }
+    }
+
+    /// The projector of this scan on `grid`.
+    fn operator(&self, grid: ImageGrid) -> tomocal::Result<Box<dyn LinearOperator + Send>> {
+        Ok(match &self.scan {
+            Scan::Fan { scan, .. } => Box::new(MatrixFreeProjector::new(grid, scan.clone())?),
+            Scan::Rows(v) => Box::new(VecProjector::new(grid, v.clone())?),
+        })
+    }
+
+    fn n_views(&self) -> usize {
+        match &self.scan {
+            Scan::Fan { scan, .. } => scan.n_views(),
+            Scan::Rows(v) => v.n_views(),
+        }
+    }
+
+    fn n_rays(&self) -> usize {
+        match &self.scan {
+            Scan::Fan { scan, .. } => scan.n_rays(),
+            Scan::Rows(v) => v.n_pixels(),
+        }
+    }
+
+    fn data_len(&self) -> usize {
+        self.n_views() * self.n_rays()
+    }
+
+    fn is_reversed(&self) -> bool {
+        matches!(self.scan, Scan::Fan { reversed: true, .. })
     }
 
     /// A sinogram in the user's pixel order put into tomocal's (or back: the map is its own
     /// inverse).
     fn reorder(&self, mut sino: Vec<f64>) -> Vec<f64> {
-        if self.reversed {
-            sino.chunks_mut(self.scan.n_rays())
-                .for_each(|r| r.reverse());
+        if self.is_reversed() {
+            let n = self.n_rays();
+            sino.chunks_mut(n).for_each(|r| r.reverse());
         }
         sino
     }
 
     /// The sinogram in tomocal's order: borrowed as it is, or reordered into a copy.
     fn sinogram_in<'a>(&self, b: &'a [f64]) -> std::borrow::Cow<'a, [f64]> {
-        if self.reversed {
+        if self.is_reversed() {
             std::borrow::Cow::Owned(self.reorder(b.to_vec()))
         } else {
             std::borrow::Cow::Borrowed(b)
         }
     }
 
-    fn proj_geom(&self) -> PyResult<ProjGeom> {
-        let g = ProjGeom::from_fan_beam(&self.scan).py()?;
-        if !self.reversed {
-            return Ok(g);
+    /// The rays of view `v`, in the user's pixel order.
+    fn view_rays(&self, v: usize) -> tomocal::Result<Vec<Ray>> {
+        match &self.scan {
+            Scan::Fan { scan, reversed } => {
+                let mut rays = scan.rays(v)?;
+                if *reversed {
+                    rays.reverse();
+                }
+                Ok(rays)
+            }
+            Scan::Rows(r) => Ok(r.view_rays(v)),
         }
-        // the user's rows ran the other way: give them back as they came
-        let ProjGeom::FanFlatVec { det_count, vectors } = g.to_vec().py()? else {
-            unreachable!("to_vec returns vector rows")
-        };
-        let vectors = vectors
-            .into_iter()
-            .map(|mut r| {
+    }
+
+    /// The vector rows in the user's pixel order.
+    fn user_rows(&self) -> PyResult<Vec<FanFlatVec>> {
+        let mut rows = self.vec_scan().py()?.rows().to_vec();
+        if self.is_reversed() {
+            for r in &mut rows {
                 r.detector_step = [-r.detector_step[0], -r.detector_step[1]];
-                r
-            })
-            .collect();
-        Ok(ProjGeom::FanFlatVec { det_count, vectors })
+            }
+        }
+        Ok(rows)
+    }
+
+    /// ASTRA's form: parametric when the scan has one, else the user's rows.
+    fn proj_geom(&self) -> PyResult<ProjGeom> {
+        if let Scan::Fan {
+            scan,
+            reversed: false,
+        } = &self.scan
+        {
+            return ProjGeom::from_fan_beam(scan).py();
+        }
+        Ok(ProjGeom::FanFlatVec {
+            det_count: self.n_rays(),
+            vectors: self.user_rows()?,
+        })
+    }
+
+    /// The calibrated geometry: `scan`'s views in this geometry's pixel order.
+    fn with_fan_beam(&self, scan: FanBeam) -> Self {
+        Self {
+            scan: Scan::Fan {
+                scan,
+                reversed: self.is_reversed(),
+            },
+        }
     }
 }
 
@@ -194,7 +298,7 @@ impl Geometry {
         origin_det: f64,
     ) -> PyResult<Self> {
         let ff = FanFlat::new(det_width, det_count, angles, source_origin, origin_det).py()?;
-        Ok(Self::new(ff.to_fan_beam().py()?))
+        Ok(Self::fan(ff.to_fan_beam().py()?))
     }
 
     /// ASTRA `fanflat_vec` rows `(n_views, 6)`: source, detector centre, detector pixel step.
@@ -207,15 +311,7 @@ impl Geometry {
                 vectors.shape()
             )));
         }
-        let rows: Vec<FanFlatVec> = v
-            .chunks(6)
-            .map(|c| FanFlatVec::from_array([c[0], c[1], c[2], c[3], c[4], c[5]]))
-            .collect();
-        let import = import_vec_views(&rows, det_count).py()?;
-        Ok(Self {
-            scan: import.geometry,
-            reversed: import.reversed,
-        })
+        Self::from_rows(rows_of(v), det_count).py()
     }
 
     /// The paper's arc detector: source angles (degrees), one source distance, `n_rays` rays
@@ -228,7 +324,7 @@ impl Geometry {
         fan_angle_deg: f64,
     ) -> PyResult<Self> {
         let det = Detector::arc(n_rays, fan_angle_deg.to_radians()).py()?;
-        Ok(Self::new(
+        Ok(Self::fan(
             FanBeam::from_degrees(&angles_deg, distance, det).py()?,
         ))
     }
@@ -252,7 +348,7 @@ impl Geometry {
             offset,
         };
         det.validate().py()?;
-        Ok(Self::new(
+        Ok(Self::fan(
             FanBeam::from_degrees(&angles_deg, distance, det).py()?,
         ))
     }
@@ -262,15 +358,14 @@ impl Geometry {
     #[staticmethod]
     fn _from_astra_json(text: &str) -> PyResult<(Self, Option<GridShape>)> {
         let g = AstraGeometry::from_json_str(text).py()?;
-        let import = g.proj.import().py()?;
         let grid = g.grid.map(|g| (g.ny(), g.nx(), g.pixel_size()));
-        Ok((
-            Self {
-                scan: import.geometry,
-                reversed: import.reversed,
-            },
-            grid,
-        ))
+        let geometry = match g.proj {
+            ProjGeom::FanFlat(f) => Self::fan(f.to_fan_beam().py()?),
+            ProjGeom::FanFlatVec { det_count, vectors } => {
+                Self::from_rows(vectors, det_count).py()?
+            }
+        };
+        Ok((geometry, grid))
     }
 
     /// ASTRA's `proj_geom` as JSON: parametric `fanflat` when the scan is one, else
@@ -283,143 +378,188 @@ impl Geometry {
         Ok(g.to_json_string())
     }
 
-    /// Everything the geometry is, for pickling: per-view `(angle rad, distance)`, the detector
-    /// as `(kind, a, b, c, d)`, and the pixel order.
-    fn _state(&self) -> (Vec<(f64, f64)>, DetectorState, bool) {
-        let views = self
-            .scan
-            .views()
-            .iter()
-            .map(|v| (v.angle, v.distance))
-            .collect();
-        let det = match *self.scan.detector() {
-            Detector::Flat {
-                n_pixels,
-                pixel_width,
-                source_detector_distance,
-                offset,
-            } => (
-                "flat".into(),
-                n_pixels as f64,
-                pixel_width,
-                source_detector_distance,
-                offset,
-            ),
-            Detector::Arc { n_rays, fan_angle } => {
-                ("arc".into(), n_rays as f64, fan_angle, 0.0, 0.0)
-            }
+    /// Everything the geometry is, for pickling: `(kind, numbers, n, reversed)`, where `kind`
+    /// is "flat" (numbers: pixel width, SDD, offset, then angle (rad) and distance per view),
+    /// "arc" (fan angle (rad), then the views) or "rows" (the vector rows), `n` the detector
+    /// pixels.
+    fn _state(&self) -> (&'static str, Vec<f64>, usize, bool) {
+        let views = |scan: &FanBeam| -> Vec<f64> {
+            scan.views()
+                .iter()
+                .flat_map(|v| [v.angle, v.distance])
+                .collect()
         };
-        (views, det, self.reversed)
+        match &self.scan {
+            Scan::Fan { scan, reversed } => match *scan.detector() {
+                Detector::Flat {
+                    n_pixels,
+                    pixel_width,
+                    source_detector_distance,
+                    offset,
+                } => {
+                    let mut d = vec![pixel_width, source_detector_distance, offset];
+                    d.extend(views(scan));
+                    ("flat", d, n_pixels, *reversed)
+                }
+                Detector::Arc { n_rays, fan_angle } => {
+                    let mut d = vec![fan_angle];
+                    d.extend(views(scan));
+                    ("arc", d, n_rays, *reversed)
+                }
+            },
+            Scan::Rows(v) => (
+                "rows",
+                v.rows().iter().flat_map(|r| r.to_array()).collect(),
+                v.n_pixels(),
+                false,
+            ),
+        }
     }
 
     /// The inverse of `_state`.
     #[staticmethod]
-    fn _from_state(views: Vec<(f64, f64)>, det: DetectorState, reversed: bool) -> PyResult<Self> {
-        let (kind, a, b, c, d) = det;
-        let detector = match kind.as_str() {
-            "flat" => Detector::Flat {
-                n_pixels: a as usize,
-                pixel_width: b,
-                source_detector_distance: c,
-                offset: d,
-            },
-            "arc" => Detector::Arc {
-                n_rays: a as usize,
-                fan_angle: b,
-            },
-            other => return Err(PyValueError::new_err(format!("detector kind {other:?}"))),
+    fn _from_state(kind: &str, numbers: Vec<f64>, n: usize, reversed: bool) -> PyResult<Self> {
+        let bad = || PyValueError::new_err(format!("not a geometry state: {kind}, {n}"));
+        let fan = |detector: Detector, views: &[f64]| -> PyResult<Self> {
+            if !views.len().is_multiple_of(2) {
+                return Err(bad());
+            }
+            let views = views
+                .chunks(2)
+                .map(|v| ViewParams::new(v[0], v[1]))
+                .collect();
+            Ok(Self {
+                scan: Scan::Fan {
+                    scan: FanBeam::new(views, detector).py()?,
+                    reversed,
+                },
+            })
         };
-        let views = views
-            .into_iter()
-            .map(|(t, r)| ViewParams::new(t, r))
-            .collect();
-        Ok(Self {
-            scan: FanBeam::new(views, detector).py()?,
-            reversed,
-        })
+        match (kind, numbers.as_slice()) {
+            ("flat", [w, sdd, offset, views @ ..]) => fan(
+                Detector::Flat {
+                    n_pixels: n,
+                    pixel_width: *w,
+                    source_detector_distance: *sdd,
+                    offset: *offset,
+                },
+                views,
+            ),
+            ("arc", [fan_angle, views @ ..]) => fan(
+                Detector::Arc {
+                    n_rays: n,
+                    fan_angle: *fan_angle,
+                },
+                views,
+            ),
+            ("rows", v) if v.len().is_multiple_of(6) => Ok(Self {
+                scan: Scan::Rows(VecScan::new(rows_of(v), n).py()?),
+            }),
+            _ => Err(bad()),
+        }
     }
 
     /// The `fanflat_vec` rows `(n_views, 6)` in the user's pixel order.
     #[getter]
     fn vectors<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        let ProjGeom::FanFlatVec { vectors, .. } = self.proj_geom()?.to_vec().py()? else {
-            unreachable!("to_vec returns vector rows")
-        };
-        let n = vectors.len();
-        let flat: Vec<f64> = vectors.iter().flat_map(|r| r.to_array()).collect();
+        let rows = self.user_rows()?;
+        let n = rows.len();
+        let flat: Vec<f64> = rows.iter().flat_map(|r| r.to_array()).collect();
         array2(py, flat, n, 6)
     }
 
-    #[getter]
-    fn n_views(&self) -> usize {
-        self.scan.n_views()
+    #[getter(n_views)]
+    fn py_n_views(&self) -> usize {
+        self.n_views()
     }
 
-    #[getter]
-    fn n_rays(&self) -> usize {
-        self.scan.n_rays()
+    #[getter(n_rays)]
+    fn py_n_rays(&self) -> usize {
+        self.n_rays()
     }
 
     /// Whether the user's pixel order is the reverse of tomocal's.
     #[getter]
     fn reversed(&self) -> bool {
-        self.reversed
+        self.is_reversed()
     }
 
-    /// `"flat"` or `"arc"`.
+    /// `"flat"`, `"arc"`, or `"vector"` (rows with no per-view form).
     #[getter]
     fn detector(&self) -> &'static str {
-        match self.scan.detector() {
-            Detector::Flat { .. } => "flat",
-            Detector::Arc { .. } => "arc",
+        match &self.scan {
+            Scan::Fan { scan, .. } => match scan.detector() {
+                Detector::Flat { .. } => "flat",
+                Detector::Arc { .. } => "arc",
+            },
+            Scan::Rows(_) => "vector",
         }
     }
 
     /// The detector's parameters as a dict (lengths in the scan's unit, angles in degrees).
     fn detector_params<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let d = PyDict::new(py);
-        match *self.scan.detector() {
-            Detector::Flat {
-                n_pixels,
-                pixel_width,
-                source_detector_distance,
-                offset,
-            } => {
-                d.set_item("kind", "flat")?;
-                d.set_item("n_pixels", n_pixels)?;
-                d.set_item("pixel_width", pixel_width)?;
-                d.set_item("source_detector_distance", source_detector_distance)?;
-                d.set_item("offset", offset)?;
-            }
-            Detector::Arc { n_rays, fan_angle } => {
-                d.set_item("kind", "arc")?;
-                d.set_item("n_rays", n_rays)?;
-                d.set_item("fan_angle_deg", fan_angle.to_degrees())?;
-            }
+        d.set_item("kind", self.detector())?;
+        match &self.scan {
+            Scan::Fan { scan, .. } => match *scan.detector() {
+                Detector::Flat {
+                    n_pixels,
+                    pixel_width,
+                    source_detector_distance,
+                    offset,
+                } => {
+                    d.set_item("n_pixels", n_pixels)?;
+                    d.set_item("pixel_width", pixel_width)?;
+                    d.set_item("source_detector_distance", source_detector_distance)?;
+                    d.set_item("offset", offset)?;
+                }
+                Detector::Arc { n_rays, fan_angle } => {
+                    d.set_item("n_rays", n_rays)?;
+                    d.set_item("fan_angle_deg", fan_angle.to_degrees())?;
+                }
+            },
+            Scan::Rows(v) => d.set_item("n_pixels", v.n_pixels())?,
         }
         Ok(d)
     }
 
-    /// tomocal's source angle of each view, degrees (`theta`, docs/conventions.md).
+    /// tomocal's source angle of each view, degrees (`theta`, docs/conventions.md; for vector
+    /// rows, the angle of the source position).
     #[getter]
     fn angles_deg<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        self.scan.angles_deg().into_pyarray(py)
+        match &self.scan {
+            Scan::Fan { scan, .. } => scan.angles_deg(),
+            // the source sits at R (-sin theta, cos theta)
+            Scan::Rows(v) => v
+                .rows()
+                .iter()
+                .map(|r| (-r.source[0]).atan2(r.source[1]).to_degrees())
+                .collect(),
+        }
+        .into_pyarray(py)
     }
 
     /// Source-to-centre distance of each view.
     #[getter]
     fn distances<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        let d: Vec<f64> = self.scan.views().iter().map(|v| v.distance).collect();
-        d.into_pyarray(py)
+        match &self.scan {
+            Scan::Fan { scan, .. } => scan.views().iter().map(|v| v.distance).collect(),
+            Scan::Rows(v) => v
+                .rows()
+                .iter()
+                .map(|r| r.source[0].hypot(r.source[1]))
+                .collect::<Vec<f64>>(),
+        }
+        .into_pyarray(py)
     }
 
     fn __repr__(&self) -> String {
         format!(
             "Geometry({} views, {} {} detector pixels{})",
-            self.scan.n_views(),
-            self.scan.n_rays(),
+            self.n_views(),
+            self.n_rays(),
             self.detector(),
-            if self.reversed {
+            if self.is_reversed() {
                 ", reversed pixel order"
             } else {
                 ""
@@ -428,8 +568,15 @@ impl Geometry {
     }
 
     fn __eq__(&self, other: &Self) -> bool {
-        self.scan == other.scan && self.reversed == other.reversed
+        self.scan == other.scan
     }
+}
+
+/// Vector rows from a flat `(n, 6)` buffer.
+fn rows_of(v: &[f64]) -> Vec<FanFlatVec> {
+    v.chunks_exact(6)
+        .map(|c| FanFlatVec::from_array([c[0], c[1], c[2], c[3], c[4], c[5]]))
+        .collect()
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -438,7 +585,7 @@ impl Geometry {
 /// A matrix-free projector for one geometry on one grid (built once, applied many times).
 #[pyclass(frozen, module = "tomocal._native")]
 struct Projector {
-    op: MatrixFreeProjector,
+    op: Box<dyn LinearOperator + Send>,
     geometry: Geometry,
 }
 
@@ -446,8 +593,7 @@ struct Projector {
 impl Projector {
     #[new]
     fn py_new(geometry: &Geometry, rows: usize, cols: usize, pixel_size: f64) -> PyResult<Self> {
-        let op =
-            MatrixFreeProjector::new(grid(rows, cols, pixel_size)?, geometry.scan.clone()).py()?;
+        let op = geometry.operator(grid(rows, cols, pixel_size)?).py()?;
         Ok(Self {
             op,
             geometry: geometry.clone(),
@@ -777,7 +923,7 @@ fn reconstruct<'py>(
     filter: &str,
 ) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyDict>)> {
     let g = grid(rows, cols, pixel_size)?;
-    let b = input(&sinogram, "sinogram", geometry.scan.data_len())?;
+    let b = input(&sinogram, "sinogram", geometry.data_len())?;
     let info = PyDict::new(py);
     if method == "fbp" {
         if !options.is_empty() {
@@ -786,10 +932,11 @@ fn reconstruct<'py>(
             ));
         }
         let o = fbp_options(filter)?;
+        let scan = geometry.fan_beam("filtered back-projection")?;
         let start = std::time::Instant::now();
         let x = py.detach(|| {
             let b = geometry.sinogram_in(b);
-            Fbp::new(&geometry.scan, &g, &o)?.reconstruct(&b, par(threads))
+            Fbp::new(scan, &g, &o)?.reconstruct(&b, par(threads))
         });
         info.set_item("seconds", start.elapsed().as_secs_f64())?;
         info.set_item("solver", "FBP")?;
@@ -804,8 +951,8 @@ fn reconstruct<'py>(
     let start = std::time::Instant::now();
     let res = py.detach(|| {
         let b = geometry.sinogram_in(b);
-        let a = MatrixFreeProjector::new(g, geometry.scan.clone())?;
-        let problem = LinearProblem::new(&a, &b).with_par(par(threads));
+        let a = geometry.operator(g)?;
+        let problem = LinearProblem::new(&*a, &b).with_par(par(threads));
         m.solve(&problem, &mut obs)
     });
     let seconds = start.elapsed().as_secs_f64();
@@ -853,9 +1000,10 @@ fn calibrate<'py>(
     callback: Option<Py<PyAny>>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let g = grid(rows, cols, pixel_size)?;
-    let b = input(&sinogram, "sinogram", geometry.scan.data_len())?;
+    let b = input(&sinogram, "sinogram", geometry.data_len())?;
     let m = linear_method(method, options)?;
-    let layout = ParamLayout::blocks(geometry.scan.n_views(), blocks).py()?;
+    let nominal = geometry.fan_beam("calibration of (angle, distance) offsets")?;
+    let layout = ParamLayout::blocks(nominal.n_views(), blocks).py()?;
     let bounds = Bounds::per_block(&layout, angle_bound_deg.to_radians(), distance_bound).py()?;
     let options = BcdOptions {
         max_iter: max_records,
@@ -893,7 +1041,7 @@ fn calibrate<'py>(
         let b = geometry.sinogram_in(b);
         let problem = BcdProblem {
             grid: g,
-            nominal: &geometry.scan,
+            nominal,
             layout,
             b: &b,
             bounds: &bounds,
@@ -912,7 +1060,7 @@ fn calibrate<'py>(
                 .with_options(options)
                 .run(&problem, &mut obs)?
         };
-        let calibrated = geometry.scan.with_views(res.views.clone())?;
+        let calibrated = nominal.with_views(res.views.clone())?;
         let residual = |scan: &FanBeam, x: &[f64]| -> tomocal::Result<f64> {
             let a = MatrixFreeProjector::new(g, scan.clone())?;
             let mut r = vec![0.0; a.nrows()];
@@ -921,7 +1069,7 @@ fn calibrate<'py>(
             let den: f64 = b.iter().map(|q| q * q).sum();
             Ok((num / den).sqrt())
         };
-        let before = residual(&geometry.scan, &res.x_initial)?;
+        let before = residual(nominal, &res.x_initial)?;
         let after = residual(&calibrated, &res.x)?;
         Ok::<_, tomocal::Error>((res, calibrated, before, after))
     });
@@ -930,13 +1078,7 @@ fn calibrate<'py>(
     let out = PyDict::new(py);
     out.set_item("image", res.x.clone().into_pyarray(py))?;
     out.set_item("image_initial", res.x_initial.clone().into_pyarray(py))?;
-    out.set_item(
-        "geometry",
-        Geometry {
-            scan: calibrated,
-            reversed: geometry.reversed,
-        },
-    )?;
+    out.set_item("geometry", geometry.with_fan_beam(calibrated))?;
     let offsets = res.block_offsets(&layout).py()?;
     let flat: Vec<f64> = offsets
         .iter()
@@ -985,9 +1127,9 @@ fn calibrate_model<'py>(
     callback: Option<Py<PyAny>>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let g = grid(rows, cols, pixel_size)?;
-    let b = input(&sinogram, "sinogram", geometry.scan.data_len())?;
+    let b = input(&sinogram, "sinogram", geometry.data_len())?;
     let m = linear_method(method, options)?;
-    let mut model = GeometryModel::new(VecScan::from_fan_beam(&geometry.scan).py()?);
+    let mut model = GeometryModel::new(geometry.vec_scan().py()?);
     let mut half = Vec::new();
     for (name, sharing, bound) in &terms {
         let sharing = match sharing.as_str() {
@@ -1030,40 +1172,24 @@ fn calibrate_model<'py>(
             p0: None,
         };
         let res = calibrate_model_observed(&m, &problem, &o, &mut obs)?;
-        let rows = model.scan(&res.p)?.rows().to_vec();
-        let import = import_vec_views(&rows, geometry.scan.n_rays());
-        Ok::<_, tomocal::Error>((res, import))
+        // the calibrated rows, in the user's pixel order
+        let mut rows = model.scan(&res.p)?.rows().to_vec();
+        if geometry.is_reversed() {
+            for r in &mut rows {
+                r.detector_step = [-r.detector_step[0], -r.detector_step[1]];
+            }
+        }
+        let calibrated = Geometry::from_rows(rows, geometry.n_rays())?;
+        Ok::<_, tomocal::Error>((res, calibrated))
     });
     let interrupted = obs.finish()?;
-    let (res, import) = res.py()?;
+    let (res, calibrated) = res.py()?;
     let out = PyDict::new(py);
     out.set_item("image", res.x.clone().into_pyarray(py))?;
     out.set_item("parameters", res.p.clone().into_pyarray(py))?;
-    // a tilted detector has no (angle, distance, offset) form; then only the vectors are given
-    match import {
-        Ok(i) if !i.reversed => out.set_item(
-            "geometry",
-            Geometry {
-                scan: i.geometry,
-                reversed: geometry.reversed,
-            },
-        )?,
-        _ => out.set_item("geometry", py.None())?,
-    }
-    let rows = model.scan(&res.p).py()?.rows().to_vec();
-    let n = rows.len();
-    let flat: Vec<f64> = rows
-        .iter()
-        .flat_map(|r| {
-            let mut a = r.to_array();
-            if geometry.reversed {
-                a[4] = -a[4];
-                a[5] = -a[5];
-            }
-            a
-        })
-        .collect();
-    out.set_item("vectors", array2(py, flat, n, 6)?)?;
+    out.set_item("vectors", calibrated.vectors(py)?)?;
+    // a per-view form when the rows have one (a tilt makes them vector rows)
+    out.set_item("geometry", calibrated)?;
     out.set_item("judged_misfit", res.judged)?;
     out.set_item("judged_misfit_initial", res.history[0].judged)?;
     out.set_item("records", res.history.len())?;
@@ -1106,15 +1232,15 @@ fn shepp_logan_sinogram<'py>(
     let g = grid(rows, cols, pixel_size)?;
     let phantom = Phantom::modified_shepp_logan();
     let y = py.detach(|| {
-        let mut y = Vec::with_capacity(geometry.scan.data_len());
-        for v in 0..geometry.scan.n_views() {
-            for ray in geometry.scan.rays(v)? {
+        let mut y = Vec::with_capacity(geometry.data_len());
+        for v in 0..geometry.n_views() {
+            for ray in geometry.view_rays(v)? {
                 y.push(phantom.line_integral(&ray, &g, Frame::ImageSquare));
             }
         }
-        Ok::<_, tomocal::Error>(geometry.reorder(y))
+        Ok::<_, tomocal::Error>(y) // view_rays are in the user's order already
     });
-    array2(py, y.py()?, geometry.scan.n_views(), geometry.scan.n_rays())
+    array2(py, y.py()?, geometry.n_views(), geometry.n_rays())
 }
 
 /// A measured scan (`geometry.json` + sinogram `.npy`, docs/real-data.md): the sinogram
@@ -1147,7 +1273,7 @@ fn load_measured<'py>(
     let g = (scan.grid.ny(), scan.grid.nx(), scan.grid.pixel_size());
     Ok((
         array2(py, scan.sinogram, nv, nr)?,
-        Geometry::new(scan.geometry),
+        Geometry::fan(scan.geometry),
         g,
     ))
 }

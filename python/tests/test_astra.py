@@ -64,7 +64,8 @@ def astra_fp_bp(proj_geom, vol_geom, image, sino):
     return fp.astype(np.float64), bp.astype(np.float64)
 
 
-@pytest.mark.parametrize("form", ["fanflat", "fanflat_vec", "fanflat_vec_flipped"])
+@pytest.mark.parametrize("form", ["fanflat", "fanflat_vec", "fanflat_vec_flipped",
+                                  "fanflat_vec_tilted"])
 def test_forward_and_back_projection_equal_astra(form):
     for rows, cols, pg, rng in cases():
         if form != "fanflat":
@@ -73,9 +74,19 @@ def test_forward_and_back_projection_equal_astra(form):
             v = pg["Vectors"].copy()
             v[:, 4:6] *= -1
             pg = astra.create_proj_geom("fanflat_vec", pg["DetectorCount"], v)
+        if form == "fanflat_vec_tilted":
+            # each view's detector turned by its own angle about its centre, and slid along
+            # the central ray: no per-view (angle, distance) form, projected as the rows are
+            v = pg["Vectors"].copy()
+            for k, a in enumerate(rng.uniform(-0.2, 0.2, len(v))):
+                c, s = np.cos(a), np.sin(a)
+                v[k, 4:6] = [c * v[k, 4] - s * v[k, 5], s * v[k, 4] + c * v[k, 5]]
+                v[k, 2:4] += rng.uniform(-3, 3) * v[k, 0:2] / np.hypot(*v[k, 0:2])
+            pg = astra.create_proj_geom("fanflat_vec", pg["DetectorCount"], v)
         vg = astra.create_vol_geom(rows, cols)
         g = tomocal.Geometry.from_astra(pg)
         assert g.reversed == (form == "fanflat_vec_flipped")
+        assert (g.detector["kind"] == "vector") == (form == "fanflat_vec_tilted")
         image = rng.uniform(0, 1, (rows, cols))
         sino = rng.uniform(0, 1, g.sinogram_shape)
         fp, bp = astra_fp_bp(pg, vg, image, sino)

@@ -116,3 +116,22 @@ def test_per_view_unknowns_and_bad_calibration_options(scan32):
         tomocal.calibrate(b, g, 32, 6, bounds=(-1.0, 1.0))
     with pytest.raises(ValueError, match="geometry_step"):
         tomocal.calibrate(b, g, 32, 6, geometry_step="magic")
+
+
+def test_model_terms_calibrate_a_vector_row_geometry():
+    # a detector tilted by 0.3 degrees (vector rows), and the data's detector 1.5 pixels along it
+    flat = tomocal.Geometry.fanflat(1.0, NDET, PHI, R, SDD - R)
+    v = flat.vectors.copy()
+    c, s = np.cos(np.radians(0.3)), np.sin(np.radians(0.3))
+    v[:, 4:6] = np.stack([c * v[:, 4] - s * v[:, 5], s * v[:, 4] + c * v[:, 5]], 1)
+    stated = tomocal.Geometry.fanflat_vec(v, NDET)
+    assert stated.detector["kind"] == "vector"
+    shifted = v.copy()
+    shifted[:, 2:4] += 1.5 * v[:, 4:6]
+    b = noisy(tomocal.shepp_logan_sinogram(tomocal.Geometry.fanflat_vec(shifted, NDET), N))
+    res = tomocal.calibrate(b, stated, N, ["detector_shift"], bounds=4.0)
+    assert abs(res.parameters[0] - 1.5) < 0.02, res.parameters
+    assert res.geometry.detector["kind"] == "vector"
+    np.testing.assert_allclose(res.geometry.vectors, res.vectors)
+    np.testing.assert_allclose(res.vectors[:, 2:4], v[:, 2:4] + res.parameters[0] * v[:, 4:6],
+                               atol=1e-9)

@@ -60,8 +60,16 @@ def test_impossible_geometry_and_grids(scan32):
     with pytest.raises(tomocal.TomocalError, match="not outside the image's circumscribed circle"):
         tomocal.project(x, near)
     v = g.vectors.copy()
-    v[:, 4] += 0.1  # the detector axis no longer normal to the central ray
-    with pytest.raises(tomocal.TomocalError, match="tilted"):
+    v[:, 4] += 0.1  # a tilted detector: vector rows, which need an iterative method
+    tilted = tomocal.Geometry.fanflat_vec(v, g.n_rays)
+    assert tilted.detector["kind"] == "vector"
+    sino = np.ones(tilted.sinogram_shape)
+    with pytest.raises(tomocal.TomocalError, match="filtered back-projection needs a geometry"):
+        tomocal.reconstruct(sino, tilted, 32, "fbp")
+    with pytest.raises(tomocal.TomocalError, match="calibration of .* needs a geometry"):
+        tomocal.calibrate(sino, tilted, 32, 6)
+    v[3, 0] = np.nan
+    with pytest.raises(tomocal.TomocalError, match="view 3"):
         tomocal.Geometry.fanflat_vec(v, g.n_rays)
     with pytest.raises(ValueError, match=r"\(n_views, 6\)"):
         tomocal.Geometry.fanflat_vec(np.zeros((3, 5)), 8)

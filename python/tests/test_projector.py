@@ -88,6 +88,14 @@ def test_geometry_pickles_for_dask_workers(scan32):
     again = pickle.loads(pickle.dumps(g))
     assert again == g
     np.testing.assert_array_equal(tomocal.project(x, again), tomocal.project(x, g))
+    v = g.vectors.copy()
+    v[:, 4:6] *= [[1.0, 1.02]]  # a slight tilt: vector rows
+    rows = tomocal.Geometry.fanflat_vec(v, g.n_rays)
+    assert rows.detector["kind"] == "vector"
+    again = pickle.loads(pickle.dumps(rows))
+    assert again == rows
+    np.testing.assert_array_equal(again.vectors, v)
+    np.testing.assert_array_equal(tomocal.project(x, again), tomocal.project(x, rows))
     arc = tomocal.Geometry.arc(np.arange(0, 360, 10.0), 60.0, 50, 40.0)
     assert pickle.loads(pickle.dumps(arc)) == arc
     # an arc detector has no ASTRA form: a clear error, not a wrong dict

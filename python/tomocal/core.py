@@ -224,8 +224,8 @@ def calibrate(sinogram: np.ndarray, geometry: Geometry, grid: GridLike,
     `geometry` (the calibrated `Geometry`; `.vectors` and `.to_astra()` give ASTRA's form),
     `offsets` `(k, 2)` (degrees, length), `history` (one dict per record), `stop`, `success`,
     `kept_start`, `relative_residual_initial`, `relative_residual`, `seconds`. Model terms
-    give `image`, `parameters`, `vectors`, `geometry` (None when a tilt leaves tomocal's
-    (angle, distance, offset) form), `judged_misfit(_initial)`.
+    give `image`, `parameters`, `vectors`, `geometry` (vector rows when a tilt leaves the
+    per-view form), `judged_misfit(_initial)`; they also take a vector-row geometry.
 
     `callback(record)` gets each record as a dict and stops the run by returning False;
     `progress=True` shows a bar; Ctrl-C stops at the last accepted record and raises
@@ -299,8 +299,7 @@ def _calibrate_model(sinogram, geometry, grid, unknowns, bounds, method, max_rec
     finally:
         cb.close()
     out["image"] = out["image"].reshape(grid.shape)
-    if out["geometry"] is not None:
-        out["geometry"] = Geometry(out["geometry"])
+    out["geometry"] = Geometry(out["geometry"])
     return _finish(Result(out))
 
 

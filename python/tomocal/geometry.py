@@ -96,7 +96,9 @@ class Geometry:
     (`Geometry.flat(...)`, `Geometry.arc(...)`, the paper's arc detector). Sinograms are
     `(n_views, n_rays)` in the pixel order of the description they came from: for ASTRA rows whose
     detector axis runs opposite to tomocal's, tomocal reorders internally and gives results back
-    in ASTRA's order.
+    in ASTRA's order. Vector rows with no per-view (angle, distance) form (a tilted detector, or
+    one that changes from view to view; `detector["kind"] == "vector"`) are projected as they
+    are; filtered back-projection and (angle, distance) calibration need the per-view form.
 
     >>> import numpy as np
     >>> g = Geometry.fanflat(1.5, 5, np.array([0.0, 0.3]), 100.0, 50.0)
@@ -206,7 +208,8 @@ class Geometry:
 
     @property
     def detector(self) -> dict:
-        """The detector: `kind` ('flat' or 'arc') and its parameters."""
+        """The detector: `kind` ('flat', 'arc', or 'vector' for rows with no per-view form)
+        and its parameters."""
         return self._g.detector_params()
 
     def __repr__(self) -> str:
@@ -222,5 +225,5 @@ class Geometry:
         return (_from_state, self._g._state())
 
 
-def _from_state(views, det, reversed_):
-    return Geometry(_native.Geometry._from_state(views, det, reversed_))
+def _from_state(kind, numbers, n, reversed_):
+    return Geometry(_native.Geometry._from_state(kind, numbers, n, reversed_))

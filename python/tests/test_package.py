@@ -59,6 +59,16 @@ def test_docstring_examples_run():
         assert failed == 0 and attempted > 0, mod.__name__
 
 
+def test_the_python_blocks_of_the_docs_run():
+    blocks = []
+    for doc in ("docs/python.md", "README.md"):
+        text = (HERE.parents[1] / doc).read_text()
+        blocks += [b.split("```", 1)[0] for b in text.split("```python\n")[1:]]
+    assert len(blocks) >= 3
+    for code in blocks:  # each block stands alone and asserts what it shows
+        exec(compile(code, "docs", "exec"), {})
+
+
 def test_dask_example_task_matches_one_process():
     sys.path.insert(0, str(HERE.parent / "examples"))
     try:

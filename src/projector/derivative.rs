@@ -16,6 +16,10 @@
 //! is an edge like the others (outside is zero). The formula is the derivative of the exact
 //! line-intersection projector wherever that is differentiable: everywhere except for lines
 //! through a pixel corner or along a grid line (where the projection has a kink).
+//!
+//! With AVX2 (and [`super::simd_enabled`]), the interior crossings of each family of grid lines
+//! are summed four at a time in lanes: the same terms, grouped differently, so the moments agree
+//! with the scalar loop's to rounding (not bit for bit, unlike the projectors).
 
 use super::siddon::GridFrame;
 use crate::geometry::{FanFlatVec, ImageGrid, Ray};
@@ -23,6 +27,11 @@ use crate::geometry::{FanFlatVec, ImageGrid, Ray};
 /// The moments `[m0, m1]` of `ray` in image `x` (see the module docs); `ray.direction` must be a
 /// unit vector. Lengths are world units.
 pub(crate) fn ray_moments(frame: &GridFrame, ray: &Ray, x: &[f64]) -> [f64; 2] {
+    moments(frame, ray, x, super::lanes::simd_enabled())
+}
+
+/// [`ray_moments`], with the interior crossings in AVX2 lanes when `simd` (and AVX2 is there).
+fn moments(frame: &GridFrame, ray: &Ray, x: &[f64], simd: bool) -> [f64; 2] {
     let (nx, ny) = (frame.nx, frame.ny);
     assert!(x.len() >= nx * ny, "image shorter than the grid");
     let [ux, uy] = ray.direction;
@@ -32,12 +41,21 @@ pub(crate) fn ray_moments(frame: &GridFrame, ray: &Ray, x: &[f64]) -> [f64; 2] {
     let mut m = [0.0, 0.0];
     if ux != 0.0 {
         // vertical edges x = k, met at y = qy + (k - qx) uy/ux; n·e_x = -u_y, |u·e_x| = |u_x|
+        // the pixel right of crossing (k, minor cell) is (ny - 1 - cell) nx + k, the left one
+        // just before it
+        let index = EdgeIndex {
+            base: ((ny - 1) * nx) as f64,
+            k_step: 1.0,
+            cell_step: -(nx as f64),
+            minus: -1,
+        };
         edge_family(
             [qx, qy],
             [ux, uy],
             [nx, ny],
             frame.h,
             -uy / ux.abs(),
+            (index, x, simd),
             |minor, k| {
                 // SAFETY: minor < ny and k <= nx (edge_family's contract), so every index
                 // read lies in the grid, which `x` covers (asserted above)
@@ -60,12 +78,20 @@ pub(crate) fn ray_moments(frame: &GridFrame, ray: &Ray, x: &[f64]) -> [f64; 2] {
     if uy != 0.0 {
         // horizontal edges y = k, met at x = qx + (k - qy) ux/uy; n·e_y = u_x, |u·e_y| = |u_y|;
         // the pixel above the edge has its bottom at y = k (row ny - 1 - k)
+        // the pixel above crossing (k, column) is (ny - 1 - k) nx + col, the one below a row on
+        let index = EdgeIndex {
+            base: ((ny - 1) * nx) as f64,
+            k_step: -(nx as f64),
+            cell_step: 1.0,
+            minus: nx as i32,
+        };
         edge_family(
             [qy, qx],
             [uy, ux],
             [ny, nx],
             frame.h,
             ux / uy.abs(),
+            (index, x, simd),
             |col, k| {
                 // SAFETY: col < nx and k <= ny (edge_family's contract), as above
                 let above = if k < ny {
@@ -86,17 +112,33 @@ pub(crate) fn ray_moments(frame: &GridFrame, ray: &Ray, x: &[f64]) -> [f64; 2] {
     m
 }
 
+/// Where a family's interior crossings read the image: the pixel on the plus side of crossing
+/// `(k, cell)` is `base + k_step k + cell_step cell`, the one on the minus side `minus` further
+/// (both exist for `0 < k < n_major`). Integers held as f64 (exact below 2^53), as the lanes
+/// compute them.
+#[derive(Clone, Copy)]
+struct EdgeIndex {
+    base: f64,
+    k_step: f64,
+    cell_step: f64,
+    minus: i32,
+}
+
 /// Adds the crossings of one family of grid lines (`major = k`, `k = 0..=n_major`) to the
 /// moments: the line meets `major = k` at `minor = q_minor + (k - q_major) u_minor / u_major`,
 /// which must lie inside `[0, n_minor)`; `jump(minor cell, k)` is the image's jump across it,
-/// called only with `minor cell < n_minor` and `k <= n_major`.
+/// called only with `minor cell < n_minor` and `k <= n_major`. The interior crossings (both
+/// sides inside the image) go four at a time through AVX2 lanes where available, reading `x`
+/// through `index` (the same jumps as `jump`; the sums are only regrouped).
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 fn edge_family(
     [q_major, q_minor]: [f64; 2],
     [u_major, u_minor]: [f64; 2],
     [n_major, n_minor]: [usize; 2],
     h: f64,
     scale: f64,
+    (index, x, simd): (EdgeIndex, &[f64], bool),
     jump: impl Fn(usize, usize) -> f64,
     m: &mut [f64; 2],
 ) {
@@ -129,6 +171,33 @@ fn edge_family(
     // two independent sums halve the chain of dependent additions
     let (mut m0, mut m1) = ([0.0; 2], [0.0; 2]);
     let mut k = k_lo;
+    #[cfg(target_arch = "x86_64")]
+    if simd && super::lanes::simd_enabled() && x.len() < i32::MAX as usize {
+        // the interior crossings in lanes; the ends (k = 0, k = n_major) below, as before
+        let (from, to) = (k_lo.max(1), k_hi.min(n_major.saturating_sub(1)));
+        if to >= from + 8 {
+            let line = Line {
+                q_major,
+                q_minor,
+                slope,
+                t_per_k,
+                n_minor: n_minor as f64,
+                scale,
+            };
+            // SAFETY: AVX2 was detected; for 0 < k < n_major both pixels of every crossing
+            // that lies inside [0, n_minor) are in the grid, which x covers (the caller
+            // asserts it), and x is short enough for i32 indices (checked above)
+            let (a, b) = unsafe { avx2::interior(&line, index, x, from, to) };
+            m0[0] += a;
+            m1[0] += b;
+            for kk in k_lo..from {
+                let c = crossing(kk);
+                m0[1] += c[0];
+                m1[1] += c[1];
+            }
+            k = to + 1;
+        }
+    }
     while k < k_hi {
         let (c0, c1) = (crossing(k), crossing(k + 1));
         m0[0] += c0[0];
@@ -145,6 +214,101 @@ fn edge_family(
     let (m0, m1) = (m0[0] + m0[1], m1[0] + m1[1]);
     m[0] += m0;
     m[1] += m1;
+}
+
+/// One line against one family of grid lines, as `edge_family` sees it.
+#[cfg(target_arch = "x86_64")]
+struct Line {
+    q_major: f64,
+    q_minor: f64,
+    slope: f64,
+    t_per_k: f64,
+    n_minor: f64,
+    scale: f64,
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::{EdgeIndex, Line};
+    use std::arch::x86_64::*;
+
+    /// The moments `(sum w, sum w t)` of the crossings `k = from..=to` (all interior), four at a
+    /// time: each lane computes the scalar crossing's numbers (the same operations) and gathers
+    /// its two pixels; lanes whose crossing lies outside `[0, n_minor)` add zero.
+    ///
+    /// # Safety
+    /// AVX2 must be available; every crossing of `from..=to` inside `[0, n_minor)` must have
+    /// both pixels inside `x`, whose length must fit an i32.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn interior(
+        l: &Line,
+        ix: EdgeIndex,
+        x: &[f64],
+        from: usize,
+        to: usize,
+    ) -> (f64, f64) {
+        let zero = _mm256_setzero_pd();
+        let (qmaj, qmin) = (_mm256_set1_pd(l.q_major), _mm256_set1_pd(l.q_minor));
+        let (slope, tpk) = (_mm256_set1_pd(l.slope), _mm256_set1_pd(l.t_per_k));
+        let (nmin, last) = (_mm256_set1_pd(l.n_minor), _mm256_set1_pd(l.n_minor - 1.0));
+        let scale = _mm256_set1_pd(l.scale);
+        let (base, kstep, cstep) = (
+            _mm256_set1_pd(ix.base),
+            _mm256_set1_pd(ix.k_step),
+            _mm256_set1_pd(ix.cell_step),
+        );
+        let minus = _mm_set1_epi32(ix.minus);
+        let offsets = _mm256_set_pd(3.0, 2.0, 1.0, 0.0);
+        let (mut m0, mut m1) = (zero, zero);
+        let mut k = from;
+        while k + 3 <= to {
+            let kf = _mm256_add_pd(_mm256_set1_pd(k as f64), offsets);
+            let dk = _mm256_sub_pd(kf, qmaj);
+            let minor = _mm256_add_pd(qmin, _mm256_mul_pd(dk, slope));
+            let inside = _mm256_and_pd(
+                _mm256_cmp_pd::<_CMP_GE_OQ>(minor, zero),
+                _mm256_cmp_pd::<_CMP_LT_OQ>(minor, nmin),
+            );
+            // the cell (truncation = floor for minor >= 0); 0 in lanes outside
+            let cell = _mm256_and_pd(_mm256_min_pd(_mm256_floor_pd(minor), last), inside);
+            let plus = _mm256_add_pd(
+                _mm256_add_pd(base, _mm256_mul_pd(kstep, kf)),
+                _mm256_mul_pd(cstep, cell),
+            );
+            let plus = _mm256_cvtpd_epi32(plus);
+            let p = x.as_ptr();
+            let a = _mm256_mask_i32gather_pd::<8>(zero, p, plus, inside);
+            let b = _mm256_mask_i32gather_pd::<8>(zero, p, _mm_add_epi32(plus, minus), inside);
+            let w = _mm256_mul_pd(_mm256_sub_pd(a, b), scale);
+            m0 = _mm256_add_pd(m0, w);
+            m1 = _mm256_add_pd(m1, _mm256_mul_pd(_mm256_mul_pd(w, dk), tpk));
+            k += 4;
+        }
+        let (mut s0, mut s1) = ([0.0f64; 4], [0.0f64; 4]);
+        _mm256_storeu_pd(s0.as_mut_ptr(), m0);
+        _mm256_storeu_pd(s1.as_mut_ptr(), m1);
+        let (mut a, mut b) = (
+            (s0[0] + s0[1]) + (s0[2] + s0[3]),
+            (s1[0] + s1[1]) + (s1[2] + s1[3]),
+        );
+        // the last crossings, one by one (the same arithmetic)
+        while k <= to {
+            let kf = k as f64;
+            let dk = kf - l.q_major;
+            let minor = l.q_minor + dk * l.slope;
+            if minor >= 0.0 && minor < l.n_minor {
+                let cell = minor.floor().min(l.n_minor - 1.0);
+                let plus = (ix.base + ix.k_step * kf + ix.cell_step * cell) as isize;
+                let w = (*x.get_unchecked(plus as usize)
+                    - *x.get_unchecked((plus + ix.minus as isize) as usize))
+                    * l.scale;
+                a += w;
+                b += w * dk * l.t_per_k;
+            }
+            k += 1;
+        }
+        (a, b)
+    }
 }
 
 /// The derivative of every ray of `row` (detector pixel `j` at `c_j` steps from the centre) with
@@ -313,6 +477,51 @@ mod tests {
                 }
             }
             assert!(kinks <= 4 && checked + kinks == 400, "{kinks} kinks");
+        }
+    }
+
+    #[test]
+    fn lanes_give_the_scalar_moments() {
+        // the lanes regroup the sums only: agreement to rounding on every kind of ray (steep,
+        // shallow, along the axes, grazing the border) and grid
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for (nx, ny) in [(64, 64), (37, 90), (200, 3), (1, 50)] {
+            let grid = ImageGrid::new(nx, ny, 0.7).unwrap();
+            let frame = GridFrame::new(&grid);
+            let x: Vec<f64> = (0..grid.len())
+                .map(|_| rng.random_range(-1.0..2.0))
+                .collect();
+            let r = grid.circumradius();
+            for i in 0..500 {
+                let a = if i < 8 {
+                    std::f64::consts::FRAC_PI_4 * i as f64
+                } else {
+                    rng.random_range(0.0..std::f64::consts::TAU)
+                };
+                let origin = [1.5 * r * a.cos(), 1.5 * r * a.sin()];
+                let target = [
+                    rng.random_range(-0.6..0.6) * grid.width(),
+                    rng.random_range(-0.6..0.6) * grid.height(),
+                ];
+                let d = [target[0] - origin[0], target[1] - origin[1]];
+                let ray = Ray {
+                    origin,
+                    direction: unit(d[1].atan2(d[0])),
+                };
+                let (lanes, scalar) = (
+                    moments(&frame, &ray, &x, true),
+                    moments(&frame, &ray, &x, false),
+                );
+                // rounding of sums of at most 2 (nx + ny) terms of size <= 6 / |u| (world
+                // units up to r): far below the tolerance; one wrong pixel is far above it
+                for k in 0..2 {
+                    let tol = 1e-12 * (1.0 + r) * (1.0 + scalar[k].abs());
+                    assert!(
+                        (lanes[k] - scalar[k]).abs() <= tol,
+                        "grid {nx}x{ny}, ray {ray:?}: lanes {lanes:?}, scalar {scalar:?}"
+                    );
+                }
+            }
         }
     }
 

@@ -18,7 +18,9 @@ use crate::geometry::Ray;
 use std::sync::OnceLock;
 
 /// Whether the projectors trace rays in SIMD lanes on this machine (AVX2 found at run time and
-/// `TOMOCAL_NO_SIMD` not set). Both paths give bit-identical results; only the speed differs.
+/// `TOMOCAL_NO_SIMD` not set). Both paths give bit-identical projections; only the speed
+/// differs. The exact Jacobian's kernel uses lanes under the same switch, with its sums
+/// regrouped (equal to the scalar ones to rounding).
 ///
 /// # Example
 /// ```

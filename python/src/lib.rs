@@ -251,13 +251,18 @@ impl Geometry {
 
     /// The vector rows in the user's pixel order.
     fn user_rows(&self) -> PyResult<Vec<FanFlatVec>> {
-        let mut rows = self.vec_scan().py()?.rows().to_vec();
+        Ok(self.in_user_order(self.vec_scan().py()?.rows().to_vec()))
+    }
+
+    /// Rows in tomocal's pixel order turned into the user's (the detector axis flipped when the
+    /// user's pixels run the other way).
+    fn in_user_order(&self, mut rows: Vec<FanFlatVec>) -> Vec<FanFlatVec> {
         if self.is_reversed() {
             for r in &mut rows {
                 r.detector_step = [-r.detector_step[0], -r.detector_step[1]];
             }
         }
-        Ok(rows)
+        rows
     }
 
     /// ASTRA's form: parametric when the scan has one, else the user's rows.
@@ -1173,12 +1178,7 @@ fn calibrate_model<'py>(
         };
         let res = calibrate_model_observed(&m, &problem, &o, &mut obs)?;
         // the calibrated rows, in the user's pixel order
-        let mut rows = model.scan(&res.p)?.rows().to_vec();
-        if geometry.is_reversed() {
-            for r in &mut rows {
-                r.detector_step = [-r.detector_step[0], -r.detector_step[1]];
-            }
-        }
+        let rows = geometry.in_user_order(model.scan(&res.p)?.rows().to_vec());
         let calibrated = Geometry::from_rows(rows, geometry.n_rays())?;
         Ok::<_, tomocal::Error>((res, calibrated))
     });

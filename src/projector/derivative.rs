@@ -187,7 +187,7 @@ fn edge_family(
             // SAFETY: AVX2 was detected; for 0 < k < n_major both pixels of every crossing
             // that lies inside [0, n_minor) are in the grid, which x covers (the caller
             // asserts it), and x is short enough for i32 indices (checked above)
-            let (a, b) = unsafe { avx2::interior(&line, index, x, from, to) };
+            let (a, b, next) = unsafe { avx2::interior(&line, index, x, from, to) };
             m0[0] += a;
             m1[0] += b;
             for kk in k_lo..from {
@@ -195,7 +195,8 @@ fn edge_family(
                 m0[1] += c[0];
                 m1[1] += c[1];
             }
-            k = to + 1;
+            // the last interior crossings (fewer than four) and the far end: the loop below
+            k = next;
         }
     }
     while k < k_hi {
@@ -232,9 +233,10 @@ mod avx2 {
     use super::{EdgeIndex, Line};
     use std::arch::x86_64::*;
 
-    /// The moments `(sum w, sum w t)` of the crossings `k = from..=to` (all interior), four at a
-    /// time: each lane computes the scalar crossing's numbers (the same operations) and gathers
-    /// its two pixels; lanes whose crossing lies outside `[0, n_minor)` add zero.
+    /// The moments `(sum w, sum w t)` of the crossings `k = from..next` (all interior; `next` is
+    /// the first of the fewer than four left up to `to`), four at a time: each lane computes the
+    /// scalar crossing's numbers (the same operations) and gathers its two pixels; lanes whose
+    /// crossing lies outside `[0, n_minor)` add zero.
     ///
     /// # Safety
     /// AVX2 must be available; every crossing of `from..=to` inside `[0, n_minor)` must have
@@ -246,7 +248,7 @@ mod avx2 {
         x: &[f64],
         from: usize,
         to: usize,
-    ) -> (f64, f64) {
+    ) -> (f64, f64, usize) {
         let zero = _mm256_setzero_pd();
         let (qmaj, qmin) = (_mm256_set1_pd(l.q_major), _mm256_set1_pd(l.q_minor));
         let (slope, tpk) = (_mm256_set1_pd(l.slope), _mm256_set1_pd(l.t_per_k));
@@ -287,27 +289,8 @@ mod avx2 {
         let (mut s0, mut s1) = ([0.0f64; 4], [0.0f64; 4]);
         _mm256_storeu_pd(s0.as_mut_ptr(), m0);
         _mm256_storeu_pd(s1.as_mut_ptr(), m1);
-        let (mut a, mut b) = (
-            (s0[0] + s0[1]) + (s0[2] + s0[3]),
-            (s1[0] + s1[1]) + (s1[2] + s1[3]),
-        );
-        // the last crossings, one by one (the same arithmetic)
-        while k <= to {
-            let kf = k as f64;
-            let dk = kf - l.q_major;
-            let minor = l.q_minor + dk * l.slope;
-            if minor >= 0.0 && minor < l.n_minor {
-                let cell = minor.floor().min(l.n_minor - 1.0);
-                let plus = (ix.base + ix.k_step * kf + ix.cell_step * cell) as isize;
-                let w = (*x.get_unchecked(plus as usize)
-                    - *x.get_unchecked((plus + ix.minus as isize) as usize))
-                    * l.scale;
-                a += w;
-                b += w * dk * l.t_per_k;
-            }
-            k += 1;
-        }
-        (a, b)
+        let sum = |v: [f64; 4]| (v[0] + v[1]) + (v[2] + v[3]);
+        (sum(s0), sum(s1), k)
     }
 }
 

@@ -7,13 +7,15 @@
 //! multiply-add), and the two pixel values of each lane fetched together (one 16-byte load along
 //! a row, two scalar loads along a column). The bands before and after the shared range go
 //! through the scalar code, lane by lane. So every ray sum equals the
-//! scalar kernel's bit for bit, and the adjoint adds to every pixel the same numbers in the same
-//! order (the lanes of a band are scattered in ray order; a pixel lies in one band only).
+//! scalar kernel's bit for bit, and the adjoint (by image strips, `super::strips`) adds to every
+//! pixel the same numbers in the same order (the lanes of a band are scattered in ray order; a
+//! pixel lies in one band only).
 //!
 //! Without AVX2 (checked once at run time), or with the environment variable `TOMOCAL_NO_SIMD`
 //! set, everything takes the scalar path; [`simd_enabled`] tells which.
 
 use super::siddon::{GridFrame, Walk};
+use super::strips::Scatter;
 use crate::geometry::Ray;
 use std::sync::OnceLock;
 
@@ -80,36 +82,6 @@ pub(crate) fn forward(
     }
 }
 
-/// `out[pixel_k] += h * y[j] * length_k` along `ray(j)`, for every `j < y.len()` with
-/// `y[j] != 0`, in ray order.
-///
-/// # Panics
-/// If `out` is shorter than the grid.
-pub(crate) fn adjoint(
-    frame: &GridFrame,
-    ray: impl Fn(usize) -> Ray,
-    y: &[f64],
-    out: &mut [f64],
-    simd: bool,
-) {
-    assert!(
-        out.len() >= frame.nx * frame.ny,
-        "image shorter than the grid"
-    );
-    #[cfg(target_arch = "x86_64")]
-    if simd && simd_enabled() {
-        // SAFETY: AVX2 was detected at run time; out covers the grid (asserted above).
-        unsafe { avx2::adjoint(frame, &ray, y, out) };
-        return;
-    }
-    let _ = simd;
-    for (j, &w) in y.iter().enumerate() {
-        if w != 0.0 {
-            scalar_scatter(frame, Walk::new(frame, &ray(j)).as_ref(), w, out);
-        }
-    }
-}
-
 /// One ray's sum, the scalar way (the oracle of the lanes).
 #[inline(always)]
 fn scalar_sum(frame: &GridFrame, walk: Option<&Walk>, x: &[f64]) -> f64 {
@@ -124,19 +96,61 @@ fn scalar_sum(frame: &GridFrame, walk: Option<&Walk>, x: &[f64]) -> f64 {
     acc * frame.h
 }
 
-/// One ray's scatter, the scalar way.
+/// Scatters bands `b0..b1` of one walk: `out[pixel] += wh * length`, the scalar way.
+///
+/// # Safety
+/// Every pixel of the walk's bands in `b0..b1` must index `out`.
 #[inline(always)]
-fn scalar_scatter(frame: &GridFrame, walk: Option<&Walk>, w: f64, out: &mut [f64]) {
-    let wh = w * frame.h;
-    if let Some(walk) = walk {
-        walk.walk(|pa, la, pb, lb| {
-            // SAFETY: as in `scalar_sum`: indices lie inside the grid, which `out` covers.
-            unsafe {
-                *out.get_unchecked_mut(pa) += wh * la;
-                *out.get_unchecked_mut(pb) += wh * lb;
-            }
-        });
+pub(crate) unsafe fn scatter_bands(walk: &Walk, wh: f64, b0: isize, b1: isize, out: &mut [f64]) {
+    walk.walk_bands(b0, b1, |pa, la, pb, lb| {
+        debug_assert!(pa < out.len() && pb < out.len());
+        // SAFETY: the caller's contract
+        unsafe {
+            *out.get_unchecked_mut(pa) += wh * la;
+            *out.get_unchecked_mut(pb) += wh * lb;
+        }
+    });
+}
+
+/// Scatters four consecutive rays of a strip (each with its band window), in their order:
+/// through the lanes over the bands they share when AVX2 is on, else one after another.
+///
+/// # Safety
+/// As [`scatter_bands`] for each of the four.
+pub(crate) unsafe fn scatter_group(
+    group: &[(Scatter, isize, isize); 4],
+    out: &mut [f64],
+    simd: bool,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if simd && simd_enabled() {
+        if let Some((start, end)) = shared_window(group) {
+            // SAFETY: AVX2 was detected at run time; the bands lie inside `out` (the caller's
+            // contract).
+            unsafe { avx2::scatter_group(group, start, end, out) };
+            return;
+        }
     }
+    let _ = simd;
+    for (s, b0, b1) in group {
+        // SAFETY: the caller's contract
+        unsafe { scatter_bands(&s.walk, s.wh, *b0, *b1, out) };
+    }
+}
+
+/// The interior bands that four walks with one layout and one band window share, or `None`.
+fn shared_window(group: &[(Scatter, isize, isize); 4]) -> Option<(isize, isize)> {
+    let (first, b0, b1) = (&group[0].0.walk, group[0].1, group[0].2);
+    let (mut start, mut end) = (b0, b1);
+    for (s, c0, c1) in group {
+        let w = &s.walk;
+        if !w.has_interior() || w.layout() != first.layout() || (*c0, *c1) != (b0, b1) {
+            return None;
+        }
+        start = start.max(w.j0 + 1);
+        end = end.min(w.jl);
+    }
+    (end - start >= MIN_SHARED).then_some((start, end))
 }
 
 /// Four walks that can share lanes over bands `start..end`, or `None`.
@@ -156,7 +170,7 @@ fn shared_bands(walks: &[Option<Walk>; 4]) -> Option<(isize, isize)> {
 
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
-    use super::{scalar_scatter, scalar_sum, shared_bands, GridFrame, Ray, Walk};
+    use super::{scalar_sum, scatter_bands, shared_bands, GridFrame, Ray, Scatter, Walk};
     use crate::projector::siddon::MIN_SEGMENT;
     use std::arch::x86_64::*;
 
@@ -368,97 +382,54 @@ mod avx2 {
         }
     }
 
-    /// See [`super::adjoint`].
+    /// See [`super::scatter_group`]: bands `start..end` (interior in every walk, inside every
+    /// window) in the lanes, the rest of each window the scalar way.
     ///
     /// # Safety
-    /// AVX2 must be available and `out` must cover the grid.
+    /// AVX2 must be available and every band of every window must lie inside `out`.
     #[target_feature(enable = "avx2")]
-    pub(super) unsafe fn adjoint(
-        frame: &GridFrame,
-        ray: &impl Fn(usize) -> Ray,
-        y: &[f64],
+    pub(super) unsafe fn scatter_group(
+        group: &[(Scatter, isize, isize); 4],
+        start: isize,
+        end: isize,
         out: &mut [f64],
     ) {
-        let mut groups = y.chunks_exact(4);
-        for (g, w4) in groups.by_ref().enumerate() {
-            if w4.iter().all(|&w| w == 0.0) {
-                continue;
-            }
-            let walks: [Option<Walk>; 4] =
-                std::array::from_fn(|k| Walk::new(frame, &ray(4 * g + k)));
-            let Some((start, end)) = shared_bands(&walks) else {
-                for (&w, walk) in w4.iter().zip(&walks) {
-                    if w != 0.0 {
-                        scalar_scatter(frame, walk.as_ref(), w, out);
-                    }
-                }
-                continue;
-            };
-            // A lane whose weight is zero adds (+-0) * length = +-0 to its pixels: no change
-            // to any sum, as if it had been skipped like the scalar path skips it.
-            let walks = walks.map(|w| w.expect("shared_bands checked every walk"));
-            let wh: [f64; 4] = std::array::from_fn(|k| w4[k] * frame.h);
-            let mut ta = [0.0f64; 4];
-            for k in 0..4 {
-                let w = &walks[k];
-                let mut emit = |pa: usize, la: f64, pb: usize, lb: f64| {
-                    // SAFETY: walks emit indices inside the grid, which out covers
-                    unsafe {
-                        *out.get_unchecked_mut(pa) += wh[k] * la;
-                        *out.get_unchecked_mut(pb) += wh[k] * lb;
-                    }
-                };
-                let t = w.general(w.j0, w.t_in, &mut emit);
-                ta[k] = w.interior(w.j0 + 1, start, t, &mut emit);
-            }
-            let lanes = Lanes::of(&walks);
-            let whv = _mm256_loadu_pd(wh.as_ptr());
-            let mut tav = _mm256_loadu_pd(ta.as_ptr());
-            let (mut wa, mut wb) = ([0.0f64; 4], [0.0f64; 4]);
-            for j in start..end {
-                let b = lanes.band(j, tav);
-                let (pa, pb) = lanes.pixels(&b);
-                _mm256_storeu_pd(wa.as_mut_ptr(), _mm256_mul_pd(whv, b.la));
-                _mm256_storeu_pd(wb.as_mut_ptr(), _mm256_mul_pd(whv, b.lb));
-                for k in 0..4 {
-                    // SAFETY: interior cells lie inside the grid, which out covers
-                    *out.get_unchecked_mut(pa[k] as usize) += wa[k];
-                    *out.get_unchecked_mut(pb[k] as usize) += wb[k];
-                }
-                tav = b.tb;
-            }
-            _mm256_storeu_pd(ta.as_mut_ptr(), tav);
-            for k in 0..4 {
-                let w = &walks[k];
-                let mut emit = |pa: usize, la: f64, pb: usize, lb: f64| {
-                    // SAFETY: as above
-                    unsafe {
-                        *out.get_unchecked_mut(pa) += wh[k] * la;
-                        *out.get_unchecked_mut(pb) += wh[k] * lb;
-                    }
-                };
-                let t = w.interior(end, w.jl, ta[k], &mut emit);
-                w.tail(w.jl, t, &mut emit);
-            }
+        for (s, b0, _) in group {
+            scatter_bands(&s.walk, s.wh, *b0, start, out);
         }
-        let done = y.len() - groups.remainder().len();
-        for (j, &w) in y.iter().enumerate().skip(done) {
-            if w != 0.0 {
-                scalar_scatter(frame, Walk::new(frame, &ray(j)).as_ref(), w, out);
+        let walks = group.map(|(s, _, _)| s.walk);
+        let lanes = Lanes::of(&walks);
+        let whv = _mm256_setr_pd(group[0].0.wh, group[1].0.wh, group[2].0.wh, group[3].0.wh);
+        let ta: [f64; 4] = std::array::from_fn(|k| walks[k].start_of(start));
+        let mut tav = _mm256_loadu_pd(ta.as_ptr());
+        let (mut wa, mut wb) = ([0.0f64; 4], [0.0f64; 4]);
+        for j in start..end {
+            let b = lanes.band(j, tav);
+            let (pa, pb) = lanes.pixels(&b);
+            _mm256_storeu_pd(wa.as_mut_ptr(), _mm256_mul_pd(whv, b.la));
+            _mm256_storeu_pd(wb.as_mut_ptr(), _mm256_mul_pd(whv, b.lb));
+            for k in 0..4 {
+                // SAFETY: interior cells of bands inside the window lie inside `out`
+                *out.get_unchecked_mut(pa[k] as usize) += wa[k];
+                *out.get_unchecked_mut(pb[k] as usize) += wb[k];
             }
+            tav = b.tb;
+        }
+        for (s, _, b1) in group {
+            scatter_bands(&s.walk, s.wh, end, *b1, out);
         }
     }
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::geometry::ImageGrid;
     use rand::{Rng, SeedableRng};
 
     /// Fans of `n_rays` rays from random sources (near and far, any angle, some views exactly
     /// on the axes), on grids of odd and even, square and oblong shapes.
-    fn fans(seed: u64) -> Vec<(GridFrame, Vec<Ray>)> {
+    pub(crate) fn fans(seed: u64) -> Vec<(GridFrame, Vec<Ray>)> {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let mut out = Vec::new();
         for (nx, ny) in [(2, 2), (3, 7), (16, 16), (33, 20), (64, 64), (128, 97)] {
@@ -506,22 +477,6 @@ mod tests {
             forward(&frame, ray, &x, &mut slow, false);
             for (j, (a, b)) in fast.iter().zip(&slow).enumerate() {
                 assert_eq!(a.to_bits(), b.to_bits(), "ray {j}: {a} vs {b}");
-            }
-            // zeros among the weights exercise the lanes' handling of skipped rays
-            let y: Vec<f64> = (0..rays.len())
-                .map(|_| {
-                    if rng.random_bool(0.2) {
-                        0.0
-                    } else {
-                        rng.random_range(-1.0..1.0)
-                    }
-                })
-                .collect();
-            let (mut fast, mut slow) = (vec![0.5; n_pix], vec![0.5; n_pix]);
-            adjoint(&frame, ray, &y, &mut fast, true);
-            adjoint(&frame, ray, &y, &mut slow, false);
-            for (p, (a, b)) in fast.iter().zip(&slow).enumerate() {
-                assert_eq!(a.to_bits(), b.to_bits(), "pixel {p}: {a} vs {b}");
             }
             let walks: Vec<_> = rays.iter().map(|r| Walk::new(&frame, r)).collect();
             grouped += walks

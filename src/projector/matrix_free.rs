@@ -1,4 +1,4 @@
-use super::{deterministic_adjoint, for_each_view, ViewProjector};
+use super::{for_each_view, ViewProjector};
 use crate::error::Result;
 use crate::geometry::{FanBeam, ImageGrid, ViewParams};
 use crate::linop::{check_len, LinearOperator};
@@ -7,8 +7,9 @@ use faer::Par;
 /// The fan-beam system matrix `A(p)`, applied without storing it.
 ///
 /// Forward projection runs in parallel over views (each output entry is one sequential ray sum);
-/// the adjoint accumulates views into a fixed number of partial images that are summed in a fixed
-/// order, so both results are bit-identical for [`Par::Seq`] and any [`Par::Rayon`].
+/// the adjoint runs over strips of the image that fit the cache, each adding its pieces in one
+/// fixed order (steep rays by view and ray, then flat ones), so both results are bit-identical
+/// for [`Par::Seq`] and any [`Par::Rayon`].
 ///
 /// # Example
 /// ```
@@ -107,11 +108,6 @@ impl LinearOperator for MatrixFreeProjector {
     fn apply_adjoint(&self, y: &[f64], out: &mut [f64], par: Par) {
         check_len("y", self.nrows(), y.len());
         check_len("out", self.ncols(), out.len());
-        let views = self.scan.views();
-        let p = self.scan.n_rays();
-        deterministic_adjoint(views.len(), out, par, |i, buf| {
-            self.kernel
-                .adjoint_view_acc(&views[i], &y[i * p..(i + 1) * p], buf)
-        });
+        self.kernel.adjoint_views(self.scan.views(), y, out, par);
     }
 }

@@ -52,6 +52,7 @@ pub mod siddon;
 mod compact;
 mod matrix_free;
 mod sparse;
+mod strips;
 mod transpose;
 mod vec_projector;
 
@@ -237,11 +238,18 @@ impl ViewProjector {
         }
     }
 
-    /// `out += A(view)^T y` for one view (sequential, accumulating).
-    #[inline]
-    pub(crate) fn adjoint_view_acc(&self, view: &ViewParams, y: &[f64], out: &mut [f64]) {
-        debug_assert_eq!(y.len(), self.n_rays());
-        lanes::adjoint(&self.frame, self.ray_of(view), y, out, true);
+    /// `out = sum_v A(views[v])^T y_v` (`y` view-major), by image strips (see `strips`).
+    pub(crate) fn adjoint_views(&self, views: &[ViewParams], y: &[f64], out: &mut [f64], par: Par) {
+        let n = self.n_rays();
+        strips::adjoint(
+            &self.frame,
+            views.len(),
+            n,
+            |v| self.ray_of(&views[v]),
+            y,
+            out,
+            par,
+        );
     }
 }
 

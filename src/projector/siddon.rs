@@ -175,6 +175,8 @@ pub(crate) struct Walk {
     pub j0: isize,
     pub j1: isize,
     pub jl: isize,
+    /// Whether bands are rows (a steep line) rather than columns.
+    pub rows_major: bool,
 }
 
 impl Walk {
@@ -188,7 +190,7 @@ impl Walk {
         let (nx, ny) = (frame.nx as isize, frame.ny as isize);
         let (t_in, t_out) = clip(xo, yo, ux, uy, nx as f64, ny as f64)?;
         // Major axis: rows (y) for steep lines, columns (x) otherwise.
-        let rows_major = uy.abs() >= ux.abs();
+        let rows_major = uy.abs() >= ux.abs(); // = Walk::is_steep
         let (mut mo, mut um, n_major, mut no, mut un, n_minor) = if rows_major {
             (yo, uy, ny, xo, ux, nx)
         } else {
@@ -235,6 +237,7 @@ impl Walk {
             j0,
             j1,
             jl,
+            rows_major,
         })
     }
 
@@ -263,6 +266,97 @@ impl Walk {
         let ta = self.general(self.j0, self.t_in, &mut emit);
         let ta = self.interior(self.j0 + 1, self.jl, ta, &mut emit);
         self.tail(self.jl, ta, &mut emit);
+    }
+
+    /// Whether the walk of `ray` has rows as bands ([`Walk::rows_major`]), from its slope alone.
+    #[inline(always)]
+    pub fn is_steep(ray: &Ray) -> bool {
+        ray.direction[1].abs() >= ray.direction[0].abs()
+    }
+
+    /// A walk of no bands (a placeholder).
+    pub const EMPTY: Self = Self {
+        mo: 0.0,
+        inv_um: 0.0,
+        no: 0.0,
+        un: 0.0,
+        inv_un: 0.0,
+        t_in: 0.0,
+        t_out: 0.0,
+        n_minor: 0,
+        base: 0,
+        band_stride: 0,
+        stride: 0,
+        j0: 0,
+        j1: 0,
+        jl: 0,
+        rows_major: true,
+    };
+
+    /// Where the line enters band `j` (`j0 <= j < j1`): the value the walk carries into it.
+    /// Interior bands start on their boundary (`<= t_out`), later ones at `min(boundary, t_out)`.
+    #[inline(always)]
+    pub fn start_of(&self, j: isize) -> f64 {
+        if j <= self.j0 {
+            self.t_in
+        } else {
+            fmin((j as f64 - self.mo) * self.inv_um, self.t_out)
+        }
+    }
+
+    /// Bands `b0..b1` of the walk (clipped to `j0..j1`): exactly the calls of [`Walk::walk`]
+    /// for those bands, so walks cut at any bands give the same pieces.
+    #[inline(always)]
+    pub fn walk_bands(&self, b0: isize, b1: isize, mut emit: impl FnMut(usize, f64, usize, f64)) {
+        let (lo, hi) = (b0.max(self.j0), b1.min(self.j1));
+        if lo >= hi {
+            return;
+        }
+        let mut ta = self.start_of(lo);
+        let mut j = lo;
+        if self.has_interior() {
+            if j == self.j0 {
+                ta = self.general(j, ta, &mut emit);
+                j += 1;
+            }
+            let to = hi.min(self.jl);
+            if j < to {
+                ta = self.interior(j, to, ta, &mut emit);
+                j = to;
+            }
+        }
+        for j in j..hi {
+            ta = self.general(j, ta, &mut emit);
+        }
+    }
+
+    /// The bands of this walk that lie in rows `r0..r1` of its buffer (`width` pixels a row;
+    /// bands must be rows: steep walks in the image, flat ones after [`Walk::transposed`]),
+    /// not clipped to the walk's own bands.
+    #[inline(always)]
+    pub fn bands_in_rows(&self, width: usize, r0: usize, r1: usize) -> (isize, isize) {
+        let row0 = self.base.div_euclid(width as isize);
+        let (r0, r1) = (r0 as isize, r1 as isize);
+        if self.band_stride > 0 {
+            (r0 - row0, r1 - row0)
+        } else {
+            (row0 - r1 + 1, row0 - r0 + 1)
+        }
+    }
+
+    /// A flat walk (bands are columns) indexed in the transposed image, where pixel
+    /// `(row, column)` of the `nx x ny` image sits at `column * ny + row`: there its bands are
+    /// rows. Only the pixel indices change, not the lengths.
+    pub fn transposed(&self, nx: usize, ny: usize) -> Self {
+        debug_assert!(!self.rows_major);
+        let (nx, ny) = (nx as isize, ny as isize);
+        let (row0, col0) = (self.base / nx, self.base % nx);
+        Self {
+            base: col0 * ny + row0,
+            band_stride: self.band_stride * ny,
+            stride: self.stride / nx,
+            ..*self
+        }
     }
 
     /// Bands `from..j1` (the general ones at the end): the last part of [`Walk::walk`].

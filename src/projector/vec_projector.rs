@@ -1,6 +1,6 @@
 use super::lanes;
 use super::siddon::GridFrame;
-use super::{deterministic_adjoint, for_each_view};
+use super::{for_each_view, strips};
 use crate::error::Result;
 use crate::geometry::{pixel_coordinate, row_ray, FanFlatVec, ImageGrid, VecScan};
 use crate::linop::{check_len, LinearOperator};
@@ -150,9 +150,7 @@ impl LinearOperator for VecProjector {
         check_len("out", self.ncols(), out.len());
         let rows = self.scan.rows();
         let n = self.scan.n_pixels();
-        deterministic_adjoint(rows.len(), out, par, |i, buf| {
-            let ray = |j| row_ray(&rows[i], pixel_coordinate(j, n));
-            lanes::adjoint(&self.frame, ray, &y[i * n..(i + 1) * n], buf, true);
-        });
+        let rays_of = |i: usize| move |j| row_ray(&rows[i], pixel_coordinate(j, n));
+        strips::adjoint(&self.frame, rows.len(), n, rays_of, y, out, par);
     }
 }

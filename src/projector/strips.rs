@@ -19,6 +19,9 @@ use crate::geometry::Ray;
 use faer::Par;
 use rayon::prelude::*;
 
+/// Pixels up to which an image takes one strip per phase even in parallel.
+const SMALL_IMAGE: usize = 128 * 128;
+
 /// One ray to scatter: its walk (indexed in its phase's buffer, shifted to its strip) and its
 /// weight times the pixel size.
 #[derive(Clone, Copy)]
@@ -67,11 +70,12 @@ fn adjoint_in_strips<F, R>(
     assert_eq!(out.len(), nx * ny, "image length");
     assert_eq!(y.len(), n_views * n_rays, "data length");
     out.fill(0.0);
-    // one strip per phase sequentially; in parallel as many per phase as threads (rayon
-    // balances the phases, which differ in size when most rays are steep or most are flat)
+    // One strip per phase sequentially; in parallel as many per phase as threads (rayon
+    // balances the phases, which differ in size when most rays are steep or most are flat),
+    // except on small images, where every strip task's walk set-up would outweigh its scatter.
     let strips = match par {
-        Par::Seq => 1,
-        Par::Rayon(n) => n.get(),
+        Par::Rayon(n) if nx * ny > SMALL_IMAGE => n.get(),
+        _ => 1,
     };
     let phase = |steep: bool, buf: &mut [f64], width: usize| {
         let height = buf.len() / width;
@@ -197,6 +201,7 @@ fn add_transposed(out: &mut [f64], t: &[f64], nx: usize, ny: usize, par: Par) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::geometry::ImageGrid;
     use crate::projector::lanes::tests::fans;
     use rand::{Rng, SeedableRng};
 
@@ -235,7 +240,27 @@ mod tests {
             .num_threads(3)
             .build()
             .unwrap();
-        for (frame, rays) in fans(13) {
+        // fans on small grids, and one on a grid past SMALL_IMAGE, which takes a strip per
+        // thread in parallel
+        let big = ImageGrid::new(190, 131, 0.5).unwrap();
+        // from (60, 80) towards the centre, +-0.5 rad: steep and flat rays
+        let src = [60.0f64, 80.0];
+        let big_rays: Vec<Ray> = (0..400)
+            .map(|j| {
+                let a = (-80.0f64).atan2(-60.0) - 0.5 + j as f64 / 400.0;
+                Ray {
+                    origin: src,
+                    direction: [a.cos(), a.sin()],
+                }
+            })
+            .collect();
+        assert!(big.len() > SMALL_IMAGE);
+        let steep = big_rays.iter().filter(|r| Walk::is_steep(r)).count();
+        assert!(steep > 100 && steep < 300, "{steep} steep rays of 400");
+        let cases = fans(13)
+            .into_iter()
+            .chain([(GridFrame::new(&big), big_rays)]);
+        for (frame, rays) in cases {
             // zeros among the weights: skipped rays
             let y: Vec<f64> = (0..rays.len())
                 .map(|_| {

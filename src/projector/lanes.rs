@@ -409,6 +409,7 @@ mod avx2 {
             _mm256_storeu_pd(wa.as_mut_ptr(), _mm256_mul_pd(whv, b.la));
             _mm256_storeu_pd(wb.as_mut_ptr(), _mm256_mul_pd(whv, b.lb));
             for k in 0..4 {
+                debug_assert!(pa[k] >= 0 && (pb[k] as usize) < out.len());
                 // SAFETY: interior cells of bands inside the window lie inside `out`
                 *out.get_unchecked_mut(pa[k] as usize) += wa[k];
                 *out.get_unchecked_mut(pb[k] as usize) += wb[k];

@@ -7,9 +7,9 @@ use faer::Par;
 /// The fan-beam system matrix `A(p)`, applied without storing it.
 ///
 /// Forward projection runs in parallel over views (each output entry is one sequential ray sum);
-/// the adjoint runs over strips of the image that fit the cache, each adding its pieces in one
-/// fixed order (steep rays by view and ray, then flat ones), so both results are bit-identical
-/// for [`Par::Seq`] and any [`Par::Rayon`].
+/// the adjoint runs over strips of the image that threads own, each pixel receiving its pieces
+/// in one fixed order (steep rays by view and ray, then the flat ones), so both results are
+/// bit-identical for [`Par::Seq`] and any [`Par::Rayon`].
 ///
 /// # Example
 /// ```

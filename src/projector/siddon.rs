@@ -190,7 +190,7 @@ impl Walk {
         let (nx, ny) = (frame.nx as isize, frame.ny as isize);
         let (t_in, t_out) = clip(xo, yo, ux, uy, nx as f64, ny as f64)?;
         // Major axis: rows (y) for steep lines, columns (x) otherwise.
-        let rows_major = uy.abs() >= ux.abs(); // = Walk::is_steep
+        let rows_major = Self::is_steep(ray);
         let (mut mo, mut um, n_major, mut no, mut un, n_minor) = if rows_major {
             (yo, uy, ny, xo, ux, nx)
         } else {

@@ -105,6 +105,40 @@ pub(crate) fn filled<T: Clone>(len: usize, value: T, what: &str) -> Result<Vec<T
     Ok(v)
 }
 
+/// Element types whose all-zero bit pattern is the value zero.
+pub(crate) trait ZeroBits: Copy {}
+impl ZeroBits for u16 {}
+impl ZeroBits for u32 {}
+impl ZeroBits for f32 {}
+impl ZeroBits for f64 {}
+
+/// A `Vec<T>` of `len` zeros, allocated fallibly and zeroed by the allocator: a large buffer comes
+/// as fresh pages that the kernel zeroes on first touch, so nothing writes it here, and its
+/// page faults are taken later by whoever fills it (in parallel, for the projectors' assembly).
+/// Measured: [`filled`]'s explicit write of the 174 MiB of the N = 256 test matrix took 0.15 s,
+/// more than the assembly's tracing and filling together (`docs/benchmarks.md`).
+pub(crate) fn zeroed<T: ZeroBits>(len: usize, what: &str) -> Result<Vec<T>> {
+    let fail = || Error::Allocation {
+        what: what.to_string(),
+        bytes: (len as u128) * std::mem::size_of::<T>() as u128,
+    };
+    let layout = std::alloc::Layout::array::<T>(len).map_err(|_| fail())?;
+    if layout.size() == 0 {
+        return Ok(Vec::new());
+    }
+    // SAFETY: `layout` has a non-zero size; the pointer is checked for null; the memory is
+    // zeroed, which is a valid `T` (ZeroBits), so all `len` elements are initialised; it was
+    // allocated by the global allocator with `T`'s alignment and `len * size_of::<T>()` bytes,
+    // as `Vec::from_raw_parts` requires for capacity `len`.
+    unsafe {
+        let ptr = std::alloc::alloc_zeroed(layout).cast::<T>();
+        if ptr.is_null() {
+            return Err(fail());
+        }
+        Ok(Vec::from_raw_parts(ptr, len, len))
+    }
+}
+
 /// [`filled`], written by the rayon pool's threads for `Par::Rayon` (so that the page faults of
 /// a large buffer's first touch are taken in parallel); the same vector for every `par`.
 pub(crate) fn filled_par<T: Clone + Send + Sync>(
@@ -185,6 +219,19 @@ mod tests {
             Err(Error::Allocation { .. })
         ));
         assert_eq!(filled(3, 7u8, "z").unwrap(), [7, 7, 7]);
+        assert!(matches!(
+            zeroed::<f64>(usize::MAX / 4, "u"),
+            Err(Error::Allocation { .. })
+        ));
+        assert!(zeroed::<u32>(0, "t").unwrap().is_empty());
+        // small (heap) and large (fresh pages) buffers, after the heap held other values
+        drop(filled(1 << 16, f64::NAN, "s").unwrap());
+        for len in [1usize, 7, 1 << 16, 3 << 20] {
+            let v = zeroed::<f64>(len, "r").unwrap();
+            assert_eq!((v.len(), v.capacity()), (len, len));
+            assert!(v.iter().all(|x| x.to_bits() == 0));
+            assert!(zeroed::<u16>(len, "q").unwrap().iter().all(|&x| x == 0));
+        }
         for par in [faer::Par::Seq, faer::Par::rayon(0)] {
             assert_eq!(
                 filled_par(100_003, 5u16, "w", par).unwrap(),

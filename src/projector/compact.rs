@@ -4,7 +4,7 @@ use super::transpose::{column_groups, for_each_group, group_count, tile_width, R
 use super::{deterministic_adjoint, SparseProjector, ViewProjector};
 use crate::error::{Error, Result};
 use crate::geometry::{FanBeam, ImageGrid, Ray, VecScan};
-use crate::limits::{filled, filled_par, with_capacity};
+use crate::limits::{filled, with_capacity, zeroed};
 use crate::linop::{check_len, LinearOperator};
 use faer::Par;
 use rayon::prelude::*;
@@ -179,8 +179,8 @@ impl CompactCsr {
         par: Par,
         fill: impl Fn(usize, &mut BlockEncoder<'_>) -> Result<()> + Sync,
     ) -> Result<Self> {
-        let mut step = filled(nnz, 0u16, "compact column steps")?;
-        let mut value = filled(nnz, 0.0f32, "compact weights")?;
+        let mut step = zeroed::<u16>(nnz, "compact column steps")?;
+        let mut value = zeroed::<f32>(nnz, "compact weights")?;
         let mut jobs = Vec::with_capacity(counts.len());
         let (mut s_rest, mut v_rest) = (&mut step[..], &mut value[..]);
         let mut first_row = 0;
@@ -352,8 +352,8 @@ impl CompactCsr {
         };
         let nnz = self.nnz();
         let ranges = column_groups(&indptr, groups);
-        let mut step = filled_par(nnz, 0u16, "compact transpose steps", par)?;
-        let mut value = filled_par(nnz, 0.0f32, "compact transpose weights", par)?;
+        let mut step = zeroed::<u16>(nnz, "compact transpose steps")?;
+        let mut value = zeroed::<f32>(nnz, "compact transpose weights")?;
         let mut jobs = Vec::with_capacity(ranges.len());
         let (mut s_rest, mut v_rest) = (&mut step[..], &mut value[..]);
         for &(g0, g1) in &ranges {

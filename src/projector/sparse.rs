@@ -5,7 +5,7 @@ use super::transpose::{
 use super::{count_ray, deterministic_adjoint, trace_ray_into, ViewProjector};
 use crate::error::{Error, Result};
 use crate::geometry::{FanBeam, ImageGrid, Ray, VecScan};
-use crate::limits::filled;
+use crate::limits::zeroed;
 use crate::linop::{check_len, LinearOperator};
 use faer::Par;
 use rayon::prelude::*;
@@ -71,11 +71,7 @@ impl CsrTranspose<f64> {
     #[inline]
     fn column_dot(&self, col: usize, y: &[f64]) -> f64 {
         let (a, b) = (self.indptr[col] as usize, self.indptr[col + 1] as usize);
-        self.rows[a..b]
-            .iter()
-            .zip(&self.values[a..b])
-            .map(|(&r, &v)| v * y[r as usize])
-            .sum()
+        gather_dot(&self.rows[a..b], &self.values[a..b], y)
     }
 }
 
@@ -166,8 +162,8 @@ impl SparseProjector {
             acc += c; // no overflow: the total fits in u32 (checked by row_counts)
             indptr.push(acc);
         }
-        let mut indices = filled(nnz, 0u32, "sparse matrix column indices")?;
-        let mut data = filled(nnz, 0.0f64, "sparse matrix values")?;
+        let mut indices = zeroed::<u32>(nnz, "sparse matrix column indices")?;
+        let mut data = zeroed::<f64>(nnz, "sparse matrix values")?;
         // Pass 2: each view fills its own disjoint slice of the arrays.
         let mut jobs = Vec::with_capacity(n_views);
         let (mut idx_rest, mut val_rest) = (&mut indices[..], &mut data[..]);
@@ -287,8 +283,31 @@ impl SparseProjector {
         let (a, b) = (ip[row] as usize, ip[row + 1] as usize);
         let idx = &self.matrix.indices()[a..b];
         let val = &self.matrix.data()[a..b];
-        idx.iter().zip(val).map(|(&c, &v)| v * x[c as usize]).sum()
+        gather_dot(idx, val, x)
     }
+}
+
+/// `sum_k values[k] * x[indices[k]]` as four partial sums (entry `k` goes to sum `k mod 4`),
+/// added as `(s0 + s1) + (s2 + s3)`, then the last `len mod 4` entries in order: the additions do
+/// not wait on each other (one running sum waits an addition's latency per entry: 1.75x slower
+/// products at N = 64, 1.15-1.2x at 256-512, one thread, `docs/benchmarks.md`). The order is
+/// fixed by the row alone, not by the thread count.
+#[inline]
+fn gather_dot(indices: &[u32], values: &[f64], x: &[f64]) -> f64 {
+    let (i4, v4) = (indices.chunks_exact(4), values.chunks_exact(4));
+    let (i_tail, v_tail) = (i4.remainder(), v4.remainder());
+    let mut acc = [0.0f64; 4];
+    for (i, v) in i4.zip(v4) {
+        acc[0] += v[0] * x[i[0] as usize];
+        acc[1] += v[1] * x[i[1] as usize];
+        acc[2] += v[2] * x[i[2] as usize];
+        acc[3] += v[3] * x[i[3] as usize];
+    }
+    let mut sum = (acc[0] + acc[1]) + (acc[2] + acc[3]);
+    for (&i, &v) in i_tail.iter().zip(v_tail) {
+        sum += v * x[i as usize];
+    }
+    sum
 }
 
 impl LinearOperator for SparseProjector {
@@ -444,6 +463,32 @@ fn order_row(idx: &mut [u32], val: &mut [f64]) {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn gather_dot_is_the_dot_product_in_its_stated_order() {
+        // oracle: the four partial sums written out by hand, for every tail length
+        let x: Vec<f64> = (0..40).map(|i| 1.0 / (1.0 + i as f64)).collect();
+        for len in 0..12usize {
+            let idx: Vec<u32> = (0..len as u32).map(|k| (7 * k + 3) % 40).collect();
+            let val: Vec<f64> = (0..len).map(|k| 0.1 + k as f64 * 0.37).collect();
+            let term = |k: usize| val[k] * x[idx[k] as usize];
+            let mut acc = [0.0; 4];
+            for k in 0..len / 4 * 4 {
+                acc[k % 4] += term(k);
+            }
+            let mut want = (acc[0] + acc[1]) + (acc[2] + acc[3]);
+            for k in len / 4 * 4..len {
+                want += term(k);
+            }
+            let got = super::gather_dot(&idx, &val, &x);
+            assert_eq!(got.to_bits(), want.to_bits(), "len {len}");
+            let plain: f64 = (0..len).map(term).sum();
+            assert!(
+                (got - plain).abs() <= 1e-14 * plain.abs().max(1.0),
+                "len {len}"
+            );
+        }
+    }
+
     use super::*;
     use crate::geometry::{Detector, ViewParams};
     use crate::projector::ray_weights;

@@ -17,7 +17,7 @@
 //! or the thread count.
 
 use crate::error::Result;
-use crate::limits::{filled_par, with_capacity};
+use crate::limits::{with_capacity, zeroed, ZeroBits};
 use faer::Par;
 use rayon::prelude::*;
 
@@ -224,11 +224,12 @@ pub(crate) fn transpose_csr<S: RowSource>(
     par: Par,
 ) -> Result<CsrTranspose<S::Value>>
 where
-    S::Value: Default,
+    S::Value: ZeroBits,
 {
     let nnz = src.nnz();
-    let mut rows = filled_par(nnz, 0u32, "transpose row indices", par)?;
-    let mut values = filled_par(nnz, S::Value::default(), "transpose values", par)?;
+    // zeroed by the allocator: the groups' fill takes the page faults, in parallel
+    let mut rows = zeroed::<u32>(nnz, "transpose row indices")?;
+    let mut values = zeroed::<S::Value>(nnz, "transpose values")?;
     let ranges = column_groups(&indptr, groups);
     let mut jobs = Vec::with_capacity(ranges.len());
     let (mut rows_rest, mut values_rest) = (&mut rows[..], &mut values[..]);

@@ -234,21 +234,102 @@ impl<'a> GolubKahan<'a> {
 
 /// Classical Gram–Schmidt twice of `w` against the `len`-long columns in `basis`; returns
 /// `||w||²` afterwards.
+///
+/// Four columns are taken per pass over `w`: four dot products as four independent running
+/// sums (each one [`dot`](crate::linop::dot) bit for bit), then the four subtractions applied to
+/// each element in column order (as one column at a time would). A single running sum waits an
+/// addition's latency per element, which made the reorthogonalization about half of a
+/// 100-iteration hybrid LSQR at N = 64 (`docs/benchmarks.md`).
 fn reorthogonalize(w: &mut [f64], basis: &[f64], len: usize, coef: &mut Vec<f64>) -> f64 {
     let cols = basis.len() / len;
+    let col = |j: usize| &basis[j * len..(j + 1) * len];
+    // the start of `dot`'s sum (`Sum for f64` starts at -0.0), so that the sums are `dot`'s bits
+    let start: f64 = std::iter::empty::<f64>().sum();
     for _pass in 0..2 {
         coef.clear();
-        for j in 0..cols {
-            let q = &basis[j * len..(j + 1) * len];
-            coef.push(crate::linop::dot(q, w));
+        let mut j = 0;
+        while j + 4 <= cols {
+            let (q0, q1, q2, q3) = (col(j), col(j + 1), col(j + 2), col(j + 3));
+            let mut s = [start; 4];
+            for i in 0..len {
+                let wi = w[i];
+                s[0] += q0[i] * wi;
+                s[1] += q1[i] * wi;
+                s[2] += q2[i] * wi;
+                s[3] += q3[i] * wi;
+            }
+            coef.extend_from_slice(&s);
+            j += 4;
         }
-        for j in 0..cols {
+        coef.extend((j..cols).map(|j| crate::linop::dot(col(j), w)));
+        let mut j = 0;
+        while j + 4 <= cols {
+            let (q0, q1, q2, q3) = (col(j), col(j + 1), col(j + 2), col(j + 3));
+            let c = &coef[j..j + 4];
+            for (i, wi) in w.iter_mut().enumerate() {
+                *wi -= c[0] * q0[i];
+                *wi -= c[1] * q1[i];
+                *wi -= c[2] * q2[i];
+                *wi -= c[3] * q3[i];
+            }
+            j += 4;
+        }
+        for j in j..cols {
             let c = coef[j];
-            let q = &basis[j * len..(j + 1) * len];
-            for (wi, qi) in w.iter_mut().zip(q) {
+            for (wi, qi) in w.iter_mut().zip(col(j)) {
                 *wi -= c * qi;
             }
         }
     }
     w.iter().map(|t| t * t).sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::reorthogonalize;
+    use crate::linop::dot;
+
+    /// One column at a time, as written before the fused loops: the oracle, bit for bit.
+    fn one_column_at_a_time(w: &mut [f64], basis: &[f64], len: usize) -> f64 {
+        for _pass in 0..2 {
+            let coef: Vec<f64> = basis.chunks(len).map(|q| dot(q, w)).collect();
+            for (q, c) in basis.chunks(len).zip(coef) {
+                for (wi, qi) in w.iter_mut().zip(q) {
+                    *wi -= c * qi;
+                }
+            }
+        }
+        w.iter().map(|t| t * t).sum()
+    }
+
+    #[test]
+    fn fused_reorthogonalization_is_the_one_column_loop_bit_for_bit() {
+        let len = 37;
+        let value = |k: usize| {
+            ((k * 7919 % 1009) as f64 / 1009.0 - 0.5) * if k % 5 == 0 { 0.0 } else { 1.0 }
+        };
+        for cols in 0..10 {
+            let basis: Vec<f64> = (0..cols * len).map(value).collect();
+            let w0: Vec<f64> = (0..len).map(|i| value(3 * i + 11)).collect();
+            let (mut a, mut b) = (w0.clone(), w0);
+            let sa = reorthogonalize(&mut a, &basis, len, &mut Vec::new());
+            let sb = one_column_at_a_time(&mut b, &basis, len);
+            assert_eq!(sa.to_bits(), sb.to_bits(), "{cols} columns");
+            assert!(
+                a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()),
+                "{cols} columns"
+            );
+        }
+        // the result is orthogonal to an orthonormal basis (here the unit vectors e_0, e_1)
+        let mut basis = vec![0.0; 2 * len];
+        basis[0] = 1.0;
+        basis[len + 1] = 1.0;
+        let mut w: Vec<f64> = (0..len).map(|i| 1.0 + i as f64).collect();
+        let sq = reorthogonalize(&mut w, &basis, len, &mut Vec::new());
+        assert_eq!((w[0], w[1]), (0.0, 0.0));
+        assert_eq!(
+            sq,
+            (2..len).map(|i| ((1 + i) * (1 + i)) as f64).sum::<f64>()
+        );
+    }
 }

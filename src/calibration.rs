@@ -54,7 +54,7 @@ use crate::linear::{LinearProblem, LinearSolver};
 use crate::nonlinear::BoundedLeastSquares;
 use crate::observe::NoObserver;
 use crate::problem::{DataModel, PhantomChoice, TestProblem, TestProblemOptions};
-use crate::projector::MatrixFreeProjector;
+use crate::projector::SparseProjector;
 use crate::Par;
 use rayon::prelude::*;
 use std::time::Instant;
@@ -455,7 +455,13 @@ pub fn score<L: LinearSolver>(
             expected: "the result of a run on the test problem with its truth attached",
         });
     }
-    let a_true = p.true_operator()?;
+    // The floors' solves run to the solver's own stop (up to 100 iterations at the nominal
+    // geometry's misfit); assembled, as BCD's image step is, they cost a fraction of the matrix-free
+    // products (see `ImageOperator`).
+    let assembled = |scan: &crate::geometry::FanBeam| -> Result<SparseProjector> {
+        SparseProjector::build(p.grid, scan, par)?.with_transpose(par)
+    };
+    let a_true = assembled(&p.truth)?;
     let floor = linear
         .solve(
             &LinearProblem::new(&a_true, &p.b)
@@ -500,7 +506,7 @@ pub fn score<L: LinearSolver>(
         .iter()
         .map(|v| ViewParams::new(v.angle + alpha, s * v.distance))
         .collect();
-    let a_moved = MatrixFreeProjector::new(p.grid, p.truth.with_views(moved_views)?)?;
+    let a_moved = assembled(&p.truth.with_views(moved_views)?)?;
     let floor_gauge_free = linear
         .solve(
             &LinearProblem::new(&a_moved, &p.b)

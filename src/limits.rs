@@ -139,26 +139,6 @@ pub(crate) fn zeroed<T: ZeroBits>(len: usize, what: &str) -> Result<Vec<T>> {
     }
 }
 
-/// [`filled`], written by the rayon pool's threads for `Par::Rayon` (so that the page faults of
-/// a large buffer's first touch are taken in parallel); the same vector for every `par`.
-pub(crate) fn filled_par<T: Clone + Send + Sync>(
-    len: usize,
-    value: T,
-    what: &str,
-    par: faer::Par,
-) -> Result<Vec<T>> {
-    use rayon::prelude::*;
-    match par {
-        faer::Par::Seq => filled(len, value, what),
-        faer::Par::Rayon(_) => {
-            let mut v = with_capacity(len, what)?;
-            // an indexed iterator of known length: rayon writes it into the reserved room
-            v.par_extend(rayon::iter::repeat_n(value, len));
-            Ok(v)
-        }
-    }
-}
-
 /// An empty `Vec<T>` with room for `len` elements, allocated fallibly (see [`zeros`]).
 pub(crate) fn with_capacity<T>(len: usize, what: &str) -> Result<Vec<T>> {
     let mut v = Vec::new();
@@ -231,16 +211,6 @@ mod tests {
             assert_eq!((v.len(), v.capacity()), (len, len));
             assert!(v.iter().all(|x| x.to_bits() == 0));
             assert!(zeroed::<u16>(len, "q").unwrap().iter().all(|&x| x == 0));
-        }
-        for par in [faer::Par::Seq, faer::Par::rayon(0)] {
-            assert_eq!(
-                filled_par(100_003, 5u16, "w", par).unwrap(),
-                vec![5u16; 100_003]
-            );
-            assert!(matches!(
-                filled_par(usize::MAX / 4, 0u32, "v", par),
-                Err(Error::Allocation { .. })
-            ));
         }
     }
 

@@ -106,11 +106,21 @@ pub(crate) fn filled<T: Clone>(len: usize, value: T, what: &str) -> Result<Vec<T
 }
 
 /// Element types whose all-zero bit pattern is the value zero.
-pub(crate) trait ZeroBits: Copy {}
-impl ZeroBits for u16 {}
-impl ZeroBits for u32 {}
-impl ZeroBits for f32 {}
-impl ZeroBits for f64 {}
+pub(crate) trait ZeroBits: Copy {
+    const ZERO: Self;
+}
+impl ZeroBits for u16 {
+    const ZERO: Self = 0;
+}
+impl ZeroBits for u32 {
+    const ZERO: Self = 0;
+}
+impl ZeroBits for f32 {
+    const ZERO: Self = 0.0;
+}
+impl ZeroBits for f64 {
+    const ZERO: Self = 0.0;
+}
 
 /// A `Vec<T>` of `len` zeros, allocated fallibly and zeroed by the allocator: a large buffer comes
 /// as fresh pages that the kernel zeroes on first touch, so nothing writes it here, and its
@@ -137,6 +147,25 @@ pub(crate) fn zeroed<T: ZeroBits>(len: usize, what: &str) -> Result<Vec<T>> {
         }
         Ok(Vec::from_raw_parts(ptr, len, len))
     }
+}
+
+/// `len` zeros in the memory of `spare` (an empty `spare` gives [`zeroed`]): memory already
+/// touched takes no page faults, which at N = 256 cost the projector's assembly more than its
+/// tracing (`docs/benchmarks.md`). Growing reallocates (for large buffers the allocator moves the
+/// pages without copying them).
+pub(crate) fn refilled<T: ZeroBits>(mut spare: Vec<T>, len: usize, what: &str) -> Result<Vec<T>> {
+    if spare.capacity() == 0 {
+        return zeroed(len, what);
+    }
+    spare.clear();
+    spare
+        .try_reserve_exact(len)
+        .map_err(|_| Error::Allocation {
+            what: what.to_string(),
+            bytes: (len as u128) * std::mem::size_of::<T>() as u128,
+        })?;
+    spare.resize(len, T::ZERO);
+    Ok(spare)
 }
 
 /// An empty `Vec<T>` with room for `len` elements, allocated fallibly (see [`zeros`]).
@@ -211,7 +240,17 @@ mod tests {
             assert_eq!((v.len(), v.capacity()), (len, len));
             assert!(v.iter().all(|x| x.to_bits() == 0));
             assert!(zeroed::<u16>(len, "q").unwrap().iter().all(|&x| x == 0));
+            // a spare buffer of any size and content comes back as `len` zeros
+            for spare in [vec![], vec![7.5; 3], vec![f64::NAN; len + 5]] {
+                let v = refilled(spare, len, "p").unwrap();
+                assert_eq!(v.len(), len);
+                assert!(v.iter().all(|x| x.to_bits() == 0));
+            }
         }
+        assert!(matches!(
+            refilled(vec![1u32; 4], usize::MAX / 2, "o"),
+            Err(Error::Allocation { .. })
+        ));
     }
 
     #[test]

@@ -1342,6 +1342,8 @@ struct Sweep<'a, 'p, 'o, L, N, A> {
     /// The last operator built and the offsets it was built for: the variable-projection step
     /// at `p_k` needs the operator the image step at `p_k` has just assembled.
     cached: Option<(Vec<f64>, Arc<dyn LinearOperator>)>,
+    /// The last sparse operator (also in `cached`), whose memory the next assembly reuses.
+    last_sparse: Option<Arc<SparseProjector>>,
 }
 
 impl<'a, 'p, 'o, L, N, A> Sweep<'a, 'p, 'o, L, N, A>
@@ -1371,6 +1373,7 @@ where
             elapsed_base: Duration::ZERO,
             record_no: 1,
             cached: None,
+            last_sparse: None,
         }
     }
 
@@ -1383,7 +1386,7 @@ where
     }
 
     /// The image operator `A(p)`, reused when `p` is bit for bit the last one built (only one
-    /// operator is kept, and it is dropped before a new one is assembled).
+    /// operator is kept, and it is dropped before a new one is assembled, into its memory).
     fn operator(&mut self, p: &[f64]) -> Result<Arc<dyn LinearOperator>> {
         if let Some((q, a)) = &self.cached {
             let same =
@@ -1393,16 +1396,28 @@ where
             }
         }
         self.cached = None;
+        // the last sparse matrix's memory, when no one holds it any more
+        let old = self
+            .last_sparse
+            .take()
+            .and_then(|a| Arc::try_unwrap(a).ok());
         let views = self.problem.layout.apply(self.problem.nominal.views(), p)?;
         let scan = self.problem.nominal.with_views(views)?;
         let a: Arc<dyn LinearOperator> = match self.bcd.options.operator {
             ImageOperator::MatrixFree => {
                 Arc::new(MatrixFreeProjector::new(self.problem.grid, scan)?)
             }
-            ImageOperator::Sparse => Arc::new(
-                SparseProjector::build(self.problem.grid, &scan, self.bcd.options.par)?
-                    .with_transpose(self.bcd.options.par)?,
-            ),
+            ImageOperator::Sparse => {
+                let par = self.bcd.options.par;
+                let a = Arc::new(SparseProjector::rebuilt(
+                    old,
+                    self.problem.grid,
+                    &scan,
+                    par,
+                )?);
+                self.last_sparse = Some(Arc::clone(&a));
+                a
+            }
         };
         self.cached = Some((p.to_vec(), Arc::clone(&a)));
         Ok(a)

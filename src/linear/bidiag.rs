@@ -274,8 +274,7 @@ fn reorthogonalize(w: &mut [f64], basis: &[f64], len: usize, coef: &mut Vec<f64>
             }
             j += 4;
         }
-        for j in j..cols {
-            let c = coef[j];
+        for (j, &c) in coef.iter().enumerate().skip(j) {
             for (wi, qi) in w.iter_mut().zip(col(j)) {
                 *wi -= c * qi;
             }
@@ -306,7 +305,7 @@ mod tests {
     fn fused_reorthogonalization_is_the_one_column_loop_bit_for_bit() {
         let len = 37;
         let value = |k: usize| {
-            ((k * 7919 % 1009) as f64 / 1009.0 - 0.5) * if k % 5 == 0 { 0.0 } else { 1.0 }
+            ((k * 7919 % 1009) as f64 / 1009.0 - 0.5) * if k.is_multiple_of(5) { 0.0 } else { 1.0 }
         };
         for cols in 0..10 {
             let basis: Vec<f64> = (0..cols * len).map(value).collect();

@@ -5,7 +5,7 @@ use super::transpose::{
 use super::{count_ray, deterministic_adjoint, trace_ray_into, ViewProjector};
 use crate::error::{Error, Result};
 use crate::geometry::{FanBeam, ImageGrid, Ray, VecScan};
-use crate::limits::zeroed;
+use crate::limits::refilled;
 use crate::linop::{check_len, LinearOperator};
 use faer::Par;
 use rayon::prelude::*;
@@ -54,8 +54,9 @@ pub struct SparseProjector {
 /// `A^T` in CSR form: for every pixel, the rows that cross it (ascending) and their lengths.
 type Transpose = CsrTranspose<f64>;
 
-/// `A^T` of `matrix` in `O(nnz + rows)` (see the `transpose` module); the same for every `par`.
-fn transpose_of(matrix: &CsMatI<f64, u32>, par: Par) -> Result<Transpose> {
+/// `A^T` of `matrix` in `O(nnz + rows)` (see the `transpose` module), in the memory of `spare`;
+/// the same for every `par`.
+fn transpose_of(matrix: &CsMatI<f64, u32>, par: Par, spare: Transpose) -> Result<Transpose> {
     let ip = matrix.indptr();
     let src = Csr {
         indptr: ip.raw_storage(),
@@ -64,7 +65,16 @@ fn transpose_of(matrix: &CsMatI<f64, u32>, par: Par) -> Result<Transpose> {
     };
     let indptr = column_pointers(matrix.cols(), matrix.indices().iter().map(|&c| c as usize))?;
     let tile = tile_width(matrix.rows(), matrix.cols(), matrix.nnz());
-    transpose_csr(&src, indptr, tile, group_count(par), par)
+    transpose_csr(&src, indptr, tile, group_count(par), par, spare)
+}
+
+/// The storage of a matrix and its transpose that are no longer needed, for the next assembly
+/// to write into (see [`SparseProjector::rebuilt`]).
+#[derive(Default)]
+struct Spare {
+    indices: Vec<u32>,
+    data: Vec<f64>,
+    transpose: Transpose,
 }
 
 impl CsrTranspose<f64> {
@@ -83,17 +93,54 @@ impl SparseProjector {
     /// [`Error::InvalidOption`] if the matrix would have more than `u32::MAX` nonzeros, rows or
     /// columns.
     pub fn build(grid: ImageGrid, scan: &FanBeam, par: Par) -> Result<Self> {
+        Self::build_in(grid, scan, par, Spare::default()).map(|(a, _)| a)
+    }
+
+    /// [`build`](Self::build) followed by [`with_transpose`](Self::with_transpose), written into
+    /// the memory of `old` (a projector no longer needed, of any size): BCD assembles one matrix
+    /// per record, and fresh memory's page faults cost more than the tracing (the same matrix,
+    /// bit for bit, as a fresh build).
+    pub(crate) fn rebuilt(
+        old: Option<Self>,
+        grid: ImageGrid,
+        scan: &FanBeam,
+        par: Par,
+    ) -> Result<Self> {
+        let spare = old.map(Self::into_spare).unwrap_or_default();
+        let (mut a, transpose) = Self::build_in(grid, scan, par, spare)?;
+        a.transpose = Some(transpose_of(&a.matrix, par, transpose)?);
+        Ok(a)
+    }
+
+    fn into_spare(self) -> Spare {
+        let (_, indices, data) = self.matrix.into_raw_storage();
+        Spare {
+            indices,
+            data,
+            transpose: self.transpose.unwrap_or_default(),
+        }
+    }
+
+    /// [`build`](Self::build) in the memory of `spare`; returns the transpose's spare storage.
+    fn build_in(
+        grid: ImageGrid,
+        scan: &FanBeam,
+        par: Par,
+        spare: Spare,
+    ) -> Result<(Self, Transpose)> {
         scan.validate_for(&grid)?;
         Self::check_sizes(&grid, scan.data_len())?;
         let kernel = ViewProjector::new(grid, *scan.detector())?;
         let views = scan.views();
-        Self::assemble(
+        let a = Self::assemble(
             grid,
             scan.n_views(),
             scan.n_rays(),
             |i| kernel.rays(&views[i]),
             par,
-        )
+            (spare.indices, spare.data),
+        )?;
+        Ok((a, spare.transpose))
     }
 
     /// Assembles `A` for a flat-detector scan in vector form (any source and detector per view).
@@ -124,6 +171,7 @@ impl SparseProjector {
             scan.n_pixels(),
             |i| scan.view_rays(i),
             par,
+            Default::default(),
         )
     }
 
@@ -145,13 +193,15 @@ impl SparseProjector {
         Ok(())
     }
 
-    /// Two passes over the rays of every view: counts, then entries written in place.
+    /// Two passes over the rays of every view: counts, then entries written in place (in the
+    /// memory of `spare`, column indices and values, see [`refilled`]).
     fn assemble(
         grid: ImageGrid,
         n_views: usize,
         n_rays: usize,
         rays_of: impl Fn(usize) -> Vec<Ray> + Sync,
         par: Par,
+        spare: (Vec<u32>, Vec<f64>),
     ) -> Result<Self> {
         let frame = GridFrame::new(&grid);
         let (counts, nnz) = row_counts(&frame, n_views, &rays_of, par)?;
@@ -162,8 +212,8 @@ impl SparseProjector {
             acc += c; // no overflow: the total fits in u32 (checked by row_counts)
             indptr.push(acc);
         }
-        let mut indices = zeroed::<u32>(nnz, "sparse matrix column indices")?;
-        let mut data = zeroed::<f64>(nnz, "sparse matrix values")?;
+        let mut indices = refilled(spare.0, nnz, "sparse matrix column indices")?;
+        let mut data = refilled(spare.1, nnz, "sparse matrix values")?;
         // Pass 2: each view fills its own disjoint slice of the arrays.
         let mut jobs = Vec::with_capacity(n_views);
         let (mut idx_rest, mut val_rest) = (&mut indices[..], &mut data[..]);
@@ -225,7 +275,7 @@ impl SparseProjector {
     /// ```
     pub fn with_transpose(mut self, par: Par) -> Result<Self> {
         if self.transpose.is_none() {
-            self.transpose = Some(transpose_of(&self.matrix, par)?);
+            self.transpose = Some(transpose_of(&self.matrix, par, Transpose::default())?);
         }
         Ok(self)
     }
@@ -524,6 +574,44 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn a_rebuilt_projector_is_a_fresh_build_whatever_memory_it_reuses() {
+        // oracle: build + with_transpose in fresh memory; the spare comes from a smaller and a
+        // larger problem (fewer and more nonzeros than needed) and from the same one
+        let grid = ImageGrid::square(20).unwrap();
+        let scan_of = |n_views: usize, distance: f64| {
+            let angles: Vec<f64> = (0..n_views)
+                .map(|k| 360.0 * k as f64 / n_views as f64)
+                .collect();
+            FanBeam::from_degrees(&angles, distance, Detector::arc(31, 0.9).unwrap()).unwrap()
+        };
+        let scan = scan_of(12, 40.0);
+        let want = SparseProjector::build(grid, &scan, Par::Seq)
+            .unwrap()
+            .with_transpose(Par::Seq)
+            .unwrap();
+        let spares = [
+            None,
+            Some(
+                SparseProjector::build(ImageGrid::square(6).unwrap(), &scan_of(3, 40.0), Par::Seq)
+                    .unwrap(),
+            ),
+            Some(SparseProjector::rebuilt(None, grid, &scan_of(40, 33.0), Par::Seq).unwrap()),
+            Some(want.clone()),
+        ];
+        for (k, old) in spares.into_iter().enumerate() {
+            for par in [Par::Seq, Par::rayon(2)] {
+                let got = SparseProjector::rebuilt(old.clone(), grid, &scan, par).unwrap();
+                assert_eq!(got.matrix(), want.matrix(), "spare {k}");
+                assert_eq!(got.transpose, want.transpose, "spare {k}");
+                assert_eq!((got.n_views, got.n_rays), (want.n_views, want.n_rays));
+            }
+        }
+        // bad geometry is refused as by build
+        let near = FanBeam::from_degrees(&[0.0], 5.0, Detector::arc(31, 0.9).unwrap()).unwrap();
+        assert!(SparseProjector::rebuilt(Some(want), grid, &near, Par::Seq).is_err());
     }
 
     #[test]

@@ -17,7 +17,7 @@
 //! or the thread count.
 
 use crate::error::Result;
-use crate::limits::{with_capacity, zeroed, ZeroBits};
+use crate::limits::{refilled, with_capacity, ZeroBits};
 use faer::Par;
 use rayon::prelude::*;
 
@@ -191,7 +191,7 @@ impl<V: Copy + Send + Sync> RowSource for Csr<'_, V> {
 }
 
 /// A transposed CSR matrix: for every column of the original, its rows (ascending) and values.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub(crate) struct CsrTranspose<V> {
     pub indptr: Vec<u32>,
     pub rows: Vec<u32>,
@@ -215,21 +215,23 @@ pub(crate) fn column_pointers(
 }
 
 /// The transpose of `src` (whose columns are `0..n_cols`) in CSR form with `u32` row indices,
-/// `tile` columns per tile and at most `groups` column groups (see the module docs).
+/// `tile` columns per tile and at most `groups` column groups (see the module docs), written
+/// into the memory of `spare` (see [`refilled`]; the default: fresh memory).
 pub(crate) fn transpose_csr<S: RowSource>(
     src: &S,
     indptr: Vec<u32>,
     tile: usize,
     groups: usize,
     par: Par,
+    spare: CsrTranspose<S::Value>,
 ) -> Result<CsrTranspose<S::Value>>
 where
     S::Value: ZeroBits,
 {
     let nnz = src.nnz();
-    // zeroed by the allocator: the groups' fill takes the page faults, in parallel
-    let mut rows = zeroed::<u32>(nnz, "transpose row indices")?;
-    let mut values = zeroed::<S::Value>(nnz, "transpose values")?;
+    // fresh memory comes zeroed by the allocator: the groups' fill takes its page faults
+    let mut rows = refilled(spare.rows, nnz, "transpose row indices")?;
+    let mut values = refilled(spare.values, nnz, "transpose values")?;
     let ranges = column_groups(&indptr, groups);
     let mut jobs = Vec::with_capacity(ranges.len());
     let (mut rows_rest, mut values_rest) = (&mut rows[..], &mut values[..]);
@@ -307,7 +309,7 @@ pub(crate) mod tests {
             values: m.data(),
         };
         let indptr = column_pointers(m.cols(), m.indices().iter().map(|&c| c as usize)).unwrap();
-        transpose_csr(&src, indptr, tile, groups, par).unwrap()
+        transpose_csr(&src, indptr, tile, groups, par, CsrTranspose::default()).unwrap()
     }
 
     #[test]

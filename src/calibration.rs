@@ -473,6 +473,7 @@ pub fn score<L: LinearSolver>(
         .at_stop
         .rel_error
         .unwrap_or(f64::NAN);
+    drop(a_true); // one assembled matrix at a time
     let errors = |k: usize| {
         res.history[k]
             .errors

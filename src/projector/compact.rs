@@ -299,7 +299,7 @@ impl CompactCsr {
     /// `sum_k w_k x[col_k]` over `row`, in `f64`: four partial sums (entry `k` of a segment
     /// goes to sum `k mod 4`), added as `(s0 + s1) + (s2 + s3)`, so that the additions do not
     /// wait on each other. The order is fixed by the row alone (not by the thread count); it
-    /// differs from the f64 matrix's running sum, by `f64` rounding.
+    /// differs from the f64 matrix's (whose groups of four run over the whole row) by rounding.
     #[inline]
     pub(crate) fn row_dot(&self, row: usize, x: &[f64]) -> f64 {
         let x = &x[..self.n_cols];

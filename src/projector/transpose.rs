@@ -54,12 +54,16 @@ pub(crate) const MAX_TILE: usize = 131_072;
 /// The narrowest tile (its write positions fit a core's L2), for small images.
 pub(crate) const MIN_TILE: usize = 2048;
 
-/// How many columns a tile has: an eighth of the columns, clamped to
+/// How many columns a tile has: a quarter of the columns, clamped to
 /// [`MIN_TILE`]`..=`[`MAX_TILE`], or more when there would be more tiles than half the mean row
-/// length (so that the row visits, `rows * tiles`, stay below `nnz / 2 + rows`).
+/// length (so that the row visits, `rows * tiles`, stay below `nnz / 2 + rows`). Measured with
+/// reused memory on the test problem (`docs/benchmarks.md`): a quarter rather than an eighth took
+/// 10% less at N = 256 (234-237 against 260-267 ms on one thread, 135-142 against 156-174 on
+/// two), 10% less at N = 128 on one thread, about the same at N = 512; N = 64 and 1024 get the
+/// same tiles either way.
 pub(crate) fn tile_width(n_rows: usize, n_cols: usize, nnz: usize) -> usize {
     let max_tiles = (nnz / (2 * n_rows.max(1))).max(1);
-    let width = (n_cols / 8).clamp(MIN_TILE, MAX_TILE);
+    let width = (n_cols / 4).clamp(MIN_TILE, MAX_TILE);
     let tiles = n_cols.div_ceil(width).clamp(1, max_tiles);
     n_cols.div_ceil(tiles).max(1)
 }
@@ -344,9 +348,9 @@ pub(crate) mod tests {
 
     #[test]
     fn tiles_are_capped_by_the_row_length_and_groups_cover_the_columns() {
-        // long rows: an eighth of the columns, within MIN_TILE..=MAX_TILE
+        // long rows: a quarter of the columns, within MIN_TILE..=MAX_TILE
         assert_eq!(tile_width(1000, 1 << 22, 1000 * 5000), MAX_TILE);
-        assert_eq!(tile_width(1000, 1 << 18, 1000 * 5000), 1 << 15);
+        assert_eq!(tile_width(1000, 1 << 18, 1000 * 5000), 1 << 16);
         assert_eq!(tile_width(1000, 1 << 12, 1000 * 5000), MIN_TILE);
         // mean row length 6: at most 3 tiles, where 8 would be taken
         let w = tile_width(1000, 1 << 20, 1000 * 6);

@@ -11,7 +11,7 @@
 //! the gauge anchored at the nominal geometry):
 //! - `appendix` (the paper's appendix example: Shepp-Logan N = 64, 4 blocks, U(+-0.125)),
 //!   `small` (the same at N = 32);
-//! - per view, U(+-0.25) widths and degrees, bounds equal to the support: `pv64`, `pv128`
+//! - per view, U(+-0.25) widths and degrees, bounds equal to the support: `pv32`, `pv64`, `pv128`
 //!   (Shepp-Logan), and for the shipped images (`tests/data/images`, CC0) `camera64`,
 //!   `camera128`, `grass64`, `grass128`, `retina64`, `retina128`;
 //! - `spine256` (the paper's table-3 setting: the spine at N = 256 per view, U(+-0.25); needs
@@ -21,9 +21,10 @@
 //!
 //! `--paper-data` runs the families in the paper's setting instead (data from the same grid, the
 //! gauge free), for the record. Methods: `tomocal` (the default BCD: `GeometryStep::Auto`, i.e.
-//! variable projection, per-view fits per view below 128 pixels, with Anderson; `--records` records,
-//! default 16, per view 1.5x), `varpro` (variable projection, no acceleration), `varpro-aa` (the
-//! same with Anderson), `per-block` (per-block fits with Anderson), `paper`
+//! variable projection, per-view fits per view below 128 pixels, with Anderson, per view then 8
+//! records on a 2x finer grid; `--records` records, default 16, per view 1.5x), `varpro` (variable
+//! projection, no acceleration), `varpro-aa` (the same with Anderson), `per-block` (per-block fits
+//! with Anderson), `no-refine` (the default without its refinement stage), `paper`
 //! (`BcdOptions::paper()`: per-block implicit filtering with Anderson, 10 records), and the
 //! ablations `tomocal-noaa`, `no-outliers`, `free-gauge` (the gauge free, with the
 //! common-distance scan), `consistent` (the capped GCV weight), `fixed-lambda` (lambda from the
@@ -39,7 +40,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 use tomocal::accel::{Anderson, NoAcceleration};
-use tomocal::bcd::{Bcd, BcdOptions, FirstImage, Gauge, GeometryStep, VarProOptions};
+use tomocal::bcd::{Bcd, BcdOptions, FirstImage, Gauge, GeometryStep, Refine, VarProOptions};
 use tomocal::calibration::{run_family, Family, SeedOutcome, Summary};
 use tomocal::linear::{GcvWeight, HybridLsqr, HybridLsqrOptions, RegParam};
 use tomocal::nonlinear::ImplicitFiltering;
@@ -83,6 +84,7 @@ fn family(name: &str, spine: &Path) -> Result<Family> {
     Ok(match name {
         "appendix" => Family::appendix(),
         "small" => Family::appendix().with_size(32),
+        "pv32" => Family::per_view(32, 0.5),
         "pv64" => Family::per_view(64, 0.5),
         "pv128" => Family::per_view(128, 0.5),
         "camera64" => image("camera", 64)?,
@@ -109,7 +111,8 @@ fn family(name: &str, spine: &Path) -> Result<Family> {
             return Err(Error::InvalidOption {
                 option: "--families",
                 value: other.into(),
-                expected: "appendix, small, pv64, pv128, camera64, camera128, grass64, grass128, \
+                expected:
+                    "appendix, small, pv32, pv64, pv128, camera64, camera128, grass64, grass128, \
                            retina64, retina128, sl64, sl128, sl256, spine128, spine256",
             })
         }
@@ -152,6 +155,14 @@ fn run(
                 exact_jacobian: true,
                 ..Default::default()
             }))),
+            fam,
+            seeds,
+        ),
+        "no-refine" => run_family(
+            &ours_aa(BcdOptions {
+                refine: Refine::Off,
+                ..options(GeometryStep::default())
+            }),
             fam,
             seeds,
         ),

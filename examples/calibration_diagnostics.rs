@@ -4,6 +4,7 @@
 //! cargo run --release --example calibration_diagnostics -- truth FAMILY FIRST LAST [RECORDS]
 //! cargo run --release --example calibration_diagnostics -- operator SEED[,SEED...]
 //! cargo run --release --example calibration_diagnostics -- gauge N SEED
+//! cargo run --release --example calibration_diagnostics -- grids N SEED
 //! ```
 //!
 //! `truth`: for seeds FIRST..LAST of FAMILY (`pv64`, `pv128`: per-view U(-0.25, 0.25); `sl256`:
@@ -20,12 +21,18 @@
 //! each point and prints the misfit over the truth's, for the test problem's data (made with the
 //! same projector and pixel image: the inverse crime) and for exact line integrals of the
 //! continuous phantom with the same noise. Only the first has a minimum at the truth.
+//!
+//! `grids`: Shepp-Logan per view at size N (U(+-0.25), exact line integrals), draw SEED. Runs the
+//! default BCD without its refinement stage (Anderson, 24 records), then prints the data misfit
+//! (image re-solved by hybrid LSQR) at the true geometry and at the estimate with the pixel model
+//! on the user's grid and on grids 2 and 4 times finer (docs/calibration.md, "Refinement on a
+//! finer grid").
 
 use std::time::Instant;
-use tomocal::accel::NoAcceleration;
-use tomocal::bcd::{Bcd, BcdOptions, BcdProblem, ImageOperator};
+use tomocal::accel::{Anderson, NoAcceleration};
+use tomocal::bcd::{Bcd, BcdOptions, BcdProblem, FinerGrid, ImageOperator, Refine};
 use tomocal::calibration::Family;
-use tomocal::geometry::ViewParams;
+use tomocal::geometry::{ImageGrid, ViewParams};
 use tomocal::linear::{HybridLsqr, LinearProblem, LinearSolver};
 use tomocal::linop::norm2;
 use tomocal::nonlinear::ImplicitFiltering;
@@ -152,7 +159,12 @@ fn operator(args: &[String]) -> Result<()> {
 
 /// `||A x - b|| / ||b||` with `x` re-solved by the default hybrid LSQR for the scan `views`.
 fn resolved_misfit(p: &TestProblem, views: Vec<ViewParams>, b: &[f64]) -> Result<f64> {
-    let a = MatrixFreeProjector::new(p.grid, p.truth.with_views(views)?)?;
+    misfit_on(p.grid, p, views, b)
+}
+
+/// [`resolved_misfit`] with the pixel model on `grid`.
+fn misfit_on(grid: ImageGrid, p: &TestProblem, views: Vec<ViewParams>, b: &[f64]) -> Result<f64> {
+    let a = MatrixFreeProjector::new(grid, p.truth.with_views(views)?)?;
     let x = HybridLsqr::default()
         .solve(&LinearProblem::new(&a, b), &mut NoObserver)?
         .x;
@@ -210,16 +222,59 @@ fn gauge(args: &[String]) -> Result<()> {
     Ok(())
 }
 
+fn grids(args: &[String]) -> Result<()> {
+    let number = |i: usize, option: &'static str| -> Result<u64> {
+        let v = args.get(i).ok_or(bad(option, "(missing)", "a number"))?;
+        v.parse().map_err(|_| bad(option, v, "a number"))
+    };
+    let (n, seed) = (number(0, "N")? as usize, number(1, "SEED")?);
+    let p = TestProblemOptions {
+        seed,
+        ..Family::per_view(n, 0.5).options
+    }
+    .build()?;
+    let bcd = Bcd::new(
+        HybridLsqr::default(),
+        ImplicitFiltering::default(),
+        Anderson::default(),
+    )
+    .with_options(BcdOptions {
+        max_iter: 24,
+        refine: Refine::Off,
+        ..Default::default()
+    });
+    let res = bcd.run(&BcdProblem::from_test(&p), &mut NoObserver)?;
+    println!("Shepp-Logan per view, N = {n}, seed {seed}: relative misfit, image re-solved at each geometry\n");
+    println!("| pixel grid | unknowns | at the true geometry | at the estimate (no refinement) |\n|---|---|---|---|");
+    for factor in [1, 2, 4] {
+        let grid = if factor == 1 {
+            p.grid
+        } else {
+            FinerGrid { factor, records: 1 }.grid_for(&p.grid)?
+        };
+        let truth = misfit_on(grid, &p, p.truth.views().to_vec(), &p.b)?;
+        let estimate = misfit_on(grid, &p, res.views.clone(), &p.b)?;
+        println!(
+            "| {} x {} | {} | {truth:.4} | {estimate:.4} |",
+            grid.nx(),
+            grid.ny(),
+            grid.len()
+        );
+    }
+    Ok(())
+}
+
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     match args.first().map(String::as_str) {
         Some("truth") => truth(&args[1..]),
         Some("operator") => operator(&args[1..]),
         Some("gauge") => gauge(&args[1..]),
+        Some("grids") => grids(&args[1..]),
         other => Err(bad(
             "command",
             other.unwrap_or("(missing)"),
-            "truth FAMILY FIRST LAST [RECORDS], operator SEEDS or gauge N SEED",
+            "truth FAMILY FIRST LAST [RECORDS], operator SEEDS, gauge N SEED or grids N SEED",
         )),
     }
 }

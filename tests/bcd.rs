@@ -3,7 +3,7 @@
 use tomocal::accel::{Anderson, IronsTuck, NoAcceleration};
 use tomocal::bcd::{
     Bcd, BcdOptions, BcdProblem, BcdRecord, BcdStop, CommonShiftScan, FixedPointOn, Gauge,
-    GeometryStep, OutlierSearch, VarProOptions,
+    GeometryStep, OutlierSearch, Refine, VarProOptions,
 };
 use tomocal::calibration::{run_seed, Family};
 use tomocal::linear::HybridLsqr;
@@ -650,6 +650,8 @@ fn the_outlier_search_moves_a_view_out_of_the_wrong_valley() {
                 outliers,
                 ..Default::default()
             }),
+            // the search alone: no refinement stage on a finer grid after it
+            refine: Refine::Off,
             ..Default::default()
         })
         .run(&problem, &mut NoObserver)

@@ -10,7 +10,8 @@ use std::process::ExitCode;
 use std::time::Instant;
 use tomocal::accel::{Anderson, FixedPointAccelerator, NoAcceleration};
 use tomocal::bcd::{
-    Bcd, BcdOptions, BcdProblem, BcdRecord, FirstImage, GeometryStep, VarProOptions,
+    Bcd, BcdOptions, BcdProblem, BcdRecord, FinerGrid, FirstImage, GeometryStep, Refine,
+    VarProOptions,
 };
 use tomocal::data::{MeasuredScan, Reduction, ScanDescription};
 use tomocal::fbp::{Fbp, FbpOptions, Filter};
@@ -256,6 +257,10 @@ struct CalibrateArgs {
     /// Acceleration of the fixed-point iteration.
     #[arg(long, value_enum, default_value_t = AccelArg::None)]
     accel: AccelArg,
+    /// Last records on a 2x finer pixel grid: auto (per view, while the finer grid is at most
+    /// 512 pixels a side), off, or always.
+    #[arg(long, value_enum, default_value_t = RefineArg::Auto)]
+    refine: RefineArg,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -266,6 +271,16 @@ enum GeometryStepArg {
     PerBlock,
     /// One Gauss-Newton step of variable projection per record.
     Varpro,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum RefineArg {
+    /// Per view (one offset pair per view), when the finer grid is at most 512 pixels a side.
+    Auto,
+    /// No refinement stage.
+    Off,
+    /// Whatever the blocks and the size.
+    Always,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -850,13 +865,19 @@ fn calibrate(
             FirstImageArg::ImageStep => FirstImage::ImageStep,
             FirstImageArg::Fbp => FirstImage::Fbp(solver.fbp_options()),
         },
+        refine: match c.refine {
+            RefineArg::Auto => Refine::default(),
+            RefineArg::Off => Refine::Off,
+            RefineArg::Always => Refine::Always(FinerGrid::default()),
+        },
         par: par(run),
         ..Default::default()
     };
     options.validate()?;
     let start = Instant::now();
     let res = {
-        let mut bar = Bar::new(c.max_records, "calibrate", run.quiet);
+        let refined = options.refine.stage_for(&problem).map_or(0, |f| f.records);
+        let mut bar = Bar::new(c.max_records + refined, "calibrate", run.quiet);
         match c.accel {
             AccelArg::None => run_bcd(
                 method.clone(),

@@ -390,6 +390,17 @@ fn calibrate_writes_offsets_inside_the_bounds() {
         err.contains("n_blocks") && err.contains("90 views"),
         "{err}"
     );
+    // --refine always adds records on the finer grid; an unknown value is refused
+    #[rustfmt::skip]
+    ok(&["calibrate", "--scan", &ta(), "--file", "sinogram_small.npy", "--reduce", "4",
+         "--blocks", "6", "--max-records", "2", "--stop-tol", "0", "--refine", "always",
+         "--out", o, "--quiet"]);
+    let refined = report(&out)["records"].as_u64().unwrap();
+    assert!((3..=2 + 8).contains(&refined), "{refined}");
+    #[rustfmt::skip]
+    let err = fails(&["calibrate", "--scan", &ta(), "--file", "sinogram_small.npy",
+                      "--refine", "sometimes", "--out", o]);
+    assert!(err.contains("sometimes") && err.contains("always"), "{err}");
 }
 
 #[test]

@@ -11,8 +11,8 @@ use pyo3::exceptions::{PyKeyboardInterrupt, PyOSError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyList};
 use tomocal::bcd::{
-    calibrate_model_observed, BcdRecord, FirstImage, GeometryStep, ModelOptions, ModelProblem,
-    ModelRecord, VarProOptions,
+    calibrate_model_observed, BcdRecord, FinerGrid, FirstImage, GeometryStep, ModelOptions,
+    ModelProblem, ModelRecord, Refine, VarProOptions,
 };
 use tomocal::data::MeasuredScan;
 use tomocal::fbp::Filter;
@@ -982,7 +982,7 @@ fn reconstruct<'py>(
 /// BCD calibration of (angle, distance) per block of views; returns the image, the first
 /// image, the calibrated geometry, the offsets `(n_blocks, 2)` (degrees, length) and a dict.
 #[pyfunction]
-#[pyo3(signature = (geometry, rows, cols, pixel_size, sinogram, blocks, angle_bound_deg, distance_bound, method, options, max_records = 10, stop_tol = 1e-3, geometry_step = "auto", accel = "none", first_image = "image-step", threads = 0, callback = None))]
+#[pyo3(signature = (geometry, rows, cols, pixel_size, sinogram, blocks, angle_bound_deg, distance_bound, method, options, max_records = 10, stop_tol = 1e-3, geometry_step = "auto", accel = "none", first_image = "image-step", refine = "auto", threads = 0, callback = None))]
 #[allow(clippy::too_many_arguments)]
 fn calibrate<'py>(
     py: Python<'py>,
@@ -1001,6 +1001,7 @@ fn calibrate<'py>(
     geometry_step: &str,
     accel: &str,
     first_image: &str,
+    refine: &str,
     threads: usize,
     callback: Option<Py<PyAny>>,
 ) -> PyResult<Bound<'py, PyDict>> {
@@ -1029,6 +1030,16 @@ fn calibrate<'py>(
             other => {
                 return Err(PyValueError::new_err(format!(
                     "first_image '{other}': expected 'image-step' or 'fbp'"
+                )))
+            }
+        },
+        refine: match refine {
+            "auto" => Refine::default(),
+            "off" => Refine::Off,
+            "always" => Refine::Always(FinerGrid::default()),
+            other => {
+                return Err(PyValueError::new_err(format!(
+                    "refine '{other}': expected 'auto', 'off' or 'always'"
                 )))
             }
         },

@@ -102,6 +102,13 @@ def test_per_view_unknowns_and_bad_calibration_options(scan32):
     g, _, b = scan32
     res = tomocal.calibrate(b, g, 32, "per-view", max_records=2, first_image="fbp")
     assert res.offsets.shape == (g.n_views, 2)
+    # per view the run ends with records on a 2x finer grid; the image stays on the user's grid
+    assert 2 < len(res.history) <= 2 + 8 and res.image.shape == (32, 32)
+    plain = tomocal.calibrate(b, g, 32, "per-view", max_records=2, first_image="fbp",
+                              refine="off")
+    assert len(plain.history) <= 2
+    with pytest.raises(ValueError, match="refine"):
+        tomocal.calibrate(b, g, 32, 6, refine="sometimes")
     with pytest.raises(tomocal.TomocalError, match="n_blocks"):
         tomocal.calibrate(b, g, 32, 7)  # 7 does not divide 90 views
     with pytest.raises(ValueError, match="iterative"):

@@ -63,7 +63,7 @@ def calibrate(geometry: Geometry, rows: int, cols: int, pixel_size: float, sinog
               blocks: int, angle_bound_deg: float, distance_bound: float, method: str,
               options: dict[str, Any], max_records: int = 10, stop_tol: float = 1e-3,
               geometry_step: str = "auto", accel: str = "none",
-              first_image: str = "image-step", threads: int = 0,
+              first_image: str = "image-step", refine: str = "auto", threads: int = 0,
               callback: _Callback = None) -> dict[str, Any]: ...
 def calibrate_model(geometry: Geometry, rows: int, cols: int, pixel_size: float,
                     sinogram: _F64, terms: list[tuple[str, str, float]], method: str,

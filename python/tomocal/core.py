@@ -201,7 +201,7 @@ def calibrate(sinogram: np.ndarray, geometry: Geometry, grid: GridLike,
               unknowns: Union[int, str, Sequence] = 12, bounds=None, *,
               method: str = "hybrid-lsqr", max_records: int = 10, stop_tol: float = 1e-3,
               geometry_step: str = "auto", accel: str = "none",
-              first_image: str = "image-step", threads: int = 0,
+              first_image: str = "image-step", refine: str = "auto", threads: int = 0,
               callback: Optional[Callable[[dict], object]] = None, progress: bool = False,
               **options) -> Result:
     """Reconstructs the image and calibrates the geometry together (block coordinate descent).
@@ -219,6 +219,8 @@ def calibrate(sinogram: np.ndarray, geometry: Geometry, grid: GridLike,
 
     The offsets are anchored as a scanner is: the common rotation and the common distance
     scale stay at the stated geometry's (the data cannot see them, docs/calibration.md).
+    `refine`: 'auto' (per view, 8 last records on a 2x finer pixel grid while it is at most
+    512 pixels a side), 'off' or 'always'; the image is returned on `grid` either way.
 
     Returns a `Result` with `image`, `image_initial` (the stated geometry's reconstruction),
     `geometry` (the calibrated `Geometry`; `.vectors` and `.to_astra()` give ASTRA's form),
@@ -265,7 +267,8 @@ def calibrate(sinogram: np.ndarray, geometry: Geometry, grid: GridLike,
                                 sinogram, blocks, float(angle_bound), float(distance_bound),
                                 method, options, max_records=max_records, stop_tol=stop_tol,
                                 geometry_step=geometry_step, accel=accel,
-                                first_image=first_image, threads=n, callback=cb.native)
+                                first_image=first_image, refine=refine, threads=n,
+                                callback=cb.native)
     finally:
         cb.close()
     out["image"] = out["image"].reshape(grid.shape)

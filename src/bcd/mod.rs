@@ -22,6 +22,7 @@
 
 mod model;
 mod record;
+mod refine;
 mod residuals;
 mod state;
 mod varpro;
@@ -31,6 +32,7 @@ pub use model::{
     ModelResult, ModelStop,
 };
 pub use record::{BcdRecord, BcdResult, BcdStop, BlockOffset, Progress, TruthErrors};
+pub use refine::{FinerGrid, Refine, AUTO_REFINE_SIDE};
 pub use state::{BcdState, Checkpointing};
 pub use varpro::{CommonShiftScan, OutlierSearch, VarProOptions};
 
@@ -144,7 +146,7 @@ pub enum GeometryStep {
 ///
 /// # Example
 /// ```
-/// use tomocal::bcd::{Bcd, BcdOptions, BcdProblem, GeometryStep, AUTO_VARPRO_SIDE};
+/// use tomocal::bcd::{Bcd, BcdOptions, BcdProblem, GeometryStep, Refine, AUTO_VARPRO_SIDE};
 /// use tomocal::observe::NoObserver;
 /// use tomocal::problem::TestProblemOptions;
 /// // per-view offsets on an 8-pixel image, far below the threshold: Auto fits view by view
@@ -154,7 +156,7 @@ pub enum GeometryStep {
 /// }.build()?;
 /// assert!(p.grid.nx() < AUTO_VARPRO_SIDE && p.layout.block_size() == 1);
 /// let run = |geometry_step| {
-///     let options = BcdOptions { max_iter: 2, geometry_step, ..Default::default() };
+///     let options = BcdOptions { max_iter: 2, geometry_step, refine: Refine::Off, ..Default::default() };
 ///     Bcd::default().with_options(options).run(&BcdProblem::from_test(&p), &mut NoObserver)
 /// };
 /// assert_eq!(run(GeometryStep::default())?.offsets, run(GeometryStep::PerBlock)?.offsets);
@@ -205,6 +207,7 @@ pub enum ImageOperator {
 /// | `operator` | sparse | how the image step applies `A(p)` (assembled once per geometry) |
 /// | `adjoint_check` | none | a dot test of every operator an image or geometry step solves with |
 /// | `first_image` | image step | the first record's image: the image step, or FBP ([`FirstImage`]) |
+/// | `refine` | auto (per view, up to 512 pixels a side after refining) | last records on a 2x finer grid ([`Refine`]) |
 /// | `par` | all threads | parallelism of the geometry fits and the projections |
 ///
 /// # Example
@@ -254,6 +257,8 @@ pub struct BcdOptions {
     pub adjoint_check: Option<AdjointCheck>,
     /// How the first record's image is made.
     pub first_image: FirstImage,
+    /// Whether the run ends with records on a finer pixel grid.
+    pub refine: Refine,
     /// Parallelism.
     pub par: Par,
 }
@@ -295,6 +300,7 @@ impl Default for BcdOptions {
             operator: ImageOperator::Sparse,
             adjoint_check: None,
             first_image: FirstImage::ImageStep,
+            refine: Refine::default(),
             par: Par::rayon(0),
         }
     }
@@ -322,7 +328,7 @@ impl BcdOptions {
     ///
     /// # Errors
     /// [`Error::InvalidOption`] for `max_iter == 0`, a negative or non-finite `stop_tol`, or
-    /// invalid variable-projection or FBP options.
+    /// invalid variable-projection, FBP or refinement options.
     pub fn validate(&self) -> Result<()> {
         if self.max_iter == 0 {
             return Err(Error::InvalidOption {
@@ -344,7 +350,7 @@ impl BcdOptions {
         if let FirstImage::Fbp(options) = &self.first_image {
             options.validate()?;
         }
-        Ok(())
+        self.refine.validate()
     }
 }
 
@@ -806,36 +812,6 @@ where
         self
     }
 
-    /// The scan's options when the common-distance scan is due after the last record of
-    /// `history`: the image has settled, the run has converged, or the record limit of the scan
-    /// is reached, and a record is left to use its result.
-    fn scan_due(
-        &self,
-        history: &[BcdRecord],
-        converged: bool,
-        gauge: Gauge,
-    ) -> Option<CommonShiftScan> {
-        let (GeometryStep::VariableProjection(VarProOptions {
-            scan: Some(scan), ..
-        })
-        | GeometryStep::Auto(VarProOptions {
-            scan: Some(scan), ..
-        })) = self.options.geometry_step
-        else {
-            return None;
-        };
-        // the scan searches along the gauge: with the gauge anchored there is nothing to find
-        if gauge != Gauge::Free {
-            return None;
-        }
-        let settled = history
-            .last()
-            .and_then(|r| r.rel_change)
-            .is_some_and(|c| c < scan.settled_below);
-        let due = history.len() >= scan.after_record || settled || converged;
-        (due && history.len() < self.options.max_iter).then_some(scan)
-    }
-
     /// Runs BCD, reporting each record to `observer` (which may cancel: the run then ends with
     /// [`BcdStop::Cancelled`] and the state so far, resumable with [`Bcd::resume`]).
     ///
@@ -849,7 +825,16 @@ where
         problem: &BcdProblem,
         observer: &mut dyn Observer<BcdRecord>,
     ) -> Result<BcdResult> {
-        self.drive(problem, None, observer)
+        let stage = self.refinement_for(problem)?;
+        let mut staged = Staged::first(observer, stage.is_some());
+        let run = self.drive(
+            problem,
+            None,
+            &mut staged,
+            &self.options,
+            self.checkpoints.as_ref(),
+        )?;
+        self.refined(problem, run, stage, staged.to)
     }
 
     /// Continues a run from `state` (from [`BcdResult::state`], [`Error::Interrupted`] or
@@ -891,7 +876,16 @@ where
         state: BcdState,
         observer: &mut dyn Observer<BcdRecord>,
     ) -> Result<BcdResult> {
-        self.drive(problem, Some(state), observer)
+        let stage = self.refinement_for(problem)?;
+        let mut staged = Staged::first(observer, stage.is_some());
+        let run = self.drive(
+            problem,
+            Some(state),
+            &mut staged,
+            &self.options,
+            self.checkpoints.as_ref(),
+        )?;
+        self.refined(problem, run, stage, staged.to)
     }
 
     /// The same driver, saving its state to `dir` after every `every`-th record and after the
@@ -902,6 +896,104 @@ where
             every,
         });
         self
+    }
+
+    /// The refinement stage `problem` gets, checked before the run starts (its options and
+    /// its finer grid).
+    fn refinement_for(&self, problem: &BcdProblem) -> Result<Option<FinerGrid>> {
+        self.options.refine.validate()?;
+        let stage = self.options.refine.stage_for(problem);
+        if let Some(f) = stage {
+            f.grid_for(&problem.grid)?;
+        }
+        Ok(stage)
+    }
+
+    /// The refinement stage `stage` after `run` (unless the observer cancelled it):
+    /// [`FinerGrid::records`] records on the finer grid from `run`'s offsets, then the image step
+    /// on the user's grid at the final offsets. Without a stage, `run` itself.
+    fn refined(
+        &self,
+        problem: &BcdProblem,
+        run: BcdResult,
+        stage: Option<FinerGrid>,
+        observer: &mut dyn Observer<BcdRecord>,
+    ) -> Result<BcdResult> {
+        let Some(f) = stage else {
+            return Ok(run);
+        };
+        if run.stop == BcdStop::Cancelled {
+            observer.on_finish(&run.stop);
+            return Ok(run);
+        }
+        let grid = f.grid_for(&problem.grid)?;
+        let x_true = problem
+            .x_true
+            .map(|x| refine::repeated(&problem.grid, x, f.factor));
+        let fine_problem = BcdProblem {
+            grid,
+            p0: Some(&run.offsets),
+            x_true: x_true.as_deref(),
+            ..*problem
+        };
+        let options = refine::stage_options(&self.options, f);
+        let first = run.history.len();
+        let mut staged = Staged {
+            to: observer,
+            by: first,
+            start: false,
+            finish: false,
+        };
+        // an interruption in the refinement stage names its record in the whole run and carries
+        // the first stage's final state: resuming from it runs the refinement again
+        let fine = self
+            .drive(&fine_problem, None, &mut staged, &options, None)
+            .map_err(|e| match e {
+                Error::Interrupted {
+                    stage,
+                    record,
+                    cause,
+                    ..
+                } => Error::Interrupted {
+                    stage: format!("refinement: {stage}"),
+                    record: record + first,
+                    cause,
+                    last_state: Some(Box::new(run.last.clone())),
+                },
+                other => other,
+            })?;
+        let k = first + fine.history.len();
+        let x = if fine.offsets == run.offsets {
+            run.x
+        } else {
+            let last = &run.last;
+            let mut sweep = Sweep::new(self, self.options, problem, &mut *staged.to);
+            sweep.record_no = k;
+            within("final image step", k, last, || {
+                sweep.solve_image(&fine.offsets, None)
+            })?
+        };
+        staged.to.on_finish(&fine.stop);
+        let mut history = run.history;
+        history.extend(fine.history.into_iter().map(|mut r| {
+            r.iter += first;
+            r.elapsed += run.elapsed;
+            r
+        }));
+        let views = problem
+            .layout
+            .apply(problem.nominal.views(), &fine.offsets)?;
+        Ok(BcdResult {
+            x,
+            offsets: fine.offsets,
+            views,
+            x_initial: run.x_initial,
+            history,
+            stop: fine.stop,
+            kept_start: run.kept_start && fine.kept_start,
+            elapsed: run.elapsed + fine.elapsed,
+            last: run.last,
+        })
     }
 
     /// Fingerprint of everything a resumed run must share with the first: the components'
@@ -929,10 +1021,12 @@ where
         problem: &BcdProblem,
         resume: Option<BcdState>,
         observer: &mut dyn Observer<BcdRecord>,
+        options: &BcdOptions,
+        checkpoints: Option<&Checkpointing>,
     ) -> Result<BcdResult> {
-        self.options.validate()?;
+        options.validate()?;
         problem.validate()?;
-        if let Some(c) = &self.checkpoints {
+        if let Some(c) = checkpoints {
             if c.every == 0 {
                 return Err(Error::InvalidOption {
                     option: "checkpoint every",
@@ -942,7 +1036,7 @@ where
             }
         }
         let fingerprint = [problem.fingerprint(), self.method_fingerprint()];
-        let mut state = Sweep::new(self, problem, observer);
+        let mut state = Sweep::new(self, *options, problem, observer);
         let tracker = ErrorTracker::new(problem);
         let mut accel = self.accel.clone();
         accel.reset();
@@ -998,7 +1092,7 @@ where
             fingerprint,
         };
         let mut last = snapshot(&x, &p, &history, scanned, &accel);
-        self.save_checkpoint(&last, false)?;
+        save_checkpoint(checkpoints, &last, false)?;
 
         let n = problem.grid.len();
         while stop.is_none() {
@@ -1007,9 +1101,9 @@ where
                 let k = history.len();
                 let mut converged = history[k - 1]
                     .rel_change
-                    .is_some_and(|c| c < self.options.stop_tol);
+                    .is_some_and(|c| c < options.stop_tol);
                 if let Some(scan) = (!scanned)
-                    .then(|| self.scan_due(&history, converged, problem.gauge))
+                    .then(|| scan_due(options, &history, converged, problem.gauge))
                     .flatten()
                 {
                     scanned = true;
@@ -1033,7 +1127,7 @@ where
                     break;
                 }
             }
-            if history.len() >= self.options.max_iter {
+            if history.len() >= options.max_iter {
                 stop = Some(BcdStop::MaxIter);
                 break;
             }
@@ -1043,7 +1137,7 @@ where
             state.p = p.clone();
             state.record_no = k;
             let (x_next, g_evals, fired) = within("accelerator", k, &last, || {
-                let out = match self.options.fixed_point {
+                let out = match options.fixed_point {
                     FixedPointOn::Image => {
                         let step = accel.step(&mut |xi, out| state.g_image(xi, out), &x)?;
                         (step.x, step.g_evals, step.safeguard.is_some())
@@ -1054,7 +1148,7 @@ where
                         let step = accel.step(&mut |zi, out| state.g_stacked(zi, out), &z)?;
                         let mut pz = step.x[n..].to_vec();
                         ensure_finite("accelerated offsets", &pz)?;
-                        if self.options.fixed_point == FixedPointOn::ImageAndGeometry {
+                        if options.fixed_point == FixedPointOn::ImageAndGeometry {
                             problem.anchor(&mut pz);
                         }
                         state.p = pz;
@@ -1072,7 +1166,7 @@ where
             let mut rejected = false;
             let previous = history.last().map_or(f64::INFINITY, |r| r.rel_residual);
             let plain = state.last_plain.take();
-            if self.options.safeguard {
+            if options.safeguard {
                 if let Some((plain_x, _)) = &plain {
                     let b_norm = norm2(problem.b).max(f64::MIN_POSITIVE);
                     let worse = *plain_x != x_next
@@ -1110,11 +1204,11 @@ where
             if control == Control::Stop {
                 stop = Some(BcdStop::Cancelled);
             } else {
-                self.save_checkpoint(&last, false)?;
+                save_checkpoint(checkpoints, &last, false)?;
             }
         }
         let stop = stop.expect("the loop ends with a stop reason");
-        self.save_checkpoint(&last, true)?;
+        save_checkpoint(checkpoints, &last, true)?;
         // The image returned is the reconstruction at the returned geometry.
         if !x_plain {
             let k = history.len();
@@ -1126,7 +1220,7 @@ where
         let start_p = problem.p_start();
         let mut kept_start = false;
         if start_p != p {
-            let par = self.options.par;
+            let par = options.par;
             let mut judge = |q: &[f64]| -> Result<f64> {
                 let a = state.operator(q)?;
                 judged_misfit(a.as_ref(), problem.b, JUDGE_ITERATIONS, par)
@@ -1135,7 +1229,7 @@ where
             let at_start = within("final comparison", k, &last, || judge(&start_p))?;
             if at_start < at_end {
                 (p, x, kept_start) = (start_p, x_initial.clone(), true);
-                if self.options.first_image != FirstImage::ImageStep {
+                if options.first_image != FirstImage::ImageStep {
                     // the start's reconstruction, not its quick first image
                     x = within("final image step", k, &last, || state.solve_image(&p, None))?;
                 }
@@ -1155,13 +1249,114 @@ where
             last,
         })
     }
+}
 
-    /// Saves `state` when a checkpoint is due (every `every` records, and at the end).
-    fn save_checkpoint(&self, state: &BcdState, at_end: bool) -> Result<()> {
-        match &self.checkpoints {
-            Some(c) if at_end || state.records().is_multiple_of(c.every) => state.save(&c.dir),
-            _ => Ok(()),
+/// The scan's options when the common-distance scan is due after the last record of
+/// `history`: the image has settled, the run has converged, or the record limit of the scan
+/// is reached, and a record is left to use its result.
+fn scan_due(
+    options: &BcdOptions,
+    history: &[BcdRecord],
+    converged: bool,
+    gauge: Gauge,
+) -> Option<CommonShiftScan> {
+    let (GeometryStep::VariableProjection(VarProOptions {
+        scan: Some(scan), ..
+    })
+    | GeometryStep::Auto(VarProOptions {
+        scan: Some(scan), ..
+    })) = options.geometry_step
+    else {
+        return None;
+    };
+    // the scan searches along the gauge: with the gauge anchored there is nothing to find
+    if gauge != Gauge::Free {
+        return None;
+    }
+    let settled = history
+        .last()
+        .and_then(|r| r.rel_change)
+        .is_some_and(|c| c < scan.settled_below);
+    let due = history.len() >= scan.after_record || settled || converged;
+    (due && history.len() < options.max_iter).then_some(scan)
+}
+
+/// Saves `state` when a checkpoint is due (every `every` records, and at the end).
+fn save_checkpoint(
+    checkpoints: Option<&Checkpointing>,
+    state: &BcdState,
+    at_end: bool,
+) -> Result<()> {
+    match checkpoints {
+        Some(c) if at_end || state.records().is_multiple_of(c.every) => state.save(&c.dir),
+        _ => Ok(()),
+    }
+}
+
+/// One stage's view of the run's observer: with a refinement stage the observer sees one start,
+/// one finish, and record numbers that run on across the stages.
+struct Staged<'s> {
+    to: &'s mut dyn Observer<BcdRecord>,
+    /// Added to the stage's record numbers.
+    by: usize,
+    /// Whether the stage's start and finish are passed on.
+    start: bool,
+    finish: bool,
+}
+
+impl<'s> Staged<'s> {
+    /// The first stage: its finish is held back when a refinement stage follows.
+    fn first(to: &'s mut dyn Observer<BcdRecord>, refined: bool) -> Self {
+        Self {
+            to,
+            by: 0,
+            start: true,
+            finish: !refined,
         }
+    }
+}
+
+impl Observer<BcdRecord> for Staged<'_> {
+    fn on_start(&mut self, solver: &str) {
+        if self.start {
+            self.to.on_start(solver);
+        }
+    }
+    fn on_iter(&mut self, record: &BcdRecord) -> Control {
+        if self.by == 0 {
+            return self.to.on_iter(record);
+        }
+        let mut r = *record;
+        r.iter += self.by;
+        self.to.on_iter(&r)
+    }
+    fn on_finish(&mut self, stop: &dyn std::fmt::Display) {
+        if self.finish {
+            self.to.on_finish(stop);
+        }
+    }
+    fn on_progress(&mut self, event: &ProgressEvent) {
+        let moved = match *event {
+            ProgressEvent::LinearIteration {
+                record,
+                stage,
+                iteration,
+            } => ProgressEvent::LinearIteration {
+                record: record + self.by,
+                stage,
+                iteration,
+            },
+            ProgressEvent::BlocksFitted {
+                record,
+                done,
+                total,
+            } => ProgressEvent::BlocksFitted {
+                record: record + self.by,
+                done,
+                total,
+            },
+        };
+        self.to.on_progress(&moved)
     }
 }
 
@@ -1319,6 +1514,8 @@ type ShiftFound = (f64, Vec<f64>, Vec<f64>);
 /// The mutable state of one run: current offsets, the last plain sweep, counters and timers.
 struct Sweep<'a, 'p, 'o, L, N, A> {
     bcd: &'a Bcd<L, N, A>,
+    /// The options of this stage (the driver's, or the refinement stage's).
+    options: BcdOptions,
     /// The run's observer: records go to it from the driver, progress from the steps.
     observer: &'o mut dyn Observer<BcdRecord>,
     problem: &'a BcdProblem<'p>,
@@ -1353,11 +1550,13 @@ where
 {
     fn new(
         bcd: &'a Bcd<L, N, A>,
+        options: BcdOptions,
         problem: &'a BcdProblem<'p>,
         observer: &'o mut dyn Observer<BcdRecord>,
     ) -> Self {
         Self {
             bcd,
+            options,
             observer,
             problem,
             p: problem.p_start(),
@@ -1403,12 +1602,12 @@ where
             .and_then(|a| Arc::try_unwrap(a).ok());
         let views = self.problem.layout.apply(self.problem.nominal.views(), p)?;
         let scan = self.problem.nominal.with_views(views)?;
-        let a: Arc<dyn LinearOperator> = match self.bcd.options.operator {
+        let a: Arc<dyn LinearOperator> = match self.options.operator {
             ImageOperator::MatrixFree => {
                 Arc::new(MatrixFreeProjector::new(self.problem.grid, scan)?)
             }
             ImageOperator::Sparse => {
-                let par = self.bcd.options.par;
+                let par = self.options.par;
                 let a = Arc::new(SparseProjector::rebuilt(
                     old,
                     self.problem.grid,
@@ -1427,8 +1626,8 @@ where
     fn solve_image(&mut self, p: &[f64], x0: Option<&[f64]>) -> Result<Vec<f64>> {
         let t = Instant::now();
         let a = self.operator(p)?;
-        let mut lp = LinearProblem::new(a.as_ref(), self.problem.b).with_par(self.bcd.options.par);
-        lp.adjoint_check = self.bcd.options.adjoint_check;
+        let mut lp = LinearProblem::new(a.as_ref(), self.problem.b).with_par(self.options.par);
+        lp.adjoint_check = self.options.adjoint_check;
         if let Some(x0) = x0 {
             lp = lp.with_x0(x0);
         }
@@ -1443,14 +1642,14 @@ where
 
     /// The first record's image at offsets `p` ([`FirstImage`]).
     fn first_image(&mut self, p: &[f64]) -> Result<Vec<f64>> {
-        match self.bcd.options.first_image {
+        match self.options.first_image {
             FirstImage::ImageStep => self.solve_image(p, None),
             FirstImage::Fbp(options) => {
                 let t = Instant::now();
                 let views = self.problem.layout.apply(self.problem.nominal.views(), p)?;
                 let scan = self.problem.nominal.with_views(views)?;
                 let fbp = Fbp::new(&scan, &self.problem.grid, &options)?;
-                let x = fbp.reconstruct(self.problem.b, self.bcd.options.par)?;
+                let x = fbp.reconstruct(self.problem.b, self.options.par)?;
                 self.image_time += t.elapsed();
                 Ok(x)
             }
@@ -1460,7 +1659,7 @@ where
     /// The geometry step for image `x`, from `self.p`.
     fn fit_geometry(&mut self, x: &[f64]) -> Result<()> {
         let t = Instant::now();
-        match self.bcd.options.geometry_step {
+        match self.options.geometry_step {
             GeometryStep::PerBlock => self.fit_blocks(x)?,
             GeometryStep::VariableProjection(v) => self.varpro_step(x, &v)?,
             GeometryStep::Auto(v) => {
@@ -1489,7 +1688,7 @@ where
             }
         }
         let problem = self.problem;
-        let par = self.bcd.options.par;
+        let par = self.options.par;
         let layout = problem.layout;
         let views = layout.apply(problem.nominal.views(), &self.p)?;
         let kernel = ViewProjector::new(problem.grid, *problem.nominal.detector())?;
@@ -1511,8 +1710,8 @@ where
         let mut pb = problem.b.to_vec();
         op.project_out(&mut pb);
         let mut lp = LinearProblem::new(&op, &pb).with_par(par);
-        lp.adjoint_check = self.bcd.options.adjoint_check;
-        if self.bcd.options.warm_start {
+        lp.adjoint_check = self.options.adjoint_check;
+        if self.options.warm_start {
             lp = lp.with_x0(x);
         }
         let mut progress = LinearProgress::new(self.observer, self.record_no, Stage::Geometry);
@@ -1545,7 +1744,7 @@ where
         let p = &self.p;
         let current = |k: usize| misfit(k, [p[2 * k], p[2 * k + 1]]);
         let nb = layout.n_blocks();
-        let now: Vec<f64> = match self.bcd.options.par {
+        let now: Vec<f64> = match self.options.par {
             Par::Seq => (0..nb).map(current).collect::<Result<_>>()?,
             Par::Rayon(_) => (0..nb)
                 .into_par_iter()
@@ -1568,7 +1767,7 @@ where
             )?;
             Ok((m < now[k]).then_some((k, q)))
         };
-        let moves: Vec<Option<(usize, [f64; 2])>> = match self.bcd.options.par {
+        let moves: Vec<Option<(usize, [f64; 2])>> = match self.options.par {
             Par::Seq => flagged.iter().map(search_block).collect::<Result<_>>()?,
             Par::Rayon(_) => flagged
                 .par_iter()
@@ -1672,14 +1871,14 @@ where
         // Fitted in groups (one block, or a few per thread) so that progress is reported as the
         // step goes; the blocks are independent, so the grouping changes no result.
         let total = layout.n_blocks();
-        let group = match self.bcd.options.par {
+        let group = match self.options.par {
             Par::Seq => 1,
             Par::Rayon(_) => 4 * rayon::current_num_threads().max(1),
         };
         let mut fits: Vec<Result<(Vec<f64>, usize)>> = Vec::with_capacity(total);
         for first in (0..total).step_by(group) {
             let blocks = first..(first + group).min(total);
-            match self.bcd.options.par {
+            match self.options.par {
                 Par::Seq => fits.extend(blocks.map(fit)),
                 Par::Rayon(_) => fits.extend(blocks.into_par_iter().map(fit).collect::<Vec<_>>()),
             }
@@ -1705,7 +1904,7 @@ where
     fn g_image(&mut self, x: &[f64], out: &mut [f64]) -> Result<()> {
         let k = self.record_no;
         guarded("geometry step", k, || self.fit_geometry(x))?;
-        let warm = self.bcd.options.warm_start.then_some(x);
+        let warm = self.options.warm_start.then_some(x);
         let p = self.p.clone();
         let x_new = guarded("image step", k, || self.solve_image(&p, warm))?;
         out.copy_from_slice(&x_new);
@@ -1721,7 +1920,7 @@ where
         self.problem.bounds.project(&mut pz);
         self.p = pz;
         guarded("geometry step", k, || self.fit_geometry(&z[..n]))?;
-        let warm = self.bcd.options.warm_start.then_some(&z[..n]);
+        let warm = self.options.warm_start.then_some(&z[..n]);
         let p = self.p.clone();
         let x_new = guarded("image step", k, || self.solve_image(&p, warm))?;
         out[..n].copy_from_slice(&x_new);
@@ -1742,7 +1941,7 @@ where
         let a =
             MatrixFreeProjector::new(self.problem.grid, self.problem.nominal.with_views(views)?)?;
         let mut r = vec![0.0; a.nrows()];
-        a.apply(x, &mut r, self.bcd.options.par);
+        a.apply(x, &mut r, self.options.par);
         r.iter_mut()
             .zip(self.problem.b)
             .for_each(|(ri, bi)| *ri -= bi);

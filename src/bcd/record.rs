@@ -207,7 +207,8 @@ pub struct BcdResult {
 impl BcdResult {
     /// The state after the last record, to resume the run with [`super::Bcd::resume`] (for
     /// example with a larger `max_iter`, or after the observer cancelled it) or to save with
-    /// [`super::BcdState::save`].
+    /// [`super::BcdState::save`]. After a refinement stage ([`super::Refine`]) it is the first
+    /// stage's last state: resuming from it runs the refinement stage again.
     pub fn state(&self) -> super::BcdState {
         self.last.clone()
     }

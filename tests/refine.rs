@@ -1,0 +1,260 @@
+//! The refinement stage on a finer pixel grid (`BcdOptions::refine`): what it buys per view on
+//! honest data, and that a refined run behaves as one run (records, observer, resume,
+//! determinism, bad options).
+
+use tomocal::accel::Anderson;
+use tomocal::bcd::{Bcd, BcdOptions, BcdProblem, BcdRecord, BcdResult, BcdStop, FinerGrid, Refine};
+use tomocal::calibration::{run_seed, Family, SeedOutcome};
+use tomocal::linear::{HybridLsqr, LinearProblem, LinearSolver};
+use tomocal::nonlinear::ImplicitFiltering;
+use tomocal::observe::{from_fn, Control, NoObserver, Observer};
+use tomocal::problem::{TestProblem, TestProblemOptions};
+use tomocal::projector::SparseProjector;
+use tomocal::{Error, Par};
+
+fn driver(options: BcdOptions) -> Bcd<HybridLsqr, ImplicitFiltering, Anderson> {
+    Bcd::new(
+        HybridLsqr::default(),
+        ImplicitFiltering::default(),
+        Anderson::default(),
+    )
+    .with_options(options)
+}
+
+/// Per-view offsets U(+-0.25) at size `n` with `views` views over the circle: honest data
+/// (exact line integrals of Shepp-Logan), the gauge anchored.
+fn per_view(n: usize, views: usize, seed: u64) -> TestProblem {
+    let mut options = Family::per_view(n, 0.5).options;
+    let step = 360.0 / views as f64;
+    options.angles_deg = (0..views).map(|k| step * k as f64).collect();
+    options.n_blocks = views;
+    options.angle_bound = 0.25 / step;
+    TestProblemOptions { seed, ..options }.build().unwrap()
+}
+
+/// Three records, then a refinement stage of three on a 2x finer grid, no early stop.
+fn short(refine: Refine, par: Par) -> BcdOptions {
+    BcdOptions {
+        max_iter: 3,
+        stop_tol: 0.0,
+        refine,
+        par,
+        ..Default::default()
+    }
+}
+
+fn always() -> Refine {
+    Refine::Always(FinerGrid {
+        factor: 2,
+        records: 3,
+    })
+}
+
+#[test]
+fn refinement_brings_per_view_calibration_within_the_criterion() {
+    // Shepp-Logan at 64^2 per view (the protocol's pv64 family, its default method: 24 records,
+    // Anderson), draws 0 and 1: on the user's grid alone both miss the criterion (gauge-free image
+    // error 1.13 and 1.15 times the floor, a view 0.06 widths off); the refinement stage brings
+    // them to 1.03 and 1.03 (docs/calibration.md, "Refinement on a finer grid").
+    let family = Family::per_view(64, 0.5);
+    let method = |refine| {
+        driver(BcdOptions {
+            max_iter: 24,
+            refine,
+            ..Default::default()
+        })
+    };
+    let (refined, plain) = (method(Refine::default()), method(Refine::Off));
+    let both = |bcd: &Bcd<_, _, _>| -> Vec<SeedOutcome> {
+        let (a, b) = rayon::join(
+            || run_seed(bcd, &family, 0).unwrap(),
+            || run_seed(bcd, &family, 1).unwrap(),
+        );
+        vec![a, b]
+    };
+    let ratio = |o: &SeedOutcome| o.image_gauge_free / o.floor_gauge_free;
+    for (r, p) in both(&refined).iter().zip(&both(&plain)) {
+        println!(
+            "seed {}: image / floor {:.3} refined, {:.3} not; worst distance error {:.4} vs {:.4} widths",
+            r.seed,
+            ratio(r),
+            ratio(p),
+            r.gauge_distance_abs,
+            p.gauge_distance_abs
+        );
+        assert!(!p.success, "seed {} succeeded without refinement", p.seed);
+        assert!(r.success, "seed {} failed with refinement", r.seed);
+        assert!(ratio(r) < 0.95 * ratio(p));
+        assert!(r.gauge_distance_abs < p.gauge_distance_abs);
+    }
+}
+
+#[test]
+fn a_refined_run_reads_as_one_run() {
+    let p = per_view(16, 36, 2);
+    #[derive(Default)]
+    struct Seen {
+        starts: usize,
+        finishes: usize,
+        records: Vec<usize>,
+    }
+    impl Observer<BcdRecord> for Seen {
+        fn on_start(&mut self, _: &str) {
+            self.starts += 1;
+        }
+        fn on_iter(&mut self, r: &BcdRecord) -> Control {
+            self.records.push(r.iter);
+            Control::Continue
+        }
+        fn on_finish(&mut self, _: &dyn std::fmt::Display) {
+            self.finishes += 1;
+        }
+    }
+    let mut seen = Seen::default();
+    let res = driver(short(always(), Par::Seq))
+        .run(&BcdProblem::from_test(&p), &mut seen)
+        .unwrap();
+    // one start, one finish, records 1..=6 in order, each with its errors
+    assert_eq!((seen.starts, seen.finishes), (1, 1));
+    assert_eq!(seen.records, (1..=6).collect::<Vec<_>>());
+    assert!(res.history.iter().enumerate().all(|(i, r)| r.iter == i + 1));
+    assert!(res.history.iter().all(|r| r.errors.is_some()));
+    assert!(res.history.windows(2).all(|w| w[0].elapsed <= w[1].elapsed));
+    assert_eq!(res.stop, BcdStop::MaxIter);
+    assert!(p.bounds.contains(&res.offsets));
+    // the image is the image step on the user's grid at the returned views (oracle: the solver
+    // on an independently assembled matrix)
+    let scan = p.nominal.with_views(res.views.clone()).unwrap();
+    let a = SparseProjector::build(p.grid, &scan, Par::Seq)
+        .unwrap()
+        .with_transpose(Par::Seq)
+        .unwrap();
+    let x = HybridLsqr::default()
+        .solve(
+            &LinearProblem::new(&a, &p.b).with_par(Par::Seq),
+            &mut NoObserver,
+        )
+        .unwrap()
+        .x;
+    assert_eq!(res.x.len(), p.grid.len());
+    let scale = x.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let worst = res
+        .x
+        .iter()
+        .zip(&x)
+        .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+    assert!(worst <= 1e-12 * scale, "{worst:e}");
+    // the refinement stage moved the geometry: its records are not the first stage's
+    let plain = driver(short(Refine::Off, Par::Seq))
+        .run(&BcdProblem::from_test(&p), &mut NoObserver)
+        .unwrap();
+    assert_eq!(plain.history.len(), 3);
+    assert_ne!(plain.offsets, res.offsets);
+    assert_eq!(plain.x_initial, res.x_initial);
+}
+
+#[test]
+fn refined_runs_are_deterministic_sequential_or_parallel() {
+    let p = per_view(16, 36, 4);
+    let run = |par| {
+        driver(short(always(), par))
+            .run(&BcdProblem::from_test(&p), &mut NoObserver)
+            .unwrap()
+    };
+    let (seq, par) = (run(Par::Seq), run(Par::rayon(2)));
+    let close = |a: &[f64], b: &[f64]| {
+        let scale = a.iter().fold(1e-300f64, |m, v| m.max(v.abs()));
+        a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-12 * scale)
+    };
+    assert_eq!(seq.history.len(), par.history.len());
+    assert!(close(&seq.offsets, &par.offsets));
+    assert!(close(&seq.x, &par.x));
+}
+
+/// Every field of the result that a resumed run must reproduce (times aside).
+fn assert_same(a: &BcdResult, b: &BcdResult) {
+    assert_eq!(a.x, b.x);
+    assert_eq!(a.offsets, b.offsets);
+    assert_eq!(a.stop, b.stop);
+    assert_eq!(a.history.len(), b.history.len());
+    for (r, s) in a.history.iter().zip(&b.history) {
+        assert_eq!(
+            (r.iter, r.rel_residual, r.errors),
+            (s.iter, s.rel_residual, s.errors)
+        );
+    }
+}
+
+#[test]
+fn cancelled_refined_runs_resume_to_the_uninterrupted_result() {
+    let p = per_view(16, 36, 5);
+    let problem = BcdProblem::from_test(&p);
+    let bcd = driver(short(always(), Par::Seq));
+    let whole = bcd.run(&problem, &mut NoObserver).unwrap();
+    assert_eq!(whole.history.len(), 6);
+    for cancel_at in [2, 5] {
+        let mut stop = from_fn(|r: &BcdRecord| {
+            if r.iter == cancel_at {
+                Control::Stop
+            } else {
+                Control::Continue
+            }
+        });
+        let part = bcd.run(&problem, &mut stop).unwrap();
+        assert_eq!(part.stop, BcdStop::Cancelled);
+        assert_eq!(part.history.len(), cancel_at);
+        let rest = bcd.resume(&problem, part.state(), &mut NoObserver).unwrap();
+        assert_same(&rest, &whole);
+    }
+}
+
+#[test]
+fn blocks_are_not_refined_by_default() {
+    let p = TestProblemOptions {
+        n: 16,
+        ..TestProblemOptions::appendix(3)
+    }
+    .build()
+    .unwrap();
+    let run = |refine| {
+        driver(short(refine, Par::Seq))
+            .run(&BcdProblem::from_test(&p), &mut NoObserver)
+            .unwrap()
+    };
+    let (auto, off) = (run(Refine::default()), run(Refine::Off));
+    assert_same(&auto, &off);
+    assert_eq!(run(always()).history.len(), 6);
+}
+
+#[test]
+fn bad_refinement_options_are_refused() {
+    let p = per_view(8, 8, 1);
+    let run =
+        |refine| driver(short(refine, Par::Seq)).run(&BcdProblem::from_test(&p), &mut NoObserver);
+    let fine = |factor, records| Refine::Always(FinerGrid { factor, records });
+    for (refine, option) in [
+        (fine(1, 3), "refine factor"),
+        (fine(0, 3), "refine factor"),
+        (fine(2, 0), "refine records"),
+        (
+            Refine::Auto(FinerGrid {
+                factor: 1,
+                records: 3,
+            }),
+            "refine factor",
+        ),
+    ] {
+        match run(refine) {
+            Err(Error::InvalidOption { option: o, .. }) => assert_eq!(o, option),
+            other => panic!("{refine:?}: {other:?}"),
+        }
+    }
+    // a finer grid past the size limits is an error naming it, not an abort
+    let e = run(fine(usize::MAX, 3)).unwrap_err();
+    assert!(
+        matches!(e, Error::SizeLimit { ref what, .. } if what == "finer grid side"),
+        "{e:?}"
+    );
+    let e = run(fine(1 << 23, 3)).unwrap_err();
+    assert!(e.to_string().contains("67108864 x 67108864"), "{e}");
+}

@@ -50,6 +50,12 @@ fn bad(option: &'static str, value: &str, expected: &'static str) -> Error {
     }
 }
 
+/// Argument `i` as a number, or an error naming `option`.
+fn arg_number(args: &[String], i: usize, option: &'static str) -> Result<u64> {
+    let v = args.get(i).ok_or(bad(option, "(missing)", "a number"))?;
+    v.parse().map_err(|_| bad(option, v, "a number"))
+}
+
 fn driver(options: BcdOptions) -> Bcd<HybridLsqr, ImplicitFiltering, NoAcceleration> {
     Bcd::new(
         HybridLsqr::default(),
@@ -73,10 +79,7 @@ fn family(name: &str, seed: u64) -> Result<TestProblem> {
 }
 
 fn truth(args: &[String]) -> Result<()> {
-    let number = |i: usize, option: &'static str| -> Result<u64> {
-        let v = args.get(i).ok_or(bad(option, "(missing)", "a number"))?;
-        v.parse().map_err(|_| bad(option, v, "a number"))
-    };
+    let number = |i: usize, option: &'static str| arg_number(args, i, option);
     let name = args
         .first()
         .ok_or(bad("FAMILY", "(missing)", "pv64, pv128 or sl256"))?;
@@ -175,10 +178,7 @@ fn misfit_on(grid: ImageGrid, p: &TestProblem, views: Vec<ViewParams>, b: &[f64]
 }
 
 fn gauge(args: &[String]) -> Result<()> {
-    let number = |i: usize, option: &'static str| -> Result<u64> {
-        let v = args.get(i).ok_or(bad(option, "(missing)", "a number"))?;
-        v.parse().map_err(|_| bad(option, v, "a number"))
-    };
+    let number = |i: usize, option: &'static str| arg_number(args, i, option);
     let (n, seed) = (number(0, "N")? as usize, number(1, "SEED")?);
     let p = TestProblemOptions {
         n,
@@ -223,10 +223,7 @@ fn gauge(args: &[String]) -> Result<()> {
 }
 
 fn grids(args: &[String]) -> Result<()> {
-    let number = |i: usize, option: &'static str| -> Result<u64> {
-        let v = args.get(i).ok_or(bad(option, "(missing)", "a number"))?;
-        v.parse().map_err(|_| bad(option, v, "a number"))
-    };
+    let number = |i: usize, option: &'static str| arg_number(args, i, option);
     let (n, seed) = (number(0, "N")? as usize, number(1, "SEED")?);
     let p = TestProblemOptions {
         seed,

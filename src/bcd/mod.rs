@@ -898,15 +898,14 @@ where
         self
     }
 
-    /// The refinement stage `problem` gets, checked before the run starts (its options and
-    /// its finer grid).
-    fn refinement_for(&self, problem: &BcdProblem) -> Result<Option<FinerGrid>> {
-        self.options.refine.validate()?;
-        let stage = self.options.refine.stage_for(problem);
-        if let Some(f) = stage {
-            f.grid_for(&problem.grid)?;
-        }
-        Ok(stage)
+    /// The refinement stage `problem` gets and its finer grid, made before the run starts so
+    /// that bad options or an impossible grid fail first.
+    fn refinement_for(&self, problem: &BcdProblem) -> Result<Option<(FinerGrid, ImageGrid)>> {
+        self.options
+            .refine
+            .stage_for(problem)
+            .map(|f| Ok((f, f.grid_for(&problem.grid)?)))
+            .transpose()
     }
 
     /// The refinement stage `stage` after `run` (unless the observer cancelled it):
@@ -916,17 +915,16 @@ where
         &self,
         problem: &BcdProblem,
         run: BcdResult,
-        stage: Option<FinerGrid>,
+        stage: Option<(FinerGrid, ImageGrid)>,
         observer: &mut dyn Observer<BcdRecord>,
     ) -> Result<BcdResult> {
-        let Some(f) = stage else {
+        let Some((f, grid)) = stage else {
             return Ok(run);
         };
         if run.stop == BcdStop::Cancelled {
             observer.on_finish(&run.stop);
             return Ok(run);
         }
-        let grid = f.grid_for(&problem.grid)?;
         let x_true = problem
             .x_true
             .map(|x| refine::repeated(&problem.grid, x, f.factor));
@@ -1336,26 +1334,11 @@ impl Observer<BcdRecord> for Staged<'_> {
         }
     }
     fn on_progress(&mut self, event: &ProgressEvent) {
-        let moved = match *event {
-            ProgressEvent::LinearIteration {
-                record,
-                stage,
-                iteration,
-            } => ProgressEvent::LinearIteration {
-                record: record + self.by,
-                stage,
-                iteration,
-            },
-            ProgressEvent::BlocksFitted {
-                record,
-                done,
-                total,
-            } => ProgressEvent::BlocksFitted {
-                record: record + self.by,
-                done,
-                total,
-            },
-        };
+        let mut moved = *event;
+        match &mut moved {
+            ProgressEvent::LinearIteration { record, .. }
+            | ProgressEvent::BlocksFitted { record, .. } => *record += self.by,
+        }
         self.to.on_progress(&moved)
     }
 }

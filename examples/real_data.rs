@@ -39,6 +39,7 @@ use tomocal::accel::{Anderson, FixedPointAccelerator, NoAcceleration};
 use tomocal::bcd::{
     Bcd, BcdOptions, BcdProblem, BcdRecord, BcdResult, FixedPointOn, GeometryStep, Progress,
 };
+use tomocal::calibration::{gauge_fit, GaugeFit};
 use tomocal::data::{Corruption, MeasuredScan, Reduction};
 use tomocal::geometry::{FanBeam, ImageGrid, ParamLayout};
 use tomocal::io::read_npy;
@@ -490,6 +491,9 @@ struct Experiment {
     res: BcdResult,
     recovered_misfit: f64,
     recovery: Recovery,
+    /// The recovered views against the stated ones after the best common scale and rotation
+    /// ([`gauge_fit`]), which no data can fix.
+    gauge: GaugeFit,
     seconds: f64,
     cpu: f64,
 }
@@ -553,6 +557,7 @@ fn corruption_experiment(
     let recovered_scan = stated.with_views(res.views.clone())?;
     let recovered_misfit = misfit(scan.grid, &recovered_scan, &res.x, b)?;
     let recovery = recovery(&setup.layout, &res.offsets, &p_true)?;
+    let gauge = gauge_fit(stated.views(), &res.views)?;
     Ok(Experiment {
         seed,
         corruption,
@@ -560,6 +565,7 @@ fn corruption_experiment(
         res,
         recovered_misfit,
         recovery,
+        gauge,
         seconds,
         cpu,
     })
@@ -567,9 +573,15 @@ fn corruption_experiment(
 
 fn sweep_row(e: &Experiment, stated_misfit: f64, x_stated: &[f64]) -> String {
     let r = &e.recovery;
+    let g = &e.gauge;
+    let worst = |v: &[f64]| v.iter().fold(0.0f64, |m, a| m.max(a.abs()));
     format!(
-        "| {} | {:.4} | {:.4} | {:.4} | {:.3} | {:.2} | {:.3} | {:.3} | {:.3} | {:.5} / {:.5} / {:.5} | {:.4} / {:.4} | {:.1} | {:.1} |",
+        "| {} | {:.3} | {:.3} | {:.5} / {:.4} | {:.4} | {:.4} | {:.4} | {:.3} | {:.2} | {:.3} | {:.3} | {:.3} | {:.5} / {:.5} / {:.5} | {:.4} / {:.4} | {:.1} | {:.1} |",
         e.seed,
+        worst(&g.distance_residual),
+        worst(&g.angle_residual).to_degrees(),
+        g.scale,
+        g.rotation.to_degrees(),
         r.distance,
         r.distance_odd,
         r.distance_even,
@@ -590,13 +602,24 @@ fn sweep_row(e: &Experiment, stated_misfit: f64, x_stated: &[f64]) -> String {
 
 /// The success-rate protocol's criterion (`tomocal::calibration`) on measured data, where there
 /// is no true image: the stated geometry's misfit plays the floor, and the corruption's distance
-/// magnitude (2% of the source distance) the perturbation width.
-fn sweep_success(e: &Experiment, setup: &Setup, stated_misfit: f64) -> bool {
+/// magnitude (2% of the source distance) the perturbation width. Gauge-free (the scored one: the
+/// worst view's distance error once the common scale is removed) and strict (the worst block's
+/// offset error in the fixed frame).
+fn sweep_success(e: &Experiment, setup: &Setup, stated_misfit: f64) -> (bool, bool) {
     let width_mm = 0.02 * setup.scan.description.source_origin_mm;
-    e.recovery.distance_max_mm < 0.1 * width_mm && e.recovered_misfit <= 1.1 * stated_misfit
+    let fits = e.recovered_misfit <= 1.1 * stated_misfit;
+    let gauge_free = e
+        .gauge
+        .distance_residual
+        .iter()
+        .all(|d| d.abs() < 0.1 * width_mm);
+    (
+        gauge_free && fits,
+        e.recovery.distance_max_mm < 0.1 * width_mm && fits,
+    )
 }
 
-const SWEEP_HEADER: &str = "| seed | dR error | dR error, opposite-block differences | dR error, opposite-block sums | max dR error (mm) | angle error | angle error, differences | angle error, sums | max angle error (deg) | misfit stated / corrupted / recovered | image diff to stated: corrupted / recovered | BCD wall time (s) | BCD CPU time (s) | success |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|";
+const SWEEP_HEADER: &str = "| seed | max dR error, gauge-free (mm) | max angle error, gauge-free (deg) | gauge: scale / rotation (deg) | strict: dR error | dR error, opposite-block differences | dR error, opposite-block sums | max dR error (mm) | angle error | angle error, differences | angle error, sums | max angle error (deg) | misfit stated / corrupted / recovered | image diff to stated: corrupted / recovered | BCD wall time (s) | BCD CPU time (s) | success (gauge-free) | success (strict) |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|";
 
 fn write_text(path: PathBuf, text: &str) -> Result<()> {
     std::fs::write(&path, text).map_err(|e| Error::Io {
@@ -653,20 +676,25 @@ fn run() -> Result<()> {
             args.settings()
         );
         println!("{SWEEP_HEADER}");
-        let mut successes = 0;
+        let (mut successes, mut strict) = (0, 0);
         for &seed in seeds {
             let e = corruption_experiment(&args, &setup, &hybrid.x, seed)?;
-            let ok = sweep_success(&e, &setup, hybrid.misfit);
+            let (ok, ok_strict) = sweep_success(&e, &setup, hybrid.misfit);
             successes += usize::from(ok);
-            let row = format!("{} {} |", sweep_row(&e, hybrid.misfit, &hybrid.x), ok);
+            strict += usize::from(ok_strict);
+            let row = format!(
+                "{} {ok} | {ok_strict} |",
+                sweep_row(&e, hybrid.misfit, &hybrid.x)
+            );
             println!("{row}");
             md.push_str(&row);
             md.push('\n');
         }
         let summary = format!(
             "\nsuccess (max dR error below 10% of the corruption's 2% of the source distance, \
-             misfit within 10% of the stated geometry's): {successes}/{}\n",
-            seeds.len()
+             misfit within 10% of the stated geometry's): gauge-free {successes}/{n}, strict \
+             {strict}/{n}\n",
+            n = seeds.len()
         );
         println!("{summary}");
         md.push_str(&summary);

@@ -4,7 +4,8 @@
 //!
 //! ```text
 //! cargo run --release --example calibration_benchmark -- [--seeds S] [--families a,b,...]
-//!     [--methods tomocal,paper,...] [--first-seed K] [--records R] [--paper-data] [--out DIR]
+//!     [--methods tomocal,paper,...] [--first-seed K] [--records R] [--refine-records F]
+//!     [--paper-data] [--out DIR]
 //! ```
 //!
 //! Families (honest data: exact line integrals of analytic phantoms, a 4x finer grid for images;
@@ -22,11 +23,11 @@
 //! `--paper-data` runs the families in the paper's setting instead (data from the same grid, the
 //! gauge free), for the record. Methods: `tomocal` (the default BCD: `GeometryStep::Auto`, i.e.
 //! variable projection, per-view fits per view below 128 pixels, with Anderson, per view then 8
-//! records on a 2x finer grid; `--records` records, default 16, per view 1.5x), `varpro` (variable
-//! projection, no acceleration), `varpro-aa` (the same with Anderson), `per-block` (per-block fits
-//! with Anderson), `no-refine` (the default without its refinement stage), `paper`
-//! (`BcdOptions::paper()`: per-block implicit filtering with Anderson, 10 records), and the
-//! ablations `tomocal-noaa`, `no-outliers`, `free-gauge` (the gauge free, with the
+//! records on a 2x finer grid; `--records` records, default 16, per view 1.5x; `--refine-records`
+//! those of the refinement stage, default 8), `varpro` (variable projection, no acceleration),
+//! `varpro-aa` (the same with Anderson), `per-block` (per-block fits with Anderson), `no-refine`
+//! (the default without its refinement stage), `paper` (`BcdOptions::paper()`: per-block implicit
+//! filtering with Anderson, 10 records), and the ablations `tomocal-noaa`, `no-outliers`, `free-gauge` (the gauge free, with the
 //! common-distance scan), `consistent` (the capped GCV weight), `fixed-lambda` (lambda from the
 //! nominal geometry, held) and `distance-only` (angles frozen). All use hybrid LSQR for the
 //! image. Writes `table.md`, `outcomes.csv` and `ratio.png` (gauge-free image error over the
@@ -40,7 +41,9 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 use tomocal::accel::{Anderson, NoAcceleration};
-use tomocal::bcd::{Bcd, BcdOptions, FirstImage, Gauge, GeometryStep, Refine, VarProOptions};
+use tomocal::bcd::{
+    Bcd, BcdOptions, FinerGrid, FirstImage, Gauge, GeometryStep, Refine, VarProOptions,
+};
 use tomocal::calibration::{run_family, Family, SeedOutcome, Summary};
 use tomocal::linear::{GcvWeight, HybridLsqr, HybridLsqrOptions, RegParam};
 use tomocal::nonlinear::ImplicitFiltering;
@@ -124,12 +127,14 @@ fn run(
     fam: &Family,
     seeds: std::ops::Range<u64>,
     records: usize,
+    refine: Refine,
 ) -> Result<Vec<SeedOutcome>> {
     let per_view = fam.options.n_blocks == fam.options.angles_deg.len();
     let records = if per_view { 3 * records / 2 } else { records };
     let options = |geometry_step| BcdOptions {
         max_iter: records,
         geometry_step,
+        refine,
         ..Default::default()
     };
     let ours = |o: BcdOptions| {
@@ -316,6 +321,12 @@ fn benchmark() -> Result<()> {
             expected: "a positive number of records",
         });
     }
+    let refine_records = count("--refine-records", FinerGrid::default().records as u64)? as usize;
+    let refine = Refine::Auto(FinerGrid {
+        records: refine_records,
+        ..FinerGrid::default()
+    });
+    refine.validate()?;
     let paper_data = args.iter().any(|a| a == "--paper-data");
     let spine = flag("--spine").map_or_else(|| PathBuf::from(common::SPINE_DEFAULT), PathBuf::from);
     let families = flag("--families").unwrap_or_else(|| "appendix,pv64,camera64".into());
@@ -342,7 +353,7 @@ fn benchmark() -> Result<()> {
         }
         for method in methods.split(',') {
             let t = Instant::now();
-            let outcomes = run(method, &fam, first..first + seeds, records)?;
+            let outcomes = run(method, &fam, first..first + seeds, records, refine)?;
             let wall = t.elapsed().as_secs_f64();
             let s = Summary::new(&outcomes);
             let row = s.markdown_row(&fam.name, method);

@@ -5,6 +5,7 @@
 //! cargo run --release --example calibration_diagnostics -- operator SEED[,SEED...]
 //! cargo run --release --example calibration_diagnostics -- gauge N SEED
 //! cargo run --release --example calibration_diagnostics -- grids N SEED
+//! cargo run --release --example calibration_diagnostics -- angles N SEED [IMAGE]
 //! ```
 //!
 //! `truth`: for seeds FIRST..LAST of FAMILY (`pv64`, `pv128`: per-view U(-0.25, 0.25); `sl256`:
@@ -27,18 +28,31 @@
 //! (image re-solved by hybrid LSQR) at the true geometry and at the estimate with the pixel model
 //! on the user's grid and on grids 2 and 4 times finer (docs/calibration.md, "Refinement on a
 //! finer grid").
+//!
+//! `angles`: per view at size N (U(+-0.25), honest data) on Shepp-Logan or a shipped IMAGE
+//! (`camera`, `grass`, `retina`), draw SEED: what the data resolve of the per-view angles
+//! (docs/calibration.md, "Per-view angles"). Runs the default BCD without refinement (Anderson,
+//! 24 records) and prints the estimate's gauge-free angle errors against the draw's own spread,
+//! their correlation with the true offsets, how many views end at a bound, and the median per-view
+//! standard error of the angle from the residual (the sandwich `sqrt(sum j_i^2 r_i^2) / sum j_i^2`
+//! with `j` the view's angle derivative of the projection of the final image). Then BCD started
+//! at the true offsets (12 records) for the honest data and for data made on the same grid (the
+//! inverse crime): how far the angles drift from the truth.
+
+#[path = "common/mod.rs"]
+mod common;
 
 use std::time::Instant;
 use tomocal::accel::{Anderson, NoAcceleration};
 use tomocal::bcd::{Bcd, BcdOptions, BcdProblem, FinerGrid, ImageOperator, Refine};
-use tomocal::calibration::Family;
+use tomocal::calibration::{gauge_fit, Family};
 use tomocal::geometry::{ImageGrid, ViewParams};
 use tomocal::linear::{HybridLsqr, LinearProblem, LinearSolver};
 use tomocal::linop::norm2;
 use tomocal::nonlinear::ImplicitFiltering;
 use tomocal::observe::NoObserver;
 use tomocal::phantom::{Frame, Phantom};
-use tomocal::problem::{TestProblem, TestProblemOptions};
+use tomocal::problem::{PhantomChoice, TestProblem, TestProblemOptions};
 use tomocal::projector::MatrixFreeProjector;
 use tomocal::{Error, LinearOperator, Par, Result};
 
@@ -261,6 +275,130 @@ fn grids(args: &[String]) -> Result<()> {
     Ok(())
 }
 
+/// Root mean square.
+fn rms(v: &[f64]) -> f64 {
+    (v.iter().map(|a| a * a).sum::<f64>() / v.len() as f64).sqrt()
+}
+
+/// Per view, the sandwich standard error of the angle at `views` with image `x`: `j` the angle
+/// derivative of the view's projection (central differences), `r` its residual.
+fn angle_standard_errors(p: &TestProblem, views: &[ViewParams], x: &[f64]) -> Result<Vec<f64>> {
+    let project = |shift: f64| -> Result<Vec<f64>> {
+        let moved = views
+            .iter()
+            .map(|v| ViewParams::new(v.angle + shift, v.distance))
+            .collect();
+        let a = MatrixFreeProjector::new(p.grid, p.truth.with_views(moved)?)?;
+        let mut y = vec![0.0; a.nrows()];
+        a.apply(x, &mut y, Par::rayon(0));
+        Ok(y)
+    };
+    let h = 1e-4;
+    let (plus, minus, at) = (project(h)?, project(-h)?, project(0.0)?);
+    let rays = at.len() / views.len();
+    Ok((0..views.len())
+        .map(|v| {
+            let (mut jj, mut u2) = (0.0, 0.0);
+            for i in v * rays..(v + 1) * rays {
+                let j = (plus[i] - minus[i]) / (2.0 * h);
+                jj += j * j;
+                u2 += (j * (p.b[i] - at[i])).powi(2);
+            }
+            u2.sqrt() / jj
+        })
+        .collect())
+}
+
+fn angles(args: &[String]) -> Result<()> {
+    let number = |i: usize, option: &'static str| arg_number(args, i, option);
+    let (n, seed) = (number(0, "N")? as usize, number(1, "SEED")?);
+    let image = args.get(2).map_or("shepp-logan", String::as_str);
+    let family = match image {
+        "shepp-logan" => Family::per_view(n, 0.5),
+        name => Family::per_view(n, 0.5)
+            .with_phantom(name, PhantomChoice::Image(common::load_image(name)?)),
+    };
+    let p = TestProblemOptions {
+        seed,
+        ..family.options.clone()
+    }
+    .build()?;
+    // the runs from the truth make all their records (no stop on a small image change)
+    let bcd = |records: usize, stop_tol: f64| {
+        Bcd::new(
+            HybridLsqr::default(),
+            ImplicitFiltering::default(),
+            Anderson::default(),
+        )
+        .with_options(BcdOptions {
+            max_iter: records,
+            stop_tol,
+            refine: Refine::Off,
+            ..Default::default()
+        })
+    };
+    let res =
+        bcd(24, BcdOptions::default().stop_tol).run(&BcdProblem::from_test(&p), &mut NoObserver)?;
+    let errors = gauge_fit(p.truth.views(), &res.views)?.angle_residual;
+    let truth: Vec<f64> = p.true_offsets.iter().step_by(2).copied().collect();
+    let estimate: Vec<f64> = res.offsets.iter().step_by(2).copied().collect();
+    let centred = |v: &[f64]| {
+        let m = v.iter().sum::<f64>() / v.len() as f64;
+        v.iter().map(|a| a - m).collect::<Vec<f64>>()
+    };
+    let (t, e) = (centred(&truth), centred(&estimate));
+    let corr =
+        t.iter().zip(&e).map(|(a, b)| a * b).sum::<f64>() / (rms(&t) * rms(&e) * t.len() as f64);
+    let upper: Vec<f64> = p.bounds.upper().iter().step_by(2).copied().collect();
+    let at_bound = estimate
+        .iter()
+        .zip(&upper)
+        .filter(|(a, u)| a.abs() >= 0.999 * *u)
+        .count();
+    let mut se = angle_standard_errors(&p, &res.views, &res.x)?;
+    se.sort_by(f64::total_cmp);
+    println!("per view N = {n}, {image}, seed {seed} (honest data), default BCD without refinement, 24 records:");
+    println!(
+        "  angle error rms {:.4} deg (gauge-free; the draw's own rms {:.4} deg), correlation of the \
+         estimated offsets with the true ones {corr:.3}, views at a bound {at_bound} of {}",
+        rms(&errors).to_degrees(),
+        rms(&t).to_degrees(),
+        estimate.len()
+    );
+    println!(
+        "  median per-view standard error of the angle from the residual {:.4} deg",
+        se[se.len() / 2].to_degrees()
+    );
+    for (what, data) in [
+        ("honest data", p.b.clone()),
+        ("same-grid data", same_grid_data(&p)?),
+    ] {
+        let problem = BcdProblem {
+            b: &data,
+            p0: Some(&p.true_offsets),
+            ..BcdProblem::from_test(&p)
+        };
+        let from_truth = bcd(12, 0.0).run(&problem, &mut NoObserver)?;
+        let drift = gauge_fit(p.truth.views(), &from_truth.views)?.angle_residual;
+        println!(
+            "  started at the true offsets, 12 records, {what}: angle error rms {:.4} deg",
+            rms(&drift).to_degrees()
+        );
+    }
+    Ok(())
+}
+
+/// The draw's data made the paper's way instead: the pixel image projected on the same grid at
+/// the true geometry, with noise of the same relative level.
+fn same_grid_data(p: &TestProblem) -> Result<Vec<f64>> {
+    TestProblemOptions {
+        data: tomocal::problem::DataModel::SameGrid,
+        ..p.options.clone()
+    }
+    .build()
+    .map(|q| q.b)
+}
+
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     match args.first().map(String::as_str) {
@@ -268,10 +406,12 @@ fn main() -> Result<()> {
         Some("operator") => operator(&args[1..]),
         Some("gauge") => gauge(&args[1..]),
         Some("grids") => grids(&args[1..]),
+        Some("angles") => angles(&args[1..]),
         other => Err(bad(
             "command",
             other.unwrap_or("(missing)"),
-            "truth FAMILY FIRST LAST [RECORDS], operator SEEDS, gauge N SEED or grids N SEED",
+            "truth FAMILY FIRST LAST [RECORDS], operator SEEDS, gauge N SEED, grids N SEED or \
+             angles N SEED [IMAGE]",
         )),
     }
 }

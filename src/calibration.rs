@@ -762,7 +762,7 @@ impl Summary {
     pub fn markdown_header() -> &'static str {
         "| family | method | success (gauge-free) | median image/floor | worst image/floor | \
          worst R err, gauge-free (widths) | strict success | strict median image/floor | \
-         strict worst R err (widths) | median angle err (steps) | median time (s) |\n\
+         strict worst R err (widths) | strict median worst angle err (steps) | median time (s) |\n\
          |---|---|---|---|---|---|---|---|---|---|---|"
     }
 

@@ -23,11 +23,13 @@
 //! `--paper-data` runs the families in the paper's setting instead (data from the same grid, the
 //! gauge free), for the record. Methods: `tomocal` (the default BCD: `GeometryStep::Auto`, i.e.
 //! variable projection, per-view fits per view below 128 pixels, with Anderson, per view then 8
-//! records on a 2x finer grid; `--records` records, default 16, per view 1.5x; `--refine-records`
-//! those of the refinement stage, default 8), `varpro` (variable projection, no acceleration),
-//! `varpro-aa` (the same with Anderson), `per-block` (per-block fits with Anderson), `no-refine`
-//! (the default without its refinement stage), `paper` (`BcdOptions::paper()`: per-block implicit
-//! filtering with Anderson, 10 records), and the ablations `tomocal-noaa`, `no-outliers`, `free-gauge` (the gauge free, with the
+//! records on a 2x finer grid, the angles held until then; `--records` records, default 16, per
+//! view 1.5x; `--refine-records` those of the refinement stage, default 8), `varpro` (variable
+//! projection, no acceleration), `varpro-aa` (the same with Anderson), `per-block` (per-block
+//! fits with Anderson), `no-refine` (the default without its refinement stage), `no-defer` (the
+//! default with the angles estimated in the first stage too: `FinerGrid::defer_angles` off),
+//! `paper` (`BcdOptions::paper()`: per-block implicit filtering with Anderson, 10 records), and
+//! the ablations `tomocal-noaa`, `no-outliers`, `free-gauge` (the gauge free, with the
 //! common-distance scan), `consistent` (the capped GCV weight), `fixed-lambda` (lambda from the
 //! nominal geometry, held) and `distance-only` (angles frozen). All use hybrid LSQR for the
 //! image. Writes `table.md`, `outcomes.csv` and `ratio.png` (gauge-free image error over the
@@ -163,6 +165,24 @@ fn run(
             fam,
             seeds,
         ),
+        "no-defer" => {
+            // the angles estimated in both stages (the default of session 13)
+            let throughout = match refine {
+                Refine::Auto(f) => Refine::Auto(FinerGrid {
+                    defer_angles: false,
+                    ..f
+                }),
+                other => other,
+            };
+            run_family(
+                &ours_aa(BcdOptions {
+                    refine: throughout,
+                    ..options(GeometryStep::default())
+                }),
+                fam,
+                seeds,
+            )
+        }
         "no-refine" => run_family(
             &ours_aa(BcdOptions {
                 refine: Refine::Off,
@@ -238,7 +258,7 @@ fn run(
         other => Err(Error::InvalidOption {
             option: "--methods",
             value: other.into(),
-            expected: "tomocal, tomocal-exact, tomocal-noaa, tomocal-fbp, per-block, varpro-aa, consistent, fixed-lambda, distance-only, varpro, no-outliers, free-gauge, paper",
+            expected: "tomocal, tomocal-exact, tomocal-noaa, tomocal-fbp, per-block, varpro-aa, no-refine, no-defer, consistent, fixed-lambda, distance-only, varpro, no-outliers, free-gauge, paper",
         }),
     }
 }

@@ -261,7 +261,12 @@ fn grids(args: &[String]) -> Result<()> {
         let grid = if factor == 1 {
             p.grid
         } else {
-            FinerGrid { factor, records: 1 }.grid_for(&p.grid)?
+            FinerGrid {
+                factor,
+                records: 1,
+                ..Default::default()
+            }
+            .grid_for(&p.grid)?
         };
         let truth = misfit_on(grid, &p, p.truth.views().to_vec(), &p.b)?;
         let estimate = misfit_on(grid, &p, res.views.clone(), &p.b)?;

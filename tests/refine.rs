@@ -47,6 +47,7 @@ fn always() -> Refine {
     Refine::Always(FinerGrid {
         factor: 2,
         records: 3,
+        ..Default::default()
     })
 }
 
@@ -193,18 +194,84 @@ fn cancelled_refined_runs_resume_to_the_uninterrupted_result() {
     let whole = bcd.run(&problem, &mut NoObserver).unwrap();
     assert_eq!(whole.history.len(), 6);
     for cancel_at in [2, 5] {
-        let mut stop = from_fn(|r: &BcdRecord| {
-            if r.iter == cancel_at {
-                Control::Stop
-            } else {
-                Control::Continue
-            }
-        });
-        let part = bcd.run(&problem, &mut stop).unwrap();
-        assert_eq!(part.stop, BcdStop::Cancelled);
-        assert_eq!(part.history.len(), cancel_at);
-        let rest = bcd.resume(&problem, part.state(), &mut NoObserver).unwrap();
-        assert_same(&rest, &whole);
+        assert_resumes(&bcd, &problem, &whole, cancel_at);
+    }
+}
+
+/// An observer that cancels the run at `record`.
+fn stop_at(record: usize) -> impl Observer<BcdRecord> {
+    from_fn(move |r: &BcdRecord| {
+        if r.iter == record {
+            Control::Stop
+        } else {
+            Control::Continue
+        }
+    })
+}
+
+/// `bcd` cancelled at `cancel_at` and resumed gives `whole`, the uninterrupted run.
+fn assert_resumes(
+    bcd: &Bcd<HybridLsqr, ImplicitFiltering, Anderson>,
+    problem: &BcdProblem,
+    whole: &BcdResult,
+    cancel_at: usize,
+) {
+    let part = bcd.run(problem, &mut stop_at(cancel_at)).unwrap();
+    assert_eq!(part.stop, BcdStop::Cancelled);
+    assert_eq!(part.history.len(), cancel_at);
+    let rest = bcd.resume(problem, part.state(), &mut NoObserver).unwrap();
+    assert_same(&rest, whole);
+}
+
+#[test]
+fn deferred_angles_wait_for_the_finer_grid() {
+    let p = per_view(16, 36, 5);
+    let problem = BcdProblem::from_test(&p);
+    let deferred = Refine::Always(FinerGrid {
+        factor: 2,
+        records: 3,
+        defer_angles: true,
+    });
+    let bcd = driver(short(deferred, Par::Seq));
+    let whole = bcd.run(&problem, &mut NoObserver).unwrap();
+    assert_eq!(whole.history.len(), 6);
+    // stopped at the first stage's last record: the angles are still at the start (zero), the
+    // distances have moved, and the run is the plain one with each angle's bounds closed by hand
+    let first = bcd.run(&problem, &mut stop_at(3)).unwrap();
+    let angles = |o: &[f64]| o.iter().step_by(2).copied().collect::<Vec<f64>>();
+    assert!(angles(&first.offsets).iter().all(|&a| a == 0.0));
+    assert!(first.offsets.iter().skip(1).step_by(2).any(|&d| d != 0.0));
+    let (mut lower, mut upper) = (p.bounds.lower().to_vec(), p.bounds.upper().to_vec());
+    for k in (0..lower.len()).step_by(2) {
+        (lower[k], upper[k]) = (0.0, 0.0);
+    }
+    let closed = tomocal::Bounds::new(lower, upper).unwrap();
+    let by_hand = driver(short(Refine::Off, Par::Seq))
+        .run(
+            &BcdProblem {
+                bounds: &closed,
+                ..problem
+            },
+            &mut NoObserver,
+        )
+        .unwrap();
+    assert_eq!(first.offsets, by_hand.offsets);
+    assert_eq!(first.x, by_hand.x);
+    // without deferring, the first stage moves the angles
+    let throughout = Refine::Always(FinerGrid {
+        defer_angles: false,
+        ..FinerGrid::default()
+    });
+    let estimated = driver(short(throughout, Par::Seq))
+        .run(&problem, &mut stop_at(3))
+        .unwrap();
+    assert!(angles(&estimated.offsets).iter().any(|&a| a != 0.0));
+    // the refinement stage estimates the angles within their bounds
+    assert!(angles(&whole.offsets).iter().any(|&a| a != 0.0));
+    assert!(p.bounds.contains(&whole.offsets));
+    // and a run cancelled in either stage resumes to the same result
+    for cancel_at in [2, 5] {
+        assert_resumes(&bcd, &problem, &whole, cancel_at);
     }
 }
 
@@ -231,7 +298,13 @@ fn bad_refinement_options_are_refused() {
     let p = per_view(8, 8, 1);
     let run =
         |refine| driver(short(refine, Par::Seq)).run(&BcdProblem::from_test(&p), &mut NoObserver);
-    let fine = |factor, records| Refine::Always(FinerGrid { factor, records });
+    let fine = |factor, records| {
+        Refine::Always(FinerGrid {
+            factor,
+            records,
+            ..Default::default()
+        })
+    };
     for (refine, option) in [
         (fine(1, 3), "refine factor"),
         (fine(0, 3), "refine factor"),
@@ -240,6 +313,7 @@ fn bad_refinement_options_are_refused() {
             Refine::Auto(FinerGrid {
                 factor: 1,
                 records: 3,
+                ..Default::default()
             }),
             "refine factor",
         ),

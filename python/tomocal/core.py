@@ -220,7 +220,8 @@ def calibrate(sinogram: np.ndarray, geometry: Geometry, grid: GridLike,
     The offsets are anchored as a scanner is: the common rotation and the common distance
     scale stay at the stated geometry's (the data cannot see them, docs/calibration.md).
     `refine`: 'auto' (per view, 8 last records on a 2x finer pixel grid while it is at most
-    512 pixels a side), 'off' or 'always'; the image is returned on `grid` either way.
+    512 pixels a side, the angles held at the stated ones until then), 'off' or 'always'; the
+    image is returned on `grid` either way.
 
     Returns a `Result` with `image`, `image_initial` (the stated geometry's reconstruction),
     `geometry` (the calibrated `Geometry`; `.vectors` and `.to_astra()` give ASTRA's form),

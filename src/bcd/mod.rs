@@ -733,6 +733,30 @@ impl<'a> BcdProblem<'a> {
     }
 }
 
+/// The bounds of the first stage when its angles wait for the refinement stage
+/// ([`FinerGrid::defer_angles`]); `None` when they do not.
+fn first_stage_bounds(
+    problem: &BcdProblem,
+    stage: Option<(FinerGrid, ImageGrid)>,
+) -> Result<Option<Bounds>> {
+    match stage {
+        Some((f, _)) if f.defer_angles => {
+            // checked first: the start and the bounds must have the layout's length
+            problem.validate()?;
+            refine::angles_held(problem.bounds, &problem.p_given()).map(Some)
+        }
+        _ => Ok(None),
+    }
+}
+
+/// The problem of the first stage: `problem` with the `held` bounds, if any.
+fn first_stage<'a>(problem: &BcdProblem<'a>, held: Option<&'a Bounds>) -> BcdProblem<'a> {
+    match held {
+        Some(bounds) => BcdProblem { bounds, ..*problem },
+        None => *problem,
+    }
+}
+
 /// The BCD driver: a linear solver for the image, a bounded nonlinear solver for the geometry, and
 /// a fixed-point accelerator for the sweep.
 ///
@@ -826,9 +850,11 @@ where
         observer: &mut dyn Observer<BcdRecord>,
     ) -> Result<BcdResult> {
         let stage = self.refinement_for(problem)?;
+        let held = first_stage_bounds(problem, stage)?;
+        let first = first_stage(problem, held.as_ref());
         let mut staged = Staged::first(observer, stage.is_some());
         let run = self.drive(
-            problem,
+            &first,
             None,
             &mut staged,
             &self.options,
@@ -877,9 +903,11 @@ where
         observer: &mut dyn Observer<BcdRecord>,
     ) -> Result<BcdResult> {
         let stage = self.refinement_for(problem)?;
+        let held = first_stage_bounds(problem, stage)?;
+        let first = first_stage(problem, held.as_ref());
         let mut staged = Staged::first(observer, stage.is_some());
         let run = self.drive(
-            problem,
+            &first,
             Some(state),
             &mut staged,
             &self.options,

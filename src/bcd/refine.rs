@@ -10,6 +10,7 @@
 //! (`docs/calibration.md`, "Refinement on a finer grid").
 
 use super::{BcdOptions, BcdProblem};
+use crate::bounds::Bounds;
 use crate::geometry::ImageGrid;
 use crate::{Error, Result};
 
@@ -27,13 +28,14 @@ use crate::{Error, Result};
 /// ```
 pub const AUTO_REFINE_SIDE: usize = 512;
 
-/// How much finer the refinement stage's grid is, and how many records it makes.
+/// How much finer the refinement stage's grid is, how many records it makes, and whether the
+/// angles wait for it.
 ///
 /// # Example
 /// ```
 /// use tomocal::bcd::FinerGrid;
 /// let f = FinerGrid::default();
-/// assert_eq!((f.factor, f.records), (2, 8));
+/// assert_eq!((f.factor, f.records, f.defer_angles), (2, 8, true));
 /// assert!(FinerGrid { factor: 1, ..f }.validate().is_err());
 /// assert!(FinerGrid { records: 0, ..f }.validate().is_err());
 /// ```
@@ -45,6 +47,15 @@ pub struct FinerGrid {
     /// Records of the refinement stage (its first is the image on the finer grid at the
     /// geometry the run reached; at least 1).
     pub records: usize,
+    /// Hold every angle offset at its start (`p0`, or zero) until the refinement stage, which
+    /// estimates the angles with the distances (the default). Why: per view on sharp-edged
+    /// objects the user's pixel grid moves the angles' optimum by more than their bounds (the
+    /// estimate carries no information about the true angles), and a distance fit beside those
+    /// angles inherits their error; the finer grid's pixel model moves them less. Measured per
+    /// view on honest data at N = 128: Shepp-Logan 20/20 instead of 13/20, the three images
+    /// 10/10 each as before with lower median errors, and 25-40% less time
+    /// (`docs/calibration.md`, "Per-view angles").
+    pub defer_angles: bool,
 }
 
 impl Default for FinerGrid {
@@ -52,6 +63,7 @@ impl Default for FinerGrid {
         Self {
             factor: 2,
             records: 8,
+            defer_angles: true,
         }
     }
 }
@@ -195,6 +207,19 @@ impl Refine {
     }
 }
 
+/// The first stage's bounds when the angles wait for the finer grid
+/// ([`FinerGrid::defer_angles`]): each angle offset held at its value in `start` (clamped into
+/// its bounds), the distances' bounds as they are. `start` has the bounds' length.
+pub(crate) fn angles_held(bounds: &Bounds, start: &[f64]) -> Result<Bounds> {
+    let (mut lower, mut upper) = (bounds.lower().to_vec(), bounds.upper().to_vec());
+    for k in (0..lower.len()).step_by(2) {
+        let held = start[k].clamp(lower[k], upper[k]);
+        lower[k] = held;
+        upper[k] = held;
+    }
+    Bounds::new(lower, upper)
+}
+
 /// The options of the refinement stage: the run's, for `f.records` records, without another
 /// refinement.
 pub(crate) fn stage_options(options: &BcdOptions, f: FinerGrid) -> BcdOptions {
@@ -258,6 +283,14 @@ mod tests {
         let triple = FinerGrid { factor: 3, ..f };
         assert!(on(&views, AUTO_REFINE_SIDE / 3, Refine::Auto(triple)));
         assert!(!on(&views, half, Refine::Auto(triple)));
+    }
+
+    #[test]
+    fn angles_held_pins_each_angle_at_its_clamped_start_and_keeps_the_distances() {
+        let bounds = Bounds::new(vec![-0.1, -2.0, -0.1, -3.0], vec![0.1, 2.0, 0.1, 3.0]).unwrap();
+        let held = angles_held(&bounds, &[0.05, 1.5, 0.4, -1.0]).unwrap();
+        assert_eq!(held.lower(), [0.05, -2.0, 0.1, -3.0]);
+        assert_eq!(held.upper(), [0.05, 2.0, 0.1, 3.0]);
     }
 
     #[test]

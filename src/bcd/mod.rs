@@ -199,7 +199,7 @@ pub enum ImageOperator {
 /// | field | default | meaning |
 /// |---|---|---|
 /// | `max_iter` | 10 | history records: the first reconstruction plus at most `max_iter - 1` steps |
-/// | `stop_tol` | 1e-3 | stop when `||x_k - x_{k-1}|| / ||x_{k-1}|| < stop_tol` |
+/// | `stop_tol` | 1e-3 | stop when `||x_k - x_{k-1}|| / ||x_{k-1}|| < stop_tol` and the relative data misfit changed by less than `10 stop_tol` of itself |
 /// | `geometry_step` | auto (variable projection; per-view fits per view below 128 pixels a side) | how the geometry is updated (the paper: per block) |
 /// | `fixed_point` | image | accelerate the image alone, or (image, geometry) |
 /// | `warm_start` | false | start each image solve from the previous image instead of zero (the paper's code: zero) |
@@ -234,7 +234,8 @@ pub enum ImageOperator {
 pub struct BcdOptions {
     /// Maximum number of history records (see the table).
     pub max_iter: usize,
-    /// Relative-change tolerance.
+    /// Relative-change tolerance between two records: of the image, and (ten times looser) of the
+    /// data misfit.
     pub stop_tol: f64,
     /// How the geometry step updates the offsets.
     pub geometry_step: GeometryStep,
@@ -1125,9 +1126,7 @@ where
             // After a record: the common-distance scan when it is due, then the stopping rule.
             if history.len() >= 2 {
                 let k = history.len();
-                let mut converged = history[k - 1]
-                    .rel_change
-                    .is_some_and(|c| c < options.stop_tol);
+                let mut converged = settled(&history[k - 2], &history[k - 1], options.stop_tol);
                 if let Some(scan) = (!scanned)
                     .then(|| scan_due(options, &history, converged, problem.gauge))
                     .flatten()
@@ -1305,6 +1304,19 @@ fn scan_due(
         .is_some_and(|c| c < scan.settled_below);
     let due = history.len() >= scan.after_record || settled || converged;
     (due && history.len() < options.max_iter).then_some(scan)
+}
+
+/// The stopping rule between two successive records: the image's relative change below `tol`,
+/// and the data misfit's below `10 tol`. Why the misfit: an image step that barely moves while the
+/// geometry still does is not convergence (per view, Shepp-Logan N = 128, seed 49: the image
+/// changed by 0.03% at record 4 while the misfit fell 3.5%, at 12 times the noise; stopping there
+/// ended the run 2.2 times the floor). Why ten times looser: the misfit of a converged run still
+/// moves with each record's regularization choice, and the rule is meant to catch a geometry in
+/// motion, not that.
+fn settled(before: &BcdRecord, now: &BcdRecord, tol: f64) -> bool {
+    let (a, b) = (before.rel_residual, now.rel_residual);
+    // `<=`: an exact fit (misfit 0 twice) has settled
+    now.rel_change.is_some_and(|c| c < tol) && (a - b).abs() <= 10.0 * tol * a.max(b)
 }
 
 /// Saves `state` when a checkpoint is due (every `every` records, and at the end).
@@ -1999,6 +2011,53 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_stopping_rule_waits_for_the_misfit() {
+        // oracle: the rule written out by hand, on records that differ in the two changes only
+        let record = |rel_change, rel_residual| BcdRecord {
+            iter: 2,
+            rel_change,
+            rel_residual,
+            errors: None,
+            linear_iterations: 0,
+            reg_param: None,
+            nls_evals: 0,
+            g_evals: 0,
+            accel_safeguard: false,
+            rejected: false,
+            common_shift: None,
+            reseeded: 0,
+            geometry_time: Duration::ZERO,
+            image_time: Duration::ZERO,
+            elapsed: Duration::ZERO,
+        };
+        let tol = 1e-3;
+        let before = record(Some(0.2), 0.12479);
+        // seed 49's record 4: the image still, the misfit 3.5% lower: not settled
+        assert!(!settled(&before, &record(Some(3.2e-4), 0.12046), tol));
+        // the misfit within 10 tol of itself (0.9%): settled; at 1.1%: not
+        assert!(settled(
+            &before,
+            &record(Some(3.2e-4), 0.12479 * 0.991),
+            tol
+        ));
+        assert!(!settled(
+            &before,
+            &record(Some(3.2e-4), 0.12479 * 0.989),
+            tol
+        ));
+        // the image's change still decides as before, and record 1 (no change) never settles
+        assert!(!settled(&before, &record(Some(2e-3), 0.12479), tol));
+        assert!(!settled(&before, &record(None, 0.12479), tol));
+        // an exact fit twice has settled; with no tolerance nothing settles
+        assert!(settled(
+            &record(Some(0.2), 0.0),
+            &record(Some(0.0), 0.0),
+            tol
+        ));
+        assert!(!settled(&before, &record(Some(0.0), 0.12479), 0.0));
+    }
 
     #[test]
     fn options_validate() {

@@ -132,7 +132,8 @@ pub struct BcdRecord {
 pub enum BcdStop {
     /// `max_iter` records were made.
     MaxIter,
-    /// The relative change of the image fell below `stop_tol`.
+    /// The relative change of the image fell below `stop_tol`, and the data misfit's below
+    /// `10 stop_tol`.
     RelChange,
     /// The observer asked to stop.
     Cancelled,

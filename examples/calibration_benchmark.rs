@@ -24,7 +24,8 @@
 //! gauge free), for the record. Methods: `tomocal` (the default BCD: `GeometryStep::Auto`, i.e.
 //! variable projection, per-view fits per view below 128 pixels, with Anderson, per view then 8
 //! records on a 2x finer grid, the angles held until then; `--records` records, default 16, per
-//! view 1.5x; `--refine-records` those of the refinement stage, default 8), `varpro` (variable
+//! view 1.5x, or 0.75x before the refinement from 128 pixels a side; `--refine-records` those
+//! of the refinement stage, default 5), `varpro` (variable
 //! projection, no acceleration), `varpro-aa` (the same with Anderson), `per-block` (per-block
 //! fits with Anderson), `no-refine` (the default without its refinement stage), `no-defer` (the
 //! default with the angles estimated in the first stage too: `FinerGrid::defer_angles` off),
@@ -45,6 +46,7 @@ use std::time::Instant;
 use tomocal::accel::{Anderson, NoAcceleration};
 use tomocal::bcd::{
     Bcd, BcdOptions, FinerGrid, FirstImage, Gauge, GeometryStep, Refine, VarProOptions,
+    AUTO_VARPRO_SIDE,
 };
 use tomocal::calibration::{run_family, Family, SeedOutcome, Summary};
 use tomocal::linear::{GcvWeight, HybridLsqr, HybridLsqrOptions, RegParam};
@@ -132,9 +134,19 @@ fn run(
     refine: Refine,
 ) -> Result<Vec<SeedOutcome>> {
     let per_view = fam.options.n_blocks == fam.options.angles_deg.len();
-    let records = if per_view { 3 * records / 2 } else { records };
+    // per view: 1.5 R records; 0.75 R before a refinement stage from AUTO_VARPRO_SIDE pixels a
+    // side (variable-projection steps), where the last ones only polish a pixel model the
+    // refinement discards: the same outcomes in half the records, measured at N = 128 (with
+    // per-view fits, at N = 64, halving them cost a seed; docs/calibration.md, "Time against
+    // records")
+    let plain = if per_view { 3 * records / 2 } else { records };
+    let staged = if per_view && fam.options.n >= AUTO_VARPRO_SIDE {
+        (3 * records / 4).max(1)
+    } else {
+        plain
+    };
     let options = |geometry_step| BcdOptions {
-        max_iter: records,
+        max_iter: staged,
         geometry_step,
         refine,
         ..Default::default()
@@ -185,6 +197,7 @@ fn run(
         }
         "no-refine" => run_family(
             &ours_aa(BcdOptions {
+                max_iter: plain,
                 refine: Refine::Off,
                 ..options(GeometryStep::default())
             }),

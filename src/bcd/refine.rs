@@ -35,7 +35,7 @@ pub const AUTO_REFINE_SIDE: usize = 512;
 /// ```
 /// use tomocal::bcd::FinerGrid;
 /// let f = FinerGrid::default();
-/// assert_eq!((f.factor, f.records, f.defer_angles), (2, 8, true));
+/// assert_eq!((f.factor, f.records, f.defer_angles), (2, 5, true));
 /// assert!(FinerGrid { factor: 1, ..f }.validate().is_err());
 /// assert!(FinerGrid { records: 0, ..f }.validate().is_err());
 /// ```
@@ -45,7 +45,10 @@ pub struct FinerGrid {
     /// the same square; its pixel size is the user's divided by `factor`.
     pub factor: usize,
     /// Records of the refinement stage (its first is the image on the finer grid at the
-    /// geometry the run reached; at least 1).
+    /// geometry the run reached; at least 1). 5 by default (8 until session 15): per view on
+    /// honest data, 5 and 8 end within about 0.01 of the floor of each other (Shepp-Logan
+    /// N = 128, seeds 0-9; camera N = 64, 20 seeds: 20/20 with 5, 19/20 with 8), and each record
+    /// on the finer grid costs about four of the user's grid's (`docs/calibration.md`).
     pub records: usize,
     /// Hold every angle offset at its start (`p0`, or zero) until the refinement stage, which
     /// estimates the angles with the distances (the default). Why: per view on sharp-edged
@@ -62,7 +65,7 @@ impl Default for FinerGrid {
     fn default() -> Self {
         Self {
             factor: 2,
-            records: 8,
+            records: 5,
             defer_angles: true,
         }
     }

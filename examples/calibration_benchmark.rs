@@ -5,7 +5,7 @@
 //! ```text
 //! cargo run --release --example calibration_benchmark -- [--seeds S] [--families a,b,...]
 //!     [--methods tomocal,paper,...] [--first-seed K] [--records R] [--refine-records F]
-//!     [--paper-data] [--out DIR]
+//!     [--refine-factor X] [--paper-data] [--out DIR]
 //! ```
 //!
 //! Families (honest data: exact line integrals of analytic phantoms, a 4x finer grid for images;
@@ -22,10 +22,11 @@
 //!
 //! `--paper-data` runs the families in the paper's setting instead (data from the same grid, the
 //! gauge free), for the record. Methods: `tomocal` (the default BCD: `GeometryStep::Auto`, i.e.
-//! variable projection, per-view fits per view below 128 pixels, with Anderson, per view then 8
-//! records on a 2x finer grid, the angles held until then; `--records` records, default 16, per
-//! view 1.5x, or 0.75x before the refinement from 128 pixels a side; `--refine-records` those
-//! of the refinement stage, default 5), `varpro` (variable
+//! variable projection, per-view fits per view below 128 pixels, with Anderson, per view then
+//! records on a finer grid (2x, from 128 px 1.5x), the angles held until then; `--records`
+//! records, default 16, per view 1.5x, or 0.75x before the refinement from 128 pixels a side;
+//! `--refine-records` those of the refinement stage, default 5; `--refine-factor` its grid's
+//! factor, default `FinerGrid`'s automatic one), `varpro` (variable
 //! projection, no acceleration), `varpro-aa` (the same with Anderson), `per-block` (per-block
 //! fits with Anderson), `no-refine` (the default without its refinement stage), `no-defer` (the
 //! default with the angles estimated in the first stage too: `FinerGrid::defer_angles` off),
@@ -355,8 +356,19 @@ fn benchmark() -> Result<()> {
         });
     }
     let refine_records = count("--refine-records", FinerGrid::default().records as u64)? as usize;
+    // the finer grid's factor (default: FinerGrid's automatic one, 2 below 128 pixels, 1.5 from)
+    let refine_factor = flag("--refine-factor")
+        .map(|s| {
+            s.parse::<f64>().map_err(|_| Error::InvalidOption {
+                option: "--refine-factor",
+                value: s.clone(),
+                expected: "a number above 1",
+            })
+        })
+        .transpose()?;
     let refine = Refine::Auto(FinerGrid {
         records: refine_records,
+        factor: refine_factor,
         ..FinerGrid::default()
     });
     refine.validate()?;

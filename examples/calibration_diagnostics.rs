@@ -262,7 +262,7 @@ fn grids(args: &[String]) -> Result<()> {
             p.grid
         } else {
             FinerGrid {
-                factor,
+                factor: Some(factor as f64),
                 records: 1,
                 ..Default::default()
             }

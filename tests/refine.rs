@@ -45,7 +45,7 @@ fn short(refine: Refine, par: Par) -> BcdOptions {
 
 fn always() -> Refine {
     Refine::Always(FinerGrid {
-        factor: 2,
+        factor: Some(2.0),
         records: 3,
         ..Default::default()
     })
@@ -92,6 +92,21 @@ fn refinement_brings_per_view_calibration_within_the_criterion() {
 
 #[test]
 fn a_refined_run_reads_as_one_run() {
+    // a whole factor and a fractional one (16 pixels a side refined onto 24)
+    for refine in [always(), always_at(1.5)] {
+        reads_as_one_run(refine);
+    }
+}
+
+fn always_at(factor: f64) -> Refine {
+    Refine::Always(FinerGrid {
+        factor: Some(factor),
+        records: 3,
+        ..Default::default()
+    })
+}
+
+fn reads_as_one_run(refine: Refine) {
     let p = per_view(16, 36, 2);
     #[derive(Default)]
     struct Seen {
@@ -112,7 +127,7 @@ fn a_refined_run_reads_as_one_run() {
         }
     }
     let mut seen = Seen::default();
-    let res = driver(short(always(), Par::Seq))
+    let res = driver(short(refine, Par::Seq))
         .run(&BcdProblem::from_test(&p), &mut seen)
         .unwrap();
     // one start, one finish, records 1..=6 in order, each with its errors
@@ -150,7 +165,7 @@ fn a_refined_run_reads_as_one_run() {
         .run(&BcdProblem::from_test(&p), &mut NoObserver)
         .unwrap();
     assert_eq!(plain.history.len(), 3);
-    assert_ne!(plain.offsets, res.offsets);
+    assert_ne!(plain.offsets, res.offsets, "{refine:?}");
     assert_eq!(plain.x_initial, res.x_initial);
 }
 
@@ -228,7 +243,7 @@ fn deferred_angles_wait_for_the_finer_grid() {
     let p = per_view(16, 36, 5);
     let problem = BcdProblem::from_test(&p);
     let deferred = Refine::Always(FinerGrid {
-        factor: 2,
+        factor: Some(2.0),
         records: 3,
         defer_angles: true,
     });
@@ -298,20 +313,21 @@ fn bad_refinement_options_are_refused() {
     let p = per_view(8, 8, 1);
     let run =
         |refine| driver(short(refine, Par::Seq)).run(&BcdProblem::from_test(&p), &mut NoObserver);
-    let fine = |factor, records| {
+    let fine = |factor: f64, records| {
         Refine::Always(FinerGrid {
-            factor,
+            factor: Some(factor),
             records,
             ..Default::default()
         })
     };
     for (refine, option) in [
-        (fine(1, 3), "refine factor"),
-        (fine(0, 3), "refine factor"),
-        (fine(2, 0), "refine records"),
+        (fine(1.0, 3), "refine factor"),
+        (fine(0.0, 3), "refine factor"),
+        (fine(2.0, 0), "refine records"),
+        (fine(f64::INFINITY, 3), "refine factor"),
         (
             Refine::Auto(FinerGrid {
-                factor: 1,
+                factor: Some(1.0),
                 records: 3,
                 ..Default::default()
             }),
@@ -323,12 +339,14 @@ fn bad_refinement_options_are_refused() {
             other => panic!("{refine:?}: {other:?}"),
         }
     }
-    // a finer grid past the size limits is an error naming it, not an abort
-    let e = run(fine(usize::MAX, 3)).unwrap_err();
+    // a finer grid past the size limits is an error naming it, not an abort (a side that does
+    // not fit a usize saturates, then the grid's side limit refuses it)
+    let huge = format!("{0} x {0}", usize::MAX);
+    let e = run(fine(f64::MAX, 3)).unwrap_err();
     assert!(
-        matches!(e, Error::SizeLimit { ref what, .. } if what == "finer grid side"),
+        matches!(e, Error::InvalidGeometry { ref reason, .. } if reason.contains(&huge)),
         "{e:?}"
     );
-    let e = run(fine(1 << 23, 3)).unwrap_err();
+    let e = run(fine((1u64 << 23) as f64, 3)).unwrap_err();
     assert!(e.to_string().contains("67108864 x 67108864"), "{e}");
 }

@@ -257,8 +257,8 @@ struct CalibrateArgs {
     /// Acceleration of the fixed-point iteration.
     #[arg(long, value_enum, default_value_t = AccelArg::None)]
     accel: AccelArg,
-    /// Last records on a 2x finer pixel grid: auto (per view, while the finer grid is at most
-    /// 512 pixels a side), off, or always.
+    /// Last records on a finer pixel grid (2x, from 128 pixels a side 1.5x): auto (per view,
+    /// while the finer grid is at most 512 pixels a side), off, or always.
     #[arg(long, value_enum, default_value_t = RefineArg::Auto)]
     refine: RefineArg,
 }

@@ -219,8 +219,9 @@ def calibrate(sinogram: np.ndarray, geometry: Geometry, grid: GridLike,
 
     The offsets are anchored as a scanner is: the common rotation and the common distance
     scale stay at the stated geometry's (the data cannot see them, docs/calibration.md).
-    `refine`: 'auto' (per view, 5 last records on a 2x finer pixel grid while it is at most
-    512 pixels a side, the angles held at the stated ones until then), 'off' or 'always'; the
+    `refine`: 'auto' (per view, 5 last records on a finer pixel grid, 2x or from 128 pixels a
+    side 1.5x, while it is at most 512 pixels a side, the angles held at the stated ones until
+    then), 'off' or 'always'; the
     image is returned on `grid` either way.
 
     Returns a `Result` with `image`, `image_initial` (the stated geometry's reconstruction),

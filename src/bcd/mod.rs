@@ -207,7 +207,7 @@ pub enum ImageOperator {
 /// | `operator` | sparse | how the image step applies `A(p)` (assembled once per geometry) |
 /// | `adjoint_check` | none | a dot test of every operator an image or geometry step solves with |
 /// | `first_image` | image step | the first record's image: the image step, or FBP ([`FirstImage`]) |
-/// | `refine` | auto (per view, up to 512 pixels a side after refining) | last records on a 2x finer grid ([`Refine`]) |
+/// | `refine` | auto (per view, up to 512 pixels a side after refining) | last records on a 2x (from 128 px a side 1.5x) finer grid ([`Refine`]) |
 /// | `par` | all threads | parallelism of the geometry fits and the projections |
 ///
 /// # Example
@@ -956,7 +956,7 @@ where
         }
         let x_true = problem
             .x_true
-            .map(|x| refine::repeated(&problem.grid, x, f.factor));
+            .map(|x| refine::sampled(&problem.grid, &grid, x));
         let fine_problem = BcdProblem {
             grid,
             p0: Some(&run.offsets),

@@ -16,9 +16,9 @@ use crate::{Error, Result};
 
 /// The longest side (pixels) of the finer grid up to which [`Refine::Auto`] refines.
 ///
-/// The refinement stage assembles the system matrix of the finer grid (four times the nonzeros'
-/// memory of the user's grid at factor 2: about 1.6 GB with its transpose for a 512 x 512 grid
-/// and 180 views); beyond this side it is left to [`Refine::Always`].
+/// The refinement stage assembles the system matrix of the finer grid (about the factor squared
+/// times the nonzeros' memory of the user's grid: about 1.6 GB with its transpose for a 512 x 512
+/// finer grid and 180 views); beyond this side it is left to [`Refine::Always`].
 ///
 /// # Example
 /// ```
@@ -33,22 +33,36 @@ pub const AUTO_REFINE_SIDE: usize = 512;
 ///
 /// # Example
 /// ```
-/// use tomocal::bcd::FinerGrid;
+/// use tomocal::bcd::{FinerGrid, AUTO_VARPRO_SIDE};
+/// use tomocal::geometry::ImageGrid;
 /// let f = FinerGrid::default();
-/// assert_eq!((f.factor, f.records, f.defer_angles), (2, 5, true));
-/// assert!(FinerGrid { factor: 1, ..f }.validate().is_err());
+/// assert_eq!((f.factor, f.records, f.defer_angles), (None, 5, true));
+/// // automatic factor: 2 below AUTO_VARPRO_SIDE pixels a side, 1.5 from there
+/// assert_eq!(f.factor_for(&ImageGrid::square(64)?), 2.0);
+/// assert_eq!(f.factor_for(&ImageGrid::square(AUTO_VARPRO_SIDE)?), 1.5);
+/// assert!(FinerGrid { factor: Some(1.0), ..f }.validate().is_err());
+/// assert!(FinerGrid { factor: Some(f64::NAN), ..f }.validate().is_err());
 /// assert!(FinerGrid { records: 0, ..f }.validate().is_err());
+/// # Ok::<(), tomocal::Error>(())
 /// ```
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FinerGrid {
-    /// Pixels of the finer grid per pixel side of the user's grid (at least 2). The grid covers
-    /// the same square; its pixel size is the user's divided by `factor`.
-    pub factor: usize,
+    /// The user's pixel size over the finer grid's (above 1); `None`, the default, picks it from
+    /// the user's grid ([`FinerGrid::factor_for`]): 2 below [`super::AUTO_VARPRO_SIDE`] pixels a
+    /// side, 1.5 from there. Why: the finer grid should have about as many pixels as there are
+    /// data. With more the image can fit every view whatever its geometry: per view at N = 128
+    /// (180 views of 181 rays, 32,580 data) the 2x grid has 65,536 pixels, its image fits the
+    /// data to 0.4-0.55% against 1% noise, and a view's distance off by 0.01 image widths no
+    /// longer changes the misfit; the 1.5x grid (36,864 pixels) cured four of camera's five
+    /// failures of 50 and lowered Shepp-Logan's image errors. At N = 64 the 2x grid (16,384
+    /// pixels for 16,380 data) was better than 1.5x and 2.5x (`docs/calibration.md`, "The finer
+    /// grid's size").
+    pub factor: Option<f64>,
     /// Records of the refinement stage (its first is the image on the finer grid at the
     /// geometry the run reached; at least 1). 5 by default (8 until session 15): per view on
     /// honest data, 5 and 8 end within about 0.01 of the floor of each other (Shepp-Logan
     /// N = 128, seeds 0-9; camera N = 64, 20 seeds: 20/20 with 5, 19/20 with 8), and each record
-    /// on the finer grid costs about four of the user's grid's (`docs/calibration.md`).
+    /// on the finer grid costs about four of the user's grid's at factor 2 (`docs/calibration.md`).
     pub records: usize,
     /// Hold every angle offset at its start (`p0`, or zero) until the refinement stage, which
     /// estimates the angles with the distances (the default). Why: per view on sharp-edged
@@ -64,7 +78,7 @@ pub struct FinerGrid {
 impl Default for FinerGrid {
     fn default() -> Self {
         Self {
-            factor: 2,
+            factor: None,
             records: 5,
             defer_angles: true,
         }
@@ -75,14 +89,17 @@ impl FinerGrid {
     /// Checks the options.
     ///
     /// # Errors
-    /// [`Error::InvalidOption`] for a factor below 2 or no records.
+    /// [`Error::InvalidOption`] for a factor that is not a finite number above 1, or no records.
     pub fn validate(&self) -> Result<()> {
-        if self.factor < 2 {
-            return Err(Error::InvalidOption {
-                option: "refine factor",
-                value: self.factor.to_string(),
-                expected: "at least 2 (pixels of the finer grid per pixel side)",
-            });
+        if let Some(f) = self.factor {
+            if !(f.is_finite() && f > 1.0) {
+                return Err(Error::InvalidOption {
+                    option: "refine factor",
+                    value: f.to_string(),
+                    expected:
+                        "a finite number above 1 (the user's pixel size over the finer grid's)",
+                });
+            }
         }
         if self.records == 0 {
             return Err(Error::InvalidOption {
@@ -94,12 +111,23 @@ impl FinerGrid {
         Ok(())
     }
 
-    /// The finer grid over the same square as `grid`.
+    /// The factor used on `grid`: [`FinerGrid::factor`], or the automatic one when it is `None`.
+    pub fn factor_for(&self, grid: &ImageGrid) -> f64 {
+        self.factor
+            .unwrap_or(if grid.nx().max(grid.ny()) < super::AUTO_VARPRO_SIDE {
+                2.0
+            } else {
+                1.5
+            })
+    }
+
+    /// The finer grid over `grid`'s rectangle: pixel size `grid`'s over [`FinerGrid::factor_for`],
+    /// each side the user's times the factor rounded up (so it covers the user's rectangle,
+    /// centred on it; exactly when the product is whole).
     ///
     /// # Errors
-    /// As [`FinerGrid::validate`]; [`Error::SizeLimit`] when a side overflows and
-    /// [`Error::InvalidGeometry`] when it passes [`crate::limits::MAX_GRID_SIDE`] (as
-    /// [`ImageGrid::new`]).
+    /// As [`FinerGrid::validate`]; [`Error::InvalidGeometry`] when a side passes
+    /// [`crate::limits::MAX_GRID_SIDE`] (as [`ImageGrid::new`]).
     ///
     /// # Example
     /// ```
@@ -109,27 +137,29 @@ impl FinerGrid {
     /// let fine = FinerGrid::default().grid_for(&grid)?;
     /// assert_eq!((fine.nx(), fine.ny(), fine.pixel_size()), (8, 6, 0.25));
     /// assert_eq!((fine.width(), fine.height()), (grid.width(), grid.height()));
+    /// // 1.5 times finer: 4 x 3 pixels become 6 x 5 (4.5 rounded up), a third of a pixel each
+    /// let f = FinerGrid { factor: Some(1.5), ..Default::default() }.grid_for(&grid)?;
+    /// assert_eq!((f.nx(), f.ny()), (6, 5));
+    /// assert!((f.pixel_size() - 0.5 / 1.5).abs() < 1e-15);
     /// # Ok::<(), tomocal::Error>(())
     /// ```
     pub fn grid_for(&self, grid: &ImageGrid) -> Result<ImageGrid> {
         self.validate()?;
-        let side = |n: usize| crate::limits::checked_product("finer grid side", &[n, self.factor]);
-        ImageGrid::new(
-            side(grid.nx())?,
-            side(grid.ny())?,
-            grid.pixel_size() / self.factor as f64,
-        )
+        let f = self.factor_for(grid);
+        // `as` saturates: a side past the limit is refused by `ImageGrid::new`
+        let side = |n: usize| (n as f64 * f - 1e-9).ceil() as usize;
+        ImageGrid::new(side(grid.nx()), side(grid.ny()), grid.pixel_size() / f)
     }
 }
 
 /// Whether a BCD run ends with records on a finer pixel grid ([`BcdOptions::refine`]).
 ///
 /// The refinement stage starts from the geometry the run reached (on the user's grid) and makes
-/// [`FinerGrid::records`] more records on a grid [`FinerGrid::factor`] times finer, with the
-/// same method (the geometry step chosen for the finer grid's size); the returned image is the
-/// image step on the user's grid at the final geometry. Its records follow the run's in
-/// [`super::BcdResult::history`], their image errors measured against the true image repeated
-/// onto the finer grid.
+/// [`FinerGrid::records`] more records on a grid [`FinerGrid::factor_for`] times finer (2 below
+/// 128 pixels a side, 1.5 from there, by default), with the same method (the geometry step
+/// chosen for the finer grid's size); the returned image is the image step on the user's grid at
+/// the final geometry. Its records follow the run's in [`super::BcdResult::history`], their
+/// image errors measured against the true image sampled onto the finer grid.
 ///
 /// # Example
 /// ```
@@ -154,7 +184,7 @@ impl FinerGrid {
 /// assert_eq!(refined.x.len(), 256); // the image is on the user's grid
 /// # Ok::<(), tomocal::Error>(())
 /// ```
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Refine {
     /// No refinement stage.
     Off,
@@ -202,9 +232,11 @@ impl Refine {
             Refine::Off => None,
             Refine::Always(f) => Some(f),
             Refine::Auto(f) => {
-                let side = problem.grid.nx().max(problem.grid.ny());
                 let per_view = problem.layout.block_size() == 1;
-                (per_view && side.saturating_mul(f.factor) <= AUTO_REFINE_SIDE).then_some(f)
+                let small = f
+                    .grid_for(&problem.grid)
+                    .is_ok_and(|g| g.nx().max(g.ny()) <= AUTO_REFINE_SIDE);
+                (per_view && small).then_some(f)
             }
         }
     }
@@ -233,20 +265,28 @@ pub(crate) fn stage_options(options: &BcdOptions, f: FinerGrid) -> BcdOptions {
     }
 }
 
-/// `x` on `grid` repeated onto the grid `factor` times finer (each pixel a `factor x factor`
-/// square of the same value: the same function of position).
-pub(crate) fn repeated(grid: &ImageGrid, x: &[f64], factor: usize) -> Vec<f64> {
+/// `x` on `grid` sampled onto `fine` (a grid centred on the same point): each fine pixel takes
+/// the value of the user's pixel that holds its centre, zero outside the user's grid. For a
+/// whole factor this repeats each pixel into its square (the same function of position).
+pub(crate) fn sampled(grid: &ImageGrid, fine: &ImageGrid, x: &[f64]) -> Vec<f64> {
     let (nx, ny) = (grid.nx(), grid.ny());
-    let mut fine = Vec::with_capacity(x.len() * factor * factor);
-    for row in 0..ny {
-        let line = &x[row * nx..(row + 1) * nx];
-        for _ in 0..factor {
-            for &v in line {
-                fine.extend(std::iter::repeat_n(v, factor));
-            }
-        }
+    let (p, q) = (grid.pixel_size(), fine.pixel_size());
+    // the index of the user's pixel that holds fine pixel `j`'s centre along one axis
+    let coarse = |j: usize, n: usize, n_fine: usize| -> Option<usize> {
+        let from_edge = (j as f64 + 0.5) * q - (n_fine as f64 * q - n as f64 * p) / 2.0;
+        let i = (from_edge / p).floor();
+        (i >= 0.0 && i < n as f64).then_some(i as usize)
+    };
+    let cols: Vec<Option<usize>> = (0..fine.nx()).map(|c| coarse(c, nx, fine.nx())).collect();
+    let mut out = Vec::with_capacity(fine.len());
+    for row in 0..fine.ny() {
+        let r = coarse(row, ny, fine.ny());
+        out.extend(cols.iter().map(|c| match (r, c) {
+            (Some(r), Some(c)) => x[r * nx + c],
+            _ => 0.0,
+        }));
     }
-    fine
+    out
 }
 
 #[cfg(test)]
@@ -274,7 +314,10 @@ mod tests {
             };
             refine.stage_for(&problem).is_some()
         };
-        let f = FinerGrid::default();
+        let f = FinerGrid {
+            factor: Some(2.0),
+            ..Default::default()
+        };
         let half = AUTO_REFINE_SIDE / 2;
         assert!(on(&views, half, Refine::Auto(f)));
         assert!(!on(&views, half + 1, Refine::Auto(f)));
@@ -283,9 +326,16 @@ mod tests {
         assert!(on(&views, half + 1, Refine::Always(f)));
         assert!(!on(&views, 8, Refine::Off));
         // the side limit counts the finer grid
-        let triple = FinerGrid { factor: 3, ..f };
+        let triple = FinerGrid {
+            factor: Some(3.0),
+            ..f
+        };
         assert!(on(&views, AUTO_REFINE_SIDE / 3, Refine::Auto(triple)));
         assert!(!on(&views, half, Refine::Auto(triple)));
+        // the automatic factor from 128 pixels a side is 1.5: 341 x 1.5 rounds up to 512
+        let auto = Refine::default();
+        assert!(on(&views, 341, auto));
+        assert!(!on(&views, 342, auto));
     }
 
     #[test]
@@ -296,26 +346,48 @@ mod tests {
         assert_eq!(held.upper(), [0.05, 2.0, 0.1, 3.0]);
     }
 
-    #[test]
-    fn repeated_copies_each_pixel_into_its_square() {
-        let grid = ImageGrid::new(3, 2, 1.0).unwrap();
-        let x = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0];
-        let fine = repeated(&grid, &x, 2);
-        let fine_grid = FinerGrid::default().grid_for(&grid).unwrap();
+    /// Checks `sampled` against the pixel geometry: each fine pixel holds the value of the
+    /// user's pixel whose square holds its centre, zero where none does.
+    fn check_sampled(grid: ImageGrid, factor: f64) {
+        let x: Vec<f64> = (0..grid.len()).map(|k| 1.0 + k as f64).collect();
+        let f = FinerGrid {
+            factor: Some(factor),
+            ..Default::default()
+        };
+        let fine_grid = f.grid_for(&grid).unwrap();
+        let fine = sampled(&grid, &fine_grid, &x);
         assert_eq!(fine.len(), fine_grid.len());
-        for row in 0..4 {
-            for col in 0..6 {
-                // the fine pixel's centre lies in the coarse pixel (row / 2, col / 2)
+        let h = grid.pixel_size() / 2.0;
+        for row in 0..fine_grid.ny() {
+            for col in 0..fine_grid.nx() {
                 let (cx, cy) = fine_grid.pixel_centre(row, col);
-                let coarse = (0..2)
-                    .flat_map(|r| (0..3).map(move |c| (r, c)))
+                let holder = (0..grid.ny())
+                    .flat_map(|r| (0..grid.nx()).map(move |c| (r, c)))
                     .find(|&(r, c)| {
                         let (px, py) = grid.pixel_centre(r, c);
-                        (cx - px).abs() < 0.5 && (cy - py).abs() < 0.5
-                    })
-                    .unwrap();
-                assert_eq!(fine[row * 6 + col], x[coarse.0 * 3 + coarse.1]);
+                        (cx - px).abs() < h && (cy - py).abs() < h
+                    });
+                let want = holder.map_or(0.0, |(r, c)| x[r * grid.nx() + c]);
+                assert_eq!(
+                    fine[row * fine_grid.nx() + col],
+                    want,
+                    "{factor}: ({row}, {col})"
+                );
             }
         }
+    }
+
+    #[test]
+    fn sampled_repeats_each_pixel_into_its_square_for_a_whole_factor() {
+        check_sampled(ImageGrid::new(3, 2, 1.0).unwrap(), 2.0);
+        check_sampled(ImageGrid::new(2, 3, 0.5).unwrap(), 3.0);
+    }
+
+    #[test]
+    fn sampled_takes_the_pixel_under_each_centre_for_a_fractional_factor() {
+        // 4 x 3 pixels at 1.45: 6 x 5 fine pixels, the last row's centres outside the user's
+        // grid (factors chosen so that no fine centre falls on a pixel boundary)
+        check_sampled(ImageGrid::new(4, 3, 1.0).unwrap(), 1.45);
+        check_sampled(ImageGrid::new(5, 5, 0.25).unwrap(), 1.3);
     }
 }

@@ -17,21 +17,206 @@
 //! line-intersection projector wherever that is differentiable: everywhere except for lines
 //! through a pixel corner or along a grid line (where the projection has a kink).
 //!
-//! With AVX2 (and [`super::simd_enabled`]), the interior crossings of each family of grid lines
-//! are summed four at a time in lanes: the same terms, grouped differently, so the moments agree
-//! with the scalar loop's to rounding (not bit for bit, unlike the projectors).
+//! The moments are summed along the projector's own walk ([`Walk`]: band by band along the
+//! line's major axis, at most two pixels a band), carrying the last pixel's value: every band
+//! reads its two pixels once (as the projection does), and the jumps are the differences of
+//! consecutive pixels met. Within a family of grid lines (band boundaries, or the minor lines
+//! crossed inside bands) the factor `(n·e)/|u·e|` is one number per line, so each family only
+//! sums `Δ` and `Δ t`, and the factors are applied once per ray ([`MomentWalk`]). The image
+//! border counts as an edge of the family it belongs to. With AVX2 (and
+//! [`super::simd_enabled`]) four rays of a view walk their shared interior bands together in the
+//! lanes of [`super::lanes`]: the same terms, grouped differently, so the moments agree with the
+//! scalar walk's to rounding (not bit for bit, unlike the projectors).
 
-use super::siddon::GridFrame;
+use super::siddon::{GridFrame, Walk};
 use crate::geometry::{FanFlatVec, ImageGrid, Ray};
 
 /// The moments `[m0, m1]` of `ray` in image `x` (see the module docs); `ray.direction` must be a
-/// unit vector. Lengths are world units.
+/// unit vector. Lengths are world units. One ray, the scalar way; a view's rays go through
+/// [`super::lanes::moments`].
+///
+/// # Panics
+/// If `x` is shorter than the grid.
 pub(crate) fn ray_moments(frame: &GridFrame, ray: &Ray, x: &[f64]) -> [f64; 2] {
-    moments(frame, ray, x, super::lanes::simd_enabled())
+    assert!(
+        x.len() >= frame.nx * frame.ny,
+        "image shorter than the grid"
+    );
+    match MomentWalk::new(frame, ray) {
+        Some(mw) => {
+            let mut jumps = Jumps::default();
+            let ta = mw.start(x, &mut jumps);
+            mw.rest(x, mw.walk.j0 + 1, ta, jumps)
+        }
+        None => [0.0, 0.0],
+    }
 }
 
-/// [`ray_moments`], with the interior crossings in AVX2 lanes when `simd` (and AVX2 is there).
+/// [`ray_moments`] through the view kernel of [`super::lanes`] (four copies of the ray, in the
+/// lanes when `simd` and AVX2 is there): what the tests compare the lanes with.
+#[cfg(test)]
 fn moments(frame: &GridFrame, ray: &Ray, x: &[f64], simd: bool) -> [f64; 2] {
+    let mut m = [0.0; 2];
+    super::lanes::moments(
+        frame,
+        |_| *ray,
+        x,
+        4,
+        simd,
+        |j, mj| {
+            if j == 0 {
+                m = mj
+            }
+        },
+    );
+    m
+}
+
+/// The jumps of one walk so far: the differences of consecutive pixels met (the image outside
+/// counts as 0), summed per family of grid lines.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct Jumps {
+    /// The value of the last pixel met (0 before the line enters the image).
+    pub prev: f64,
+    /// `[Σ Δ, Σ Δ t]` over the band boundaries crossed (`t` in pixel widths from the origin).
+    pub major: [f64; 2],
+    /// The same over the minor grid lines crossed inside bands.
+    pub minor: [f64; 2],
+}
+
+impl Jumps {
+    /// One band of the walk: pixel values `xa`, `xb` met over lengths `la`, `lb` (either may be
+    /// zero, not both), the band entered at `ta` and split at `ta + la`.
+    #[inline(always)]
+    pub fn band(&mut self, xa: f64, la: f64, xb: f64, lb: f64, ta: f64) {
+        let (in_a, in_b) = (la > 0.0, lb > 0.0);
+        let first = if in_a { xa } else { xb };
+        let d = first - self.prev;
+        self.major[0] += d;
+        self.major[1] += d * ta;
+        let dm = if in_a && in_b { xb - xa } else { 0.0 };
+        self.minor[0] += dm;
+        self.minor[1] += dm * (ta + la);
+        self.prev = if in_b { xb } else { xa };
+    }
+}
+
+/// A ray's walk with what turns its [`Jumps`] into moments.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct MomentWalk {
+    pub walk: Walk,
+    /// `(n·e)/|u·e|` of the band boundaries and of the minor lines (0 for a line parallel to
+    /// them, which never crosses one).
+    factor: [f64; 2],
+    /// Whether the line enters and leaves the image through a border of the minor family.
+    minor_border: [bool; 2],
+    h: f64,
+}
+
+impl MomentWalk {
+    /// The moment walk of `ray` (unit direction) across `frame`, or `None` when it misses.
+    #[inline(always)]
+    pub fn new(frame: &GridFrame, ray: &Ray) -> Option<Self> {
+        let walk = Walk::new(frame, ray)?;
+        let [ux, uy] = ray.direction;
+        // across a vertical edge (normal e_x) the jump in travel order is weighted -u_y / u_x,
+        // across a horizontal one u_x / u_y (n = (-u_y, u_x), |u·e| = |u_x| or |u_y|)
+        let (vertical, horizontal) = (-uy / ux, ux / uy);
+        let parallel = walk.un == 0.0;
+        let (major, minor) = if walk.rows_major {
+            (horizontal, vertical)
+        } else {
+            (vertical, horizontal)
+        };
+        let minor = if parallel { 0.0 } else { minor };
+        // where the line meets the borders of each family, in the walk's mirrored coordinates
+        // (both grow along the line from 0 to n)
+        let n_major = if walk.rows_major { frame.ny } else { frame.nx } as f64;
+        let (major_in, major_out) = (-walk.mo * walk.inv_um, (n_major - walk.mo) * walk.inv_um);
+        let (minor_in, minor_out) = (
+            -walk.no * walk.inv_un,
+            (walk.n_minor as f64 - walk.no) * walk.inv_un,
+        );
+        let minor_border = [
+            !parallel && minor_in > major_in,
+            !parallel && minor_out < major_out,
+        ];
+        Some(Self {
+            walk,
+            factor: [major, minor],
+            minor_border,
+            h: frame.h,
+        })
+    }
+
+    /// The walk's first band (with the entry into the image); returns where the next starts.
+    #[inline(always)]
+    pub fn start(&self, x: &[f64], jumps: &mut Jumps) -> f64 {
+        debug_assert!(jumps.major == [0.0; 2] && jumps.prev == 0.0);
+        let w = &self.walk;
+        let ta = w.general_at(w.j0, w.t_in, &mut |pa, la, pb, lb, ta| {
+            // SAFETY: walks emit indices of cells inside the grid, which x covers (the callers
+            // assert it)
+            let (xa, xb) = unsafe { (*x.get_unchecked(pa), *x.get_unchecked(pb)) };
+            jumps.band(xa, la, xb, lb, ta);
+        });
+        // so far the band boundaries' sums hold the entry jump alone
+        if self.minor_border[0] {
+            for k in 0..2 {
+                jumps.minor[k] += jumps.major[k];
+            }
+            jumps.major = [0.0; 2];
+        }
+        ta
+    }
+
+    /// Interior bands `from..to` (within `j0 + 1..jl`), entered at `ta`, as [`Walk::interior`].
+    #[inline(always)]
+    pub fn interior(&self, x: &[f64], from: isize, to: isize, ta: f64, jumps: &mut Jumps) -> f64 {
+        self.walk
+            .interior_at(from, to, ta, &mut |pa, la, pb, lb, ta| {
+                // SAFETY: as in `start`
+                let (xa, xb) = unsafe { (*x.get_unchecked(pa), *x.get_unchecked(pb)) };
+                jumps.band(xa, la, xb, lb, ta);
+            })
+    }
+
+    /// Bands `from..j1` (entered at `ta`), the exit, and the moments `[m0, m1]` in world units.
+    #[inline(always)]
+    pub fn rest(&self, x: &[f64], from: isize, mut ta: f64, mut jumps: Jumps) -> [f64; 2] {
+        let w = &self.walk;
+        let mut j = from;
+        if w.has_interior() && j < w.jl {
+            ta = self.interior(x, j, w.jl, ta, &mut jumps);
+            j = w.jl;
+        }
+        for j in j..w.j1 {
+            ta = w.general_at(j, ta, &mut |pa, la, pb, lb, ta| {
+                // SAFETY: as in `start`
+                let (xa, xb) = unsafe { (*x.get_unchecked(pa), *x.get_unchecked(pb)) };
+                jumps.band(xa, la, xb, lb, ta);
+            });
+        }
+        // leaving the image: a jump to 0
+        let exit = if self.minor_border[1] {
+            &mut jumps.minor
+        } else {
+            &mut jumps.major
+        };
+        exit[0] -= jumps.prev;
+        exit[1] -= jumps.prev * w.t_out;
+        let [fm, fn_] = self.factor;
+        [
+            fm * jumps.major[0] + fn_ * jumps.minor[0],
+            self.h * (fm * jumps.major[1] + fn_ * jumps.minor[1]),
+        ]
+    }
+}
+
+/// The moments of `ray` by its grid-line crossings, one family at a time (the kernel before the
+/// walk; the tests' independent oracle). Reads both sides of every crossing.
+#[cfg(test)]
+fn crossing_moments(frame: &GridFrame, ray: &Ray, x: &[f64]) -> [f64; 2] {
     let (nx, ny) = (frame.nx, frame.ny);
     assert!(x.len() >= nx * ny, "image shorter than the grid");
     let [ux, uy] = ray.direction;
@@ -41,21 +226,12 @@ fn moments(frame: &GridFrame, ray: &Ray, x: &[f64], simd: bool) -> [f64; 2] {
     let mut m = [0.0, 0.0];
     if ux != 0.0 {
         // vertical edges x = k, met at y = qy + (k - qx) uy/ux; n·e_x = -u_y, |u·e_x| = |u_x|
-        // the pixel right of crossing (k, minor cell) is (ny - 1 - cell) nx + k, the left one
-        // just before it
-        let index = EdgeIndex {
-            base: ((ny - 1) * nx) as f64,
-            k_step: 1.0,
-            cell_step: -(nx as f64),
-            minus: -1,
-        };
         edge_family(
             [qx, qy],
             [ux, uy],
             [nx, ny],
             frame.h,
             -uy / ux.abs(),
-            (index, x, simd),
             |minor, k| {
                 // SAFETY: minor < ny and k <= nx (edge_family's contract), so every index
                 // read lies in the grid, which `x` covers (asserted above)
@@ -78,20 +254,12 @@ fn moments(frame: &GridFrame, ray: &Ray, x: &[f64], simd: bool) -> [f64; 2] {
     if uy != 0.0 {
         // horizontal edges y = k, met at x = qx + (k - qy) ux/uy; n·e_y = u_x, |u·e_y| = |u_y|;
         // the pixel above the edge has its bottom at y = k (row ny - 1 - k)
-        // the pixel above crossing (k, column) is (ny - 1 - k) nx + col, the one below a row on
-        let index = EdgeIndex {
-            base: ((ny - 1) * nx) as f64,
-            k_step: -(nx as f64),
-            cell_step: 1.0,
-            minus: nx as i32,
-        };
         edge_family(
             [qy, qx],
             [uy, ux],
             [ny, nx],
             frame.h,
             ux / uy.abs(),
-            (index, x, simd),
             |col, k| {
                 // SAFETY: col < nx and k <= ny (edge_family's contract), as above
                 let above = if k < ny {
@@ -112,33 +280,17 @@ fn moments(frame: &GridFrame, ray: &Ray, x: &[f64], simd: bool) -> [f64; 2] {
     m
 }
 
-/// Where a family's interior crossings read the image: the pixel on the plus side of crossing
-/// `(k, cell)` is `base + k_step k + cell_step cell`, the one on the minus side `minus` further
-/// (both exist for `0 < k < n_major`). Integers held as f64 (exact below 2^53), as the lanes
-/// compute them.
-#[derive(Clone, Copy)]
-struct EdgeIndex {
-    base: f64,
-    k_step: f64,
-    cell_step: f64,
-    minus: i32,
-}
-
 /// Adds the crossings of one family of grid lines (`major = k`, `k = 0..=n_major`) to the
 /// moments: the line meets `major = k` at `minor = q_minor + (k - q_major) u_minor / u_major`,
 /// which must lie inside `[0, n_minor)`; `jump(minor cell, k)` is the image's jump across it,
-/// called only with `minor cell < n_minor` and `k <= n_major`. The interior crossings (both
-/// sides inside the image) go four at a time through AVX2 lanes where available, reading `x`
-/// through `index` (the same jumps as `jump`; the sums are only regrouped).
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
+/// called only with `minor cell < n_minor` and `k <= n_major`.
+#[cfg(test)]
 fn edge_family(
     [q_major, q_minor]: [f64; 2],
     [u_major, u_minor]: [f64; 2],
     [n_major, n_minor]: [usize; 2],
     h: f64,
     scale: f64,
-    (index, x, simd): (EdgeIndex, &[f64], bool),
     jump: impl Fn(usize, usize) -> f64,
     m: &mut [f64; 2],
 ) {
@@ -171,34 +323,6 @@ fn edge_family(
     // two independent sums halve the chain of dependent additions
     let (mut m0, mut m1) = ([0.0; 2], [0.0; 2]);
     let mut k = k_lo;
-    #[cfg(target_arch = "x86_64")]
-    if simd && super::lanes::simd_enabled() && x.len() < i32::MAX as usize {
-        // the interior crossings in lanes; the ends (k = 0, k = n_major) below, as before
-        let (from, to) = (k_lo.max(1), k_hi.min(n_major.saturating_sub(1)));
-        if to >= from + 8 {
-            let line = Line {
-                q_major,
-                q_minor,
-                slope,
-                t_per_k,
-                n_minor: n_minor as f64,
-                scale,
-            };
-            // SAFETY: AVX2 was detected; for 0 < k < n_major both pixels of every crossing
-            // that lies inside [0, n_minor) are in the grid, which x covers (the caller
-            // asserts it), and x is short enough for i32 indices (checked above)
-            let (a, b, next) = unsafe { avx2::interior(&line, index, x, from, to) };
-            m0[0] += a;
-            m1[0] += b;
-            for kk in k_lo..from {
-                let c = crossing(kk);
-                m0[1] += c[0];
-                m1[1] += c[1];
-            }
-            // the last interior crossings (fewer than four) and the far end: the loop below
-            k = next;
-        }
-    }
     while k < k_hi {
         let (c0, c1) = (crossing(k), crossing(k + 1));
         m0[0] += c0[0];
@@ -215,83 +339,6 @@ fn edge_family(
     let (m0, m1) = (m0[0] + m0[1], m1[0] + m1[1]);
     m[0] += m0;
     m[1] += m1;
-}
-
-/// One line against one family of grid lines, as `edge_family` sees it.
-#[cfg(target_arch = "x86_64")]
-struct Line {
-    q_major: f64,
-    q_minor: f64,
-    slope: f64,
-    t_per_k: f64,
-    n_minor: f64,
-    scale: f64,
-}
-
-#[cfg(target_arch = "x86_64")]
-mod avx2 {
-    use super::{EdgeIndex, Line};
-    use std::arch::x86_64::*;
-
-    /// The moments `(sum w, sum w t)` of the crossings `k = from..next` (all interior; `next` is
-    /// the first of the fewer than four left up to `to`), four at a time: each lane computes the
-    /// scalar crossing's numbers (the same operations) and gathers its two pixels; lanes whose
-    /// crossing lies outside `[0, n_minor)` add zero.
-    ///
-    /// # Safety
-    /// AVX2 must be available; every crossing of `from..=to` inside `[0, n_minor)` must have
-    /// both pixels inside `x`, whose length must fit an i32.
-    #[target_feature(enable = "avx2")]
-    pub(super) unsafe fn interior(
-        l: &Line,
-        ix: EdgeIndex,
-        x: &[f64],
-        from: usize,
-        to: usize,
-    ) -> (f64, f64, usize) {
-        let zero = _mm256_setzero_pd();
-        let (qmaj, qmin) = (_mm256_set1_pd(l.q_major), _mm256_set1_pd(l.q_minor));
-        let (slope, tpk) = (_mm256_set1_pd(l.slope), _mm256_set1_pd(l.t_per_k));
-        let (nmin, last) = (_mm256_set1_pd(l.n_minor), _mm256_set1_pd(l.n_minor - 1.0));
-        let scale = _mm256_set1_pd(l.scale);
-        let (base, kstep, cstep) = (
-            _mm256_set1_pd(ix.base),
-            _mm256_set1_pd(ix.k_step),
-            _mm256_set1_pd(ix.cell_step),
-        );
-        let minus = _mm_set1_epi32(ix.minus);
-        let offsets = _mm256_set_pd(3.0, 2.0, 1.0, 0.0);
-        let (mut m0, mut m1) = (zero, zero);
-        let mut k = from;
-        while k + 3 <= to {
-            let kf = _mm256_add_pd(_mm256_set1_pd(k as f64), offsets);
-            let dk = _mm256_sub_pd(kf, qmaj);
-            let minor = _mm256_add_pd(qmin, _mm256_mul_pd(dk, slope));
-            let inside = _mm256_and_pd(
-                _mm256_cmp_pd::<_CMP_GE_OQ>(minor, zero),
-                _mm256_cmp_pd::<_CMP_LT_OQ>(minor, nmin),
-            );
-            // the cell (truncation = floor for minor >= 0); 0 in lanes outside
-            let cell = _mm256_and_pd(_mm256_min_pd(_mm256_floor_pd(minor), last), inside);
-            let plus = _mm256_add_pd(
-                _mm256_add_pd(base, _mm256_mul_pd(kstep, kf)),
-                _mm256_mul_pd(cstep, cell),
-            );
-            let plus = _mm256_cvtpd_epi32(plus);
-            let p = x.as_ptr();
-            let a = _mm256_mask_i32gather_pd::<8>(zero, p, plus, inside);
-            let b = _mm256_mask_i32gather_pd::<8>(zero, p, _mm_add_epi32(plus, minus), inside);
-            let w = _mm256_mul_pd(_mm256_sub_pd(a, b), scale);
-            m0 = _mm256_add_pd(m0, w);
-            m1 = _mm256_add_pd(m1, _mm256_mul_pd(_mm256_mul_pd(w, dk), tpk));
-            k += 4;
-        }
-        let (mut s0, mut s1) = ([0.0f64; 4], [0.0f64; 4]);
-        _mm256_storeu_pd(s0.as_mut_ptr(), m0);
-        _mm256_storeu_pd(s1.as_mut_ptr(), m1);
-        let sum = |v: [f64; 4]| (v[0] + v[1]) + (v[2] + v[3]);
-        (sum(s0), sum(s1), k)
-    }
 }
 
 /// The derivative of every ray of `row` (detector pixel `j` at `c_j` steps from the centre) with
@@ -506,6 +553,91 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn the_walk_gives_the_crossing_moments() {
+        // the walk (scalar, and four rays of a fan in lanes) against the old kernel, which reads
+        // both sides of every grid-line crossing family by family: the same terms, summed in
+        // another order, on generic fans over odd, even, oblong and degenerate grids
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(23);
+        let mut in_lanes = 0;
+        for (nx, ny) in [
+            (1, 1),
+            (2, 2),
+            (7, 5),
+            (1, 50),
+            (200, 3),
+            (37, 90),
+            (64, 64),
+        ] {
+            let grid = ImageGrid::new(nx, ny, 0.7).unwrap();
+            let frame = GridFrame::new(&grid);
+            let x: Vec<f64> = (0..grid.len())
+                .map(|_| rng.random_range(-1.0..2.0))
+                .collect();
+            let r = grid.circumradius();
+            for _ in 0..20 {
+                let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+                let dist = r * rng.random_range(1.05..4.0);
+                let src = [dist * a.cos(), dist * a.sin()];
+                let half = (r / dist).asin() * rng.random_range(0.8..1.3);
+                let n = rng.random_range(1..3 * nx.max(ny) + 8);
+                let offset: f64 = rng.random_range(0.0..1.0);
+                let rays: Vec<Ray> = (0..n)
+                    .map(|j| Ray {
+                        origin: src,
+                        direction: unit(
+                            a + std::f64::consts::PI - half
+                                + 2.0 * half * (j as f64 + offset) / n as f64,
+                        ),
+                    })
+                    .collect();
+                let oracle: Vec<_> = rays
+                    .iter()
+                    .map(|r| crossing_moments(&frame, r, &x))
+                    .collect();
+                let check = |j: usize, got: [f64; 2], how: &str| {
+                    for k in 0..2 {
+                        let tol = 1e-11 * (1.0 + r) * (1.0 + oracle[j][k].abs());
+                        assert!(
+                            (got[k] - oracle[j][k]).abs() <= tol,
+                            "grid {nx}x{ny}, {how}, ray {:?}: {got:?} against {:?}",
+                            rays[j],
+                            oracle[j]
+                        );
+                    }
+                };
+                for (j, ray) in rays.iter().enumerate() {
+                    check(j, ray_moments(&frame, ray, &x), "scalar");
+                }
+                for simd in [true, false] {
+                    let mut seen = 0;
+                    super::super::lanes::moments(
+                        &frame,
+                        |j| rays[j],
+                        &x,
+                        n,
+                        simd,
+                        |j, m| {
+                            assert_eq!(j, seen);
+                            seen += 1;
+                            check(j, m, if simd { "lanes" } else { "no lanes" });
+                        },
+                    );
+                    assert_eq!(seen, n);
+                }
+                let walks: Vec<_> = rays.iter().map(|r| Walk::new(&frame, r)).collect();
+                in_lanes += walks
+                    .chunks_exact(4)
+                    .filter(|w| {
+                        super::super::lanes::shared_bands(&[w[0], w[1], w[2], w[3]]).is_some()
+                    })
+                    .count();
+            }
+        }
+        // the lanes are tested only if many groups took them
+        assert!(in_lanes > 200, "only {in_lanes} groups in lanes");
     }
 
     #[test]

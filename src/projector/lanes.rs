@@ -14,6 +14,7 @@
 //! Without AVX2 (checked once at run time), or with the environment variable `TOMOCAL_NO_SIMD`
 //! set, everything takes the scalar path; [`simd_enabled`] tells which.
 
+use super::derivative::{Jumps, MomentWalk};
 use super::siddon::{GridFrame, Walk};
 use super::strips::Scatter;
 use crate::geometry::Ray;
@@ -80,6 +81,52 @@ pub(crate) fn forward(
     for (j, o) in out.iter_mut().enumerate() {
         *o = scalar_sum(frame, Walk::new(frame, &ray(j)).as_ref(), x);
     }
+}
+
+/// `sink(j, [m0, m1])` with the moments of `ray(j)` in image `x` (see `super::derivative`), for
+/// every `j < n`, in order: four rays at a time in the lanes over the interior bands they share
+/// when `simd` (and AVX2 is on), else one by one. The two ways agree to rounding.
+///
+/// # Panics
+/// If `x` is shorter than the grid.
+pub(crate) fn moments(
+    frame: &GridFrame,
+    ray: impl Fn(usize) -> Ray,
+    x: &[f64],
+    n: usize,
+    simd: bool,
+    mut sink: impl FnMut(usize, [f64; 2]),
+) {
+    assert!(
+        x.len() >= frame.nx * frame.ny,
+        "image shorter than the grid"
+    );
+    #[cfg(target_arch = "x86_64")]
+    if simd && simd_enabled() {
+        // SAFETY: AVX2 was detected at run time; x covers the grid (asserted above).
+        unsafe { avx2::moments(frame, &ray, x, n, &mut sink) };
+        return;
+    }
+    let _ = simd;
+    for j in 0..n {
+        sink(j, scalar_moments(frame, &ray(j), x));
+    }
+}
+
+/// One ray's moments, the scalar way.
+#[inline(always)]
+fn scalar_moments(frame: &GridFrame, ray: &Ray, x: &[f64]) -> [f64; 2] {
+    match MomentWalk::new(frame, ray) {
+        Some(mw) => scalar_walk_moments(&mw, x),
+        None => [0.0, 0.0],
+    }
+}
+
+#[inline(always)]
+fn scalar_walk_moments(mw: &MomentWalk, x: &[f64]) -> [f64; 2] {
+    let mut jumps = Jumps::default();
+    let ta = mw.start(x, &mut jumps);
+    mw.rest(x, mw.walk.j0 + 1, ta, jumps)
 }
 
 /// One ray's sum, the scalar way (the oracle of the lanes).
@@ -154,7 +201,7 @@ fn shared_window(group: &[(Scatter, isize, isize); 4]) -> Option<(isize, isize)>
 }
 
 /// Four walks that can share lanes over bands `start..end`, or `None`.
-fn shared_bands(walks: &[Option<Walk>; 4]) -> Option<(isize, isize)> {
+pub(crate) fn shared_bands(walks: &[Option<Walk>; 4]) -> Option<(isize, isize)> {
     let first = walks[0].as_ref()?;
     let (mut start, mut end) = (isize::MIN, isize::MAX);
     for w in walks {
@@ -170,7 +217,10 @@ fn shared_bands(walks: &[Option<Walk>; 4]) -> Option<(isize, isize)> {
 
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
-    use super::{scalar_sum, scatter_bands, shared_bands, GridFrame, Ray, Scatter, Walk};
+    use super::{
+        scalar_sum, scalar_walk_moments, scatter_bands, shared_bands, GridFrame, Jumps, MomentWalk,
+        Ray, Scatter, Walk,
+    };
     use crate::projector::siddon::MIN_SEGMENT;
     use std::arch::x86_64::*;
 
@@ -379,6 +429,90 @@ mod avx2 {
         let done = n - rest.len();
         for (j, o) in rest.iter_mut().enumerate() {
             *o = scalar_sum(frame, Walk::new(frame, &ray(done + j)).as_ref(), x);
+        }
+    }
+
+    /// See [`super::moments`]: each group of four rays walks its first bands the scalar way,
+    /// the interior bands all four share in the lanes (the scalar [`Jumps::band`] in each lane,
+    /// into lane sums added to the scalar ones afterwards), and the rest the scalar way again.
+    ///
+    /// # Safety
+    /// AVX2 must be available and `x` must cover the grid.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn moments(
+        frame: &GridFrame,
+        ray: &impl Fn(usize) -> Ray,
+        x: &[f64],
+        n: usize,
+        sink: &mut impl FnMut(usize, [f64; 2]),
+    ) {
+        let zero = _mm256_setzero_pd();
+        let mut g0 = 0;
+        while g0 + 4 <= n {
+            let mws: [Option<MomentWalk>; 4] =
+                std::array::from_fn(|k| MomentWalk::new(frame, &ray(g0 + k)));
+            let walks = mws.map(|m| m.map(|m| m.walk));
+            let Some((start, end)) = shared_bands(&walks) else {
+                for (k, m) in mws.iter().enumerate() {
+                    sink(
+                        g0 + k,
+                        m.as_ref().map_or([0.0; 2], |m| scalar_walk_moments(m, x)),
+                    );
+                }
+                g0 += 4;
+                continue;
+            };
+            let mws = mws.map(|m| m.expect("shared_bands checked every walk"));
+            let walks = walks.map(|w| w.expect("shared_bands checked every walk"));
+            let mut jumps = [Jumps::default(); 4];
+            let mut ta = [0.0f64; 4];
+            for k in 0..4 {
+                let t = mws[k].start(x, &mut jumps[k]);
+                ta[k] = mws[k].interior(x, walks[k].j0 + 1, start, t, &mut jumps[k]);
+            }
+            let lanes = Lanes::of(&walks);
+            let mut tav = _mm256_loadu_pd(ta.as_ptr());
+            let mut prev =
+                _mm256_setr_pd(jumps[0].prev, jumps[1].prev, jumps[2].prev, jumps[3].prev);
+            // [Σ Δ, Σ Δ t] of the band boundaries and of the minor lines, per lane
+            let (mut a0, mut a1, mut b0, mut b1) = (zero, zero, zero, zero);
+            for j in start..end {
+                let b = lanes.band(j, tav);
+                // SAFETY: interior cells c and c + 1 lie inside the grid, which x covers
+                let (xa, xb) = lanes.fetch(x, &b);
+                // Jumps::band, lane by lane
+                let in_a = _mm256_cmp_pd::<_CMP_GT_OQ>(b.la, zero);
+                let in_b = _mm256_cmp_pd::<_CMP_GT_OQ>(b.lb, zero);
+                let first = _mm256_blendv_pd(xb, xa, in_a);
+                let d = _mm256_sub_pd(first, prev);
+                a0 = _mm256_add_pd(a0, d);
+                a1 = _mm256_add_pd(a1, _mm256_mul_pd(d, tav));
+                let dm = _mm256_and_pd(_mm256_and_pd(in_a, in_b), _mm256_sub_pd(xb, xa));
+                b0 = _mm256_add_pd(b0, dm);
+                b1 = _mm256_add_pd(b1, _mm256_mul_pd(dm, _mm256_add_pd(tav, b.la)));
+                prev = _mm256_blendv_pd(xa, xb, in_b);
+                tav = b.tb;
+            }
+            let lane = |v: __m256d| {
+                let mut a = [0.0f64; 4];
+                _mm256_storeu_pd(a.as_mut_ptr(), v);
+                a
+            };
+            let (a0, a1, b0, b1, prev) = (lane(a0), lane(a1), lane(b0), lane(b1), lane(prev));
+            _mm256_storeu_pd(ta.as_mut_ptr(), tav);
+            for k in 0..4 {
+                let mut jk = jumps[k];
+                jk.major[0] += a0[k];
+                jk.major[1] += a1[k];
+                jk.minor[0] += b0[k];
+                jk.minor[1] += b1[k];
+                jk.prev = prev[k];
+                sink(g0 + k, mws[k].rest(x, end, ta[k], jk));
+            }
+            g0 += 4;
+        }
+        for j in g0..n {
+            sink(j, super::scalar_moments(frame, &ray(j), x));
         }
     }
 

@@ -60,7 +60,7 @@ pub use compact::CompactProjector;
 pub use derivative::line_sensitivity;
 #[cfg(test)]
 pub(crate) use derivative::row_gradients_with;
-pub(crate) use derivative::{ray_moments, rigid_fan_gradient, row_gradients};
+pub(crate) use derivative::{rigid_fan_gradient, row_gradients};
 pub use lanes::simd_enabled;
 pub use matrix_free::MatrixFreeProjector;
 pub use sparse::SparseProjector;
@@ -227,15 +227,10 @@ impl ViewProjector {
         d_theta: &mut [f64],
         d_r: &mut [f64],
     ) {
-        let (s, c) = view.sin_cos();
-        let origin = view.source();
-        for ((&d, t), r) in self.reference.iter().zip(d_theta).zip(d_r) {
-            let ray = Ray {
-                origin,
-                direction: rotate_snap(d, s, c),
-            };
-            [*t, *r] = rigid_fan_gradient(ray_moments(&self.frame, &ray, x), &ray);
-        }
+        let ray = self.ray_of(view);
+        lanes::moments(&self.frame, &ray, x, self.n_rays(), true, |j, m| {
+            [d_theta[j], d_r[j]] = rigid_fan_gradient(m, &ray(j));
+        });
     }
 
     /// `out = sum_v A(views[v])^T y_v` (`y` view-major), by image strips (see `strips`).

@@ -370,6 +370,18 @@ impl Walk {
     /// Band `j`, clipped to `[ta, min(band end, t_out)]`; returns where the next band starts.
     #[inline(always)]
     pub fn general(&self, j: isize, ta: f64, emit: &mut impl FnMut(usize, f64, usize, f64)) -> f64 {
+        self.general_at(j, ta, &mut |pa, la, pb, lb, _| emit(pa, la, pb, lb))
+    }
+
+    /// [`Walk::general`], telling `emit` also where the band's first piece starts
+    /// (`emit(pixel_a, len_a, pixel_b, len_b, t_a)`; the split is at `t_a + len_a`).
+    #[inline(always)]
+    pub fn general_at(
+        &self,
+        j: isize,
+        ta: f64,
+        emit: &mut impl FnMut(usize, f64, usize, f64, f64),
+    ) -> f64 {
         let tb = fmin((j as f64 + 1.0 - self.mo) * self.inv_um, self.t_out);
         if tb - ta > MIN_SEGMENT {
             // truncation is floor for the non-negative coordinate; clamp against rounding
@@ -386,7 +398,7 @@ impl Walk {
             } else {
                 pa
             };
-            emit(pa as usize, la, pb as usize, lb);
+            emit(pa as usize, la, pb as usize, lb, ta);
         }
         tb
     }
@@ -400,8 +412,20 @@ impl Walk {
         &self,
         from: isize,
         to: isize,
-        mut ta: f64,
+        ta: f64,
         emit: &mut impl FnMut(usize, f64, usize, f64),
+    ) -> f64 {
+        self.interior_at(from, to, ta, &mut |pa, la, pb, lb, _| emit(pa, la, pb, lb))
+    }
+
+    /// [`Walk::interior`], telling `emit` also where each band starts (as [`Walk::general_at`]).
+    #[inline(always)]
+    pub fn interior_at(
+        &self,
+        from: isize,
+        to: isize,
+        mut ta: f64,
+        emit: &mut impl FnMut(usize, f64, usize, f64, f64),
     ) -> f64 {
         let Self {
             mo,
@@ -441,7 +465,7 @@ impl Walk {
             let pa = band + c * stride;
             debug_assert!((0..self.n_minor - 1).contains(&c));
             debug_assert!(pa >= 0 && pa + stride >= 0);
-            emit(pa as usize, la, (pa + stride) as usize, lb);
+            emit(pa as usize, la, (pa + stride) as usize, lb, ta);
             ta = tb;
             band += band_stride;
         }

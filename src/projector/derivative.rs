@@ -89,14 +89,22 @@ impl Jumps {
     /// zero, not both), the band entered at `ta` and split at `ta + la`.
     #[inline(always)]
     pub fn band(&mut self, xa: f64, la: f64, xb: f64, lb: f64, ta: f64) {
-        let (in_a, in_b) = (la > 0.0, lb > 0.0);
+        self.step(xa, la > 0.0, xb, lb > 0.0, ta, ta + la);
+    }
+
+    /// One band whose pixels `a` (value `xa`) and `b` (`xb`) the line meets or not (`in_a`,
+    /// `in_b`, not both false), entered at `ta` and crossing from `a` to `b` at `ts` (when it
+    /// meets both).
+    #[inline(always)]
+    pub fn step(&mut self, xa: f64, in_a: bool, xb: f64, in_b: bool, ts_a: f64, ts: f64) {
+        let ta = ts_a;
         let first = if in_a { xa } else { xb };
         let d = first - self.prev;
         self.major[0] += d;
         self.major[1] += d * ta;
         let dm = if in_a && in_b { xb - xa } else { 0.0 };
         self.minor[0] += dm;
-        self.minor[1] += dm * (ta + la);
+        self.minor[1] += dm * ts;
         self.prev = if in_b { xb } else { xa };
     }
 }
@@ -170,15 +178,61 @@ impl MomentWalk {
         ta
     }
 
-    /// Interior bands `from..to` (within `j0 + 1..jl`), entered at `ta`, as [`Walk::interior`].
+    /// Interior bands `from..to` (within `j0 + 1..jl`), entered at `ta`; returns where band
+    /// `to` starts. The cells and crossing parameters are [`Walk::interior`]'s (the same
+    /// operations); the derivative needs only whether each piece is there, not its length, so
+    /// there is no sliver merge here: a line passing within `MIN_SEGMENT` of a pixel corner
+    /// (where the projection has a kink) takes the side of the corner it is on.
     #[inline(always)]
-    pub fn interior(&self, x: &[f64], from: isize, to: isize, ta: f64, jumps: &mut Jumps) -> f64 {
-        self.walk
-            .interior_at(from, to, ta, &mut |pa, la, pb, lb, ta| {
-                // SAFETY: as in `start`
-                let (xa, xb) = unsafe { (*x.get_unchecked(pa), *x.get_unchecked(pb)) };
-                jumps.band(xa, la, xb, lb, ta);
-            })
+    pub fn interior(
+        &self,
+        x: &[f64],
+        from: isize,
+        to: isize,
+        mut ta: f64,
+        jumps: &mut Jumps,
+    ) -> f64 {
+        let Walk {
+            mo,
+            inv_um,
+            no,
+            un,
+            inv_un,
+            band_stride,
+            stride,
+            ..
+        } = self.walk;
+        let nm2 = (self.walk.n_minor - 2) as f64;
+        let mut jf = from as f64;
+        let mut band = self.walk.base + from * band_stride;
+        for _ in from..to {
+            jf += 1.0;
+            let tb = (jf - mo) * inv_um;
+            // fmin(fmax(v, 0), nm2) as Walk::interior (and the lanes' maxpd / minpd) do it
+            let v = no + ta * un;
+            let v = if v > 0.0 { v } else { 0.0 };
+            let v = if v < nm2 { v } else { nm2 };
+            // SAFETY: clamped to [0, n_minor - 2] (NaN becomes 0), as in Walk::interior
+            let c: isize = unsafe { v.to_int_unchecked() };
+            let ts = ((c + 1) as f64 - no) * inv_un;
+            // the line is in cell c after ta when it leaves it after ta, and in c + 1 before tb
+            // unless it leaves c at tb or later (NaN: a parallel line on the edge, in c + 1)
+            let (in_a, in_b) = (ts > ta, ts < tb || ts.is_nan());
+            let pa = band + c * stride;
+            debug_assert!(pa >= 0 && pa + stride >= 0);
+            // SAFETY: interior cells c and c + 1 of an interior band lie in the grid, which x
+            // covers (the callers assert it)
+            let (xa, xb) = unsafe {
+                (
+                    *x.get_unchecked(pa as usize),
+                    *x.get_unchecked((pa + stride) as usize),
+                )
+            };
+            jumps.step(xa, in_a, xb, in_b, ta, ts);
+            ta = tb;
+            band += band_stride;
+        }
+        ta
     }
 
     /// Bands `from..j1` (entered at `ta`), the exit, and the moments `[m0, m1]` in world units.
@@ -376,11 +430,12 @@ pub(crate) fn row_gradients_with(
 /// `[∂I/∂theta, ∂I/∂R]` of a ray of a fan that is rigid with its source `source` (distance
 /// `R` from the origin): turning the view by `dtheta` rotates the whole fan about the origin,
 /// changing `R` slides it along the line through the origin and the source.
-pub(crate) fn rigid_fan_gradient(moments: [f64; 2], ray: &Ray) -> [f64; 2] {
+/// The caller passes `r = |ray.origin|` (one number for a whole view).
+#[inline(always)]
+pub(crate) fn rigid_fan_gradient(moments: [f64; 2], ray: &Ray, r: f64) -> [f64; 2] {
     let [m0, m1] = moments;
     let s = ray.origin;
     let normal = [-ray.direction[1], ray.direction[0]];
-    let r = s[0].hypot(s[1]);
     // a turn about the origin moves the point P by J P (J: +90 degrees); along the ray
     // n·J(S + t u) = n·J S + t, since J u = n
     let js = [-s[1], s[0]];

@@ -202,10 +202,18 @@ fn shared_window(group: &[(Scatter, isize, isize); 4]) -> Option<(isize, isize)>
 
 /// Four walks that can share lanes over bands `start..end`, or `None`.
 pub(crate) fn shared_bands(walks: &[Option<Walk>; 4]) -> Option<(isize, isize)> {
-    let first = walks[0].as_ref()?;
+    match walks {
+        [Some(a), Some(b), Some(c), Some(d)] => shared_of([a, b, c, d]),
+        _ => None,
+    }
+}
+
+/// [`shared_bands`] of four walks there are.
+#[inline(always)]
+fn shared_of(walks: [&Walk; 4]) -> Option<(isize, isize)> {
+    let first = walks[0];
     let (mut start, mut end) = (isize::MIN, isize::MAX);
     for w in walks {
-        let w = w.as_ref()?;
         if !w.has_interior() || w.layout() != first.layout() {
             return None;
         }
@@ -218,8 +226,8 @@ pub(crate) fn shared_bands(walks: &[Option<Walk>; 4]) -> Option<(isize, isize)> 
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
     use super::{
-        scalar_sum, scalar_walk_moments, scatter_bands, shared_bands, GridFrame, Jumps, MomentWalk,
-        Ray, Scatter, Walk,
+        scalar_sum, scalar_walk_moments, scatter_bands, shared_bands, shared_of, GridFrame, Jumps,
+        MomentWalk, Ray, Scatter, Walk,
     };
     use crate::projector::siddon::MIN_SEGMENT;
     use std::arch::x86_64::*;
@@ -249,8 +257,8 @@ mod avx2 {
 
     impl Lanes {
         #[target_feature(enable = "avx2")]
-        fn of(w: &[Walk; 4]) -> Self {
-            let v = |f: fn(&Walk) -> f64| _mm256_setr_pd(f(&w[0]), f(&w[1]), f(&w[2]), f(&w[3]));
+        fn of(w: [&Walk; 4]) -> Self {
+            let v = |f: fn(&Walk) -> f64| _mm256_setr_pd(f(w[0]), f(w[1]), f(w[2]), f(w[3]));
             Self {
                 mo: v(|w| w.mo),
                 inv_um: v(|w| w.inv_um),
@@ -400,7 +408,7 @@ mod avx2 {
                 ta[k] = w.interior(w.j0 + 1, start, t, &mut emit);
                 acc[k] = a;
             }
-            let lanes = Lanes::of(&walks);
+            let lanes = Lanes::of(walks.each_ref());
             let mut tav = _mm256_loadu_pd(ta.as_ptr());
             let mut accv = _mm256_loadu_pd(acc.as_ptr());
             for j in start..end {
@@ -451,8 +459,14 @@ mod avx2 {
         while g0 + 4 <= n {
             let mws: [Option<MomentWalk>; 4] =
                 std::array::from_fn(|k| MomentWalk::new(frame, &ray(g0 + k)));
-            let walks = mws.map(|m| m.map(|m| m.walk));
-            let Some((start, end)) = shared_bands(&walks) else {
+            let shared = match &mws {
+                [Some(a), Some(b), Some(c), Some(d)] => {
+                    let mws = [a, b, c, d];
+                    shared_of(mws.map(|m| &m.walk)).map(|window| (mws, window))
+                }
+                _ => None,
+            };
+            let Some((mws, (start, end))) = shared else {
                 for (k, m) in mws.iter().enumerate() {
                     sink(
                         g0 + k,
@@ -462,36 +476,49 @@ mod avx2 {
                 g0 += 4;
                 continue;
             };
-            let mws = mws.map(|m| m.expect("shared_bands checked every walk"));
-            let walks = walks.map(|w| w.expect("shared_bands checked every walk"));
             let mut jumps = [Jumps::default(); 4];
             let mut ta = [0.0f64; 4];
             for k in 0..4 {
                 let t = mws[k].start(x, &mut jumps[k]);
-                ta[k] = mws[k].interior(x, walks[k].j0 + 1, start, t, &mut jumps[k]);
+                ta[k] = mws[k].interior(x, mws[k].walk.j0 + 1, start, t, &mut jumps[k]);
             }
-            let lanes = Lanes::of(&walks);
+            let lanes = Lanes::of(mws.map(|m| &m.walk));
             let mut tav = _mm256_loadu_pd(ta.as_ptr());
             let mut prev =
                 _mm256_setr_pd(jumps[0].prev, jumps[1].prev, jumps[2].prev, jumps[3].prev);
             // [Σ Δ, Σ Δ t] of the band boundaries and of the minor lines, per lane
             let (mut a0, mut a1, mut b0, mut b1) = (zero, zero, zero, zero);
+            let one = _mm_set1_epi32(1);
             for j in start..end {
-                let b = lanes.band(j, tav);
+                // MomentWalk::interior lane by lane (its operations, in its order)
+                let jf = _mm256_set1_pd((j + 1) as f64);
+                let tb = _mm256_mul_pd(_mm256_sub_pd(jf, lanes.mo), lanes.inv_um);
+                let v = _mm256_add_pd(lanes.no, _mm256_mul_pd(tav, lanes.un));
+                let v = _mm256_min_pd(_mm256_max_pd(v, zero), lanes.nm2);
+                let c = _mm256_cvttpd_epi32(v);
+                let c1 = _mm256_cvtepi32_pd(_mm_add_epi32(c, one));
+                let ts = _mm256_mul_pd(_mm256_sub_pd(c1, lanes.no), lanes.inv_un);
+                let in_a = _mm256_cmp_pd::<_CMP_GT_OQ>(ts, tav);
+                let in_b = _mm256_cmp_pd::<_CMP_NGE_UQ>(ts, tb);
+                let b = Band {
+                    tb,
+                    c,
+                    la: zero,
+                    lb: zero,
+                    first: lanes.base + j * lanes.band_stride,
+                };
                 // SAFETY: interior cells c and c + 1 lie inside the grid, which x covers
                 let (xa, xb) = lanes.fetch(x, &b);
-                // Jumps::band, lane by lane
-                let in_a = _mm256_cmp_pd::<_CMP_GT_OQ>(b.la, zero);
-                let in_b = _mm256_cmp_pd::<_CMP_GT_OQ>(b.lb, zero);
+                // Jumps::step, lane by lane
                 let first = _mm256_blendv_pd(xb, xa, in_a);
                 let d = _mm256_sub_pd(first, prev);
                 a0 = _mm256_add_pd(a0, d);
                 a1 = _mm256_add_pd(a1, _mm256_mul_pd(d, tav));
                 let dm = _mm256_and_pd(_mm256_and_pd(in_a, in_b), _mm256_sub_pd(xb, xa));
                 b0 = _mm256_add_pd(b0, dm);
-                b1 = _mm256_add_pd(b1, _mm256_mul_pd(dm, _mm256_add_pd(tav, b.la)));
+                b1 = _mm256_add_pd(b1, _mm256_mul_pd(dm, ts));
                 prev = _mm256_blendv_pd(xa, xb, in_b);
-                tav = b.tb;
+                tav = tb;
             }
             let lane = |v: __m256d| {
                 let mut a = [0.0f64; 4];
@@ -532,7 +559,7 @@ mod avx2 {
             scatter_bands(&s.walk, s.wh, *b0, start, out);
         }
         let walks = group.map(|(s, _, _)| s.walk);
-        let lanes = Lanes::of(&walks);
+        let lanes = Lanes::of(walks.each_ref());
         let whv = _mm256_setr_pd(group[0].0.wh, group[1].0.wh, group[2].0.wh, group[3].0.wh);
         let ta: [f64; 4] = std::array::from_fn(|k| walks[k].start_of(start));
         let mut tav = _mm256_loadu_pd(ta.as_ptr());

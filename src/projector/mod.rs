@@ -228,8 +228,10 @@ impl ViewProjector {
         d_r: &mut [f64],
     ) {
         let ray = self.ray_of(view);
+        let s = view.source();
+        let r = s[0].hypot(s[1]);
         lanes::moments(&self.frame, &ray, x, self.n_rays(), true, |j, m| {
-            [d_theta[j], d_r[j]] = rigid_fan_gradient(m, &ray(j));
+            [d_theta[j], d_r[j]] = rigid_fan_gradient(m, &ray(j), r);
         });
     }
 

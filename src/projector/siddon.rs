@@ -412,20 +412,8 @@ impl Walk {
         &self,
         from: isize,
         to: isize,
-        ta: f64,
-        emit: &mut impl FnMut(usize, f64, usize, f64),
-    ) -> f64 {
-        self.interior_at(from, to, ta, &mut |pa, la, pb, lb, _| emit(pa, la, pb, lb))
-    }
-
-    /// [`Walk::interior`], telling `emit` also where each band starts (as [`Walk::general_at`]).
-    #[inline(always)]
-    pub fn interior_at(
-        &self,
-        from: isize,
-        to: isize,
         mut ta: f64,
-        emit: &mut impl FnMut(usize, f64, usize, f64, f64),
+        emit: &mut impl FnMut(usize, f64, usize, f64),
     ) -> f64 {
         let Self {
             mo,
@@ -465,7 +453,7 @@ impl Walk {
             let pa = band + c * stride;
             debug_assert!((0..self.n_minor - 1).contains(&c));
             debug_assert!(pa >= 0 && pa + stride >= 0);
-            emit(pa as usize, la, (pa + stride) as usize, lb, ta);
+            emit(pa as usize, la, (pa + stride) as usize, lb);
             ta = tb;
             band += band_stride;
         }

@@ -122,6 +122,14 @@ pub(crate) struct MomentWalk {
 }
 
 impl MomentWalk {
+    /// A walk of no bands (a placeholder).
+    pub const EMPTY: Self = Self {
+        walk: Walk::EMPTY,
+        factor: [0.0; 2],
+        minor_border: [false; 2],
+        h: 0.0,
+    };
+
     /// The moment walk of `ray` (unit direction) across `frame`, or `None` when it misses.
     #[inline(always)]
     pub fn new(frame: &GridFrame, ray: &Ray) -> Option<Self> {

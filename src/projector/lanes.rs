@@ -457,21 +457,27 @@ mod avx2 {
         let zero = _mm256_setzero_pd();
         let mut g0 = 0;
         while g0 + 4 <= n {
-            let mws: [Option<MomentWalk>; 4] =
-                std::array::from_fn(|k| MomentWalk::new(frame, &ray(g0 + k)));
-            let shared = match &mws {
-                [Some(a), Some(b), Some(c), Some(d)] => {
-                    let mws = [a, b, c, d];
-                    shared_of(mws.map(|m| &m.walk)).map(|window| (mws, window))
+            // the four walks in place (no array of options to copy around)
+            let mut mws = [MomentWalk::EMPTY; 4];
+            let mut hit = [false; 4];
+            for k in 0..4 {
+                if let Some(m) = MomentWalk::new(frame, &ray(g0 + k)) {
+                    (mws[k], hit[k]) = (m, true);
                 }
-                _ => None,
+            }
+            let shared = if hit == [true; 4] {
+                shared_of(mws.each_ref().map(|m| &m.walk))
+            } else {
+                None
             };
-            let Some((mws, (start, end))) = shared else {
-                for (k, m) in mws.iter().enumerate() {
-                    sink(
-                        g0 + k,
-                        m.as_ref().map_or([0.0; 2], |m| scalar_walk_moments(m, x)),
-                    );
+            let Some((start, end)) = shared else {
+                for k in 0..4 {
+                    let m = if hit[k] {
+                        scalar_walk_moments(&mws[k], x)
+                    } else {
+                        [0.0; 2]
+                    };
+                    sink(g0 + k, m);
                 }
                 g0 += 4;
                 continue;
@@ -482,7 +488,7 @@ mod avx2 {
                 let t = mws[k].start(x, &mut jumps[k]);
                 ta[k] = mws[k].interior(x, mws[k].walk.j0 + 1, start, t, &mut jumps[k]);
             }
-            let lanes = Lanes::of(mws.map(|m| &m.walk));
+            let lanes = Lanes::of(mws.each_ref().map(|m| &m.walk));
             let mut tav = _mm256_loadu_pd(ta.as_ptr());
             let mut prev =
                 _mm256_setr_pd(jumps[0].prev, jumps[1].prev, jumps[2].prev, jumps[3].prev);

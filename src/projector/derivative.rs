@@ -405,12 +405,19 @@ fn edge_family(
 
 /// The derivative of every ray of `row` (detector pixel `j` at `c_j` steps from the centre) with
 /// respect to the row's six numbers `[srcX, srcY, dX, dY, uX, uY]`, written to `out[j]`.
+/// The row's rays go through [`super::lanes::moments`] (four at a time in the lanes).
 pub(crate) fn row_gradients(frame: &GridFrame, row: &FanFlatVec, x: &[f64], out: &mut [[f64; 6]]) {
-    row_gradients_with(row, |ray| ray_moments(frame, ray, x), out);
+    let n = out.len();
+    let ray =
+        |j: usize| crate::geometry::row_segment(row, crate::geometry::pixel_coordinate(j, n)).0;
+    super::lanes::moments(frame, ray, x, n, true, |j, m| {
+        out[j] = ray_gradient(row, j, n, m)
+    });
 }
 
-/// [`row_gradients`] for any object whose rays' moments `moments(ray)` gives (a pixel image, or
-/// an analytic phantom in the tests).
+/// [`row_gradients`] for any object whose rays' moments `moments(ray)` gives (an analytic
+/// phantom in the tests), one ray at a time.
+#[cfg(test)]
 pub(crate) fn row_gradients_with(
     row: &FanFlatVec,
     moments: impl Fn(&Ray) -> [f64; 2],
@@ -419,20 +426,27 @@ pub(crate) fn row_gradients_with(
     let n = out.len();
     for (j, g) in out.iter_mut().enumerate() {
         let c = crate::geometry::pixel_coordinate(j, n);
-        let (ray, len) = crate::geometry::row_segment(row, c);
-        let [m0, m1] = moments(&ray);
-        let normal = [-ray.direction[1], ray.direction[0]];
-        // the line moves by n·dS at the source (t = 0) and by n·dD at the pixel (t = len)
-        let (gs, gd) = (m0 - m1 / len, m1 / len);
-        *g = [
-            gs * normal[0],
-            gs * normal[1],
-            gd * normal[0],
-            gd * normal[1],
-            c * gd * normal[0],
-            c * gd * normal[1],
-        ];
+        let (ray, _) = crate::geometry::row_segment(row, c);
+        *g = ray_gradient(row, j, n, moments(&ray));
     }
+}
+
+/// The six derivatives of ray `j` (of `n`) of `row` from its moments.
+#[inline(always)]
+fn ray_gradient(row: &FanFlatVec, j: usize, n: usize, [m0, m1]: [f64; 2]) -> [f64; 6] {
+    let c = crate::geometry::pixel_coordinate(j, n);
+    let (ray, len) = crate::geometry::row_segment(row, c);
+    let normal = [-ray.direction[1], ray.direction[0]];
+    // the line moves by n·dS at the source (t = 0) and by n·dD at the pixel (t = len)
+    let (gs, gd) = (m0 - m1 / len, m1 / len);
+    [
+        gs * normal[0],
+        gs * normal[1],
+        gd * normal[0],
+        gd * normal[1],
+        c * gd * normal[0],
+        c * gd * normal[1],
+    ]
 }
 
 /// `[∂I/∂theta, ∂I/∂R]` of a ray of a fan that is rigid with its source `source` (distance

@@ -98,14 +98,18 @@ impl Jumps {
     #[inline(always)]
     pub fn step(&mut self, xa: f64, in_a: bool, xb: f64, in_b: bool, ts_a: f64, ts: f64) {
         let ta = ts_a;
-        let first = if in_a { xa } else { xb };
+        // Whether a band crosses a minor line is a coin flip, which a branch would mispredict
+        // (and the compiler turns selects back into branches): the choices are products with
+        // 0 or 1, exact for finite values (one term is exactly zero).
+        let (fa, fb) = (f64::from(u8::from(in_a)), f64::from(u8::from(in_b)));
+        let first = xa * fa + xb * (1.0 - fa);
         let d = first - self.prev;
         self.major[0] += d;
         self.major[1] += d * ta;
-        let dm = if in_a && in_b { xb - xa } else { 0.0 };
+        let dm = (xb - xa) * (fa * fb);
         self.minor[0] += dm;
         self.minor[1] += dm * ts;
-        self.prev = if in_b { xb } else { xa };
+        self.prev = xb * fb + xa * (1.0 - fb);
     }
 }
 
@@ -192,14 +196,7 @@ impl MomentWalk {
     /// there is no sliver merge here: a line passing within `MIN_SEGMENT` of a pixel corner
     /// (where the projection has a kink) takes the side of the corner it is on.
     #[inline(always)]
-    pub fn interior(
-        &self,
-        x: &[f64],
-        from: isize,
-        to: isize,
-        mut ta: f64,
-        jumps: &mut Jumps,
-    ) -> f64 {
+    pub fn interior(&self, x: &[f64], from: isize, to: isize, ta: f64, jumps: &mut Jumps) -> f64 {
         let Walk {
             mo,
             inv_um,
@@ -213,7 +210,13 @@ impl MomentWalk {
         let nm2 = (self.walk.n_minor - 2) as f64;
         let mut jf = from as f64;
         let mut band = self.walk.base + from * band_stride;
+        // every band starts on its boundary, (j - mo) / u_major, the value the caller passes for
+        // the first: computed afresh in each band, not carried from the last one, so that the
+        // next band's start does not wait for this band's cell (the compiler pairs the two
+        // `(a - b) * c` of tb and ts in one vector operation)
+        debug_assert!(from >= to || ta == (jf - mo) * inv_um);
         for _ in from..to {
+            let ta = (jf - mo) * inv_um;
             jf += 1.0;
             let tb = (jf - mo) * inv_um;
             // fmin(fmax(v, 0), nm2) as Walk::interior (and the lanes' maxpd / minpd) do it
@@ -237,10 +240,13 @@ impl MomentWalk {
                 )
             };
             jumps.step(xa, in_a, xb, in_b, ta, ts);
-            ta = tb;
             band += band_stride;
         }
-        ta
+        if from < to {
+            (jf - mo) * inv_um
+        } else {
+            ta
+        }
     }
 
     /// Bands `from..j1` (entered at `ta`), the exit, and the moments `[m0, m1]` in world units.

@@ -54,14 +54,16 @@ fn run() -> tomocal::Result<()> {
         return ranking();
     }
     let n = 128;
-    // `--fine K`: reconstruct on a K times finer grid of the same extent (pixel 1/K)
-    let fine: usize = args
+    // `--fine K`: reconstruct on a K times finer grid (pixel 1/K; K may be fractional, the side
+    // rounded up)
+    let fine: f64 = args
         .iter()
         .position(|a| a == "--fine")
         .and_then(|i| args.get(i + 1))
         .and_then(|v| v.parse().ok())
-        .unwrap_or(1);
-    let grid = ImageGrid::new(fine * n, fine * n, 1.0 / fine as f64)?;
+        .unwrap_or(1.0);
+    let side = (fine * n as f64 - 1e-9).ceil() as usize;
+    let grid = ImageGrid::new(side, side, 1.0 / fine)?;
     // `--records R`: the records of each run (default: ModelOptions' default)
     let records: usize = args
         .iter()

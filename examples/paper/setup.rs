@@ -8,7 +8,7 @@ use tomocal::accel::{
     NoAcceleration,
 };
 use tomocal::bcd::{
-    Bcd, BcdOptions, BcdProblem, BcdRecord, BcdResult, FixedPointOn, GeometryStep, Progress,
+    Bcd, BcdOptions, BcdProblem, BcdRecord, BcdResult, FixedPointOn, GeometryStep, Progress, Refine,
 };
 use tomocal::linear::{Fista, HybridLsqr, Irn, LinearMethod, LinearProblem, LinearSolver};
 use tomocal::nonlinear::ImplicitFiltering;
@@ -212,6 +212,10 @@ impl Args {
             } else {
                 GeometryStep::PerBlock
             },
+            // the paper's method has no refinement stage; on the paper's data (made on the
+            // reconstruction's own grid) a finer grid only adds model error (the 256^2 per-view
+            // sweep: image error 0.181 with it against 0.094 without)
+            refine: Refine::Off,
             par,
             ..Default::default()
         }

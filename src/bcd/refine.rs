@@ -55,7 +55,9 @@ pub struct FinerGrid {
     /// data to 0.4-0.55% against 1% noise, and a view's distance off by 0.01 image widths no
     /// longer changes the misfit; the 1.5x grid (36,864 pixels) cured four of camera's five
     /// failures of 50 and lowered Shepp-Logan's image errors. At N = 64 the 2x grid (16,384
-    /// pixels for 16,380 data) was better than 1.5x and 2.5x (`docs/calibration.md`, "The finer
+    /// pixels for 16,380 data) was better than 1.5x and 2.5x. The count is a guide, not a law:
+    /// on the spine at 256^2 (as many pixels as data already) 2x ended a little lower than 1.5x
+    /// (median image/floor 0.993 against 1.011 over 20 seeds; `docs/calibration.md`, "The finer
     /// grid's size").
     pub factor: Option<f64>,
     /// Records of the refinement stage (its first is the image on the finer grid at the

@@ -274,9 +274,12 @@ impl MomentWalk {
         exit[0] -= jumps.prev;
         exit[1] -= jumps.prev * w.t_out;
         let [fm, fn_] = self.factor;
+        // a line parallel to the minor lines (factor 0) crosses none: its crossing parameters
+        // are not finite there, and 0 * inf in their sums would be NaN, so they are dropped
+        let minor = if fn_ == 0.0 { [0.0; 2] } else { jumps.minor };
         [
-            fm * jumps.major[0] + fn_ * jumps.minor[0],
-            self.h * (fm * jumps.major[1] + fn_ * jumps.minor[1]),
+            fm * jumps.major[0] + fn_ * minor[0],
+            self.h * (fm * jumps.major[1] + fn_ * minor[1]),
         ]
     }
 }
@@ -632,6 +635,72 @@ mod tests {
                     assert!(
                         (lanes[k] - scalar[k]).abs() <= tol,
                         "grid {nx}x{ny}, ray {ray:?}: lanes {lanes:?}, scalar {scalar:?}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn axis_parallel_and_diagonal_rays_have_the_crossing_moments() {
+        // rays along the axes and the diagonals (their crossing parameters with the lines they
+        // run beside are infinite or NaN), through pixel centres and generic offsets, scalar
+        // and in lanes (eight parallel rays share their bands), against the old kernel
+        let grid = ImageGrid::new(8, 7, 1.0).unwrap();
+        let frame = GridFrame::new(&grid);
+        let x: Vec<f64> = (0..grid.len())
+            .map(|k| 1.0 + (k * 37 % 11) as f64)
+            .collect();
+        let s = std::f64::consts::FRAC_1_SQRT_2;
+        for direction in [
+            [1.0, 0.0],
+            [0.0, 1.0],
+            [-1.0, 0.0],
+            [0.0, -1.0],
+            [s, s],
+            [-s, s],
+        ] {
+            for offset in [0.5, 0.3] {
+                let normal = [-direction[1], direction[0]];
+                let rays: Vec<Ray> = (0..8)
+                    .map(|j| {
+                        let c = j as f64 - 3.5 + offset - 0.5;
+                        Ray {
+                            origin: [
+                                -20.0 * direction[0] + c * normal[0],
+                                -20.0 * direction[1] + c * normal[1],
+                            ],
+                            direction,
+                        }
+                    })
+                    .collect();
+                let oracle: Vec<_> = rays
+                    .iter()
+                    .map(|r| crossing_moments(&frame, r, &x))
+                    .collect();
+                let check = |j: usize, got: [f64; 2], how: &str| {
+                    for k in 0..2 {
+                        let want = oracle[j][k];
+                        assert!(
+                            got[k].is_finite()
+                                && (got[k] - want).abs() <= 1e-11 * (1.0 + want.abs()),
+                            "{how}, ray {:?}: {got:?} against {:?}",
+                            rays[j],
+                            oracle[j]
+                        );
+                    }
+                };
+                for (j, ray) in rays.iter().enumerate() {
+                    check(j, ray_moments(&frame, ray, &x), "scalar");
+                }
+                for simd in [true, false] {
+                    super::super::lanes::moments(
+                        &frame,
+                        |j| rays[j],
+                        &x,
+                        8,
+                        simd,
+                        |j, m| check(j, m, if simd { "lanes" } else { "no lanes" }),
                     );
                 }
             }

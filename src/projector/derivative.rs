@@ -674,36 +674,44 @@ mod tests {
                         }
                     })
                     .collect();
-                let oracle: Vec<_> = rays
-                    .iter()
-                    .map(|r| crossing_moments(&frame, r, &x))
-                    .collect();
-                let check = |j: usize, got: [f64; 2], how: &str| {
-                    for k in 0..2 {
-                        let want = oracle[j][k];
-                        assert!(
-                            got[k].is_finite()
-                                && (got[k] - want).abs() <= 1e-11 * (1.0 + want.abs()),
-                            "{how}, ray {:?}: {got:?} against {:?}",
-                            rays[j],
-                            oracle[j]
-                        );
-                    }
-                };
-                for (j, ray) in rays.iter().enumerate() {
-                    check(j, ray_moments(&frame, ray, &x), "scalar");
-                }
-                for simd in [true, false] {
-                    super::super::lanes::moments(
-                        &frame,
-                        |j| rays[j],
-                        &x,
-                        8,
-                        simd,
-                        |j, m| check(j, m, if simd { "lanes" } else { "no lanes" }),
-                    );
-                }
+                check_walk(&frame, &rays, &x, 1.0, "axis or diagonal");
             }
+        }
+    }
+
+    /// The walk's moments of `rays`, scalar and through the lanes (with and without AVX2, each
+    /// ray once and in order), against the old crossing kernel: relative 1e-11, times `scale`.
+    fn check_walk(frame: &GridFrame, rays: &[Ray], x: &[f64], scale: f64, what: &str) {
+        let oracle: Vec<_> = rays.iter().map(|r| crossing_moments(frame, r, x)).collect();
+        let check = |j: usize, got: [f64; 2], how: &str| {
+            for k in 0..2 {
+                let tol = 1e-11 * scale * (1.0 + oracle[j][k].abs());
+                assert!(
+                    (got[k] - oracle[j][k]).abs() <= tol,
+                    "{what}, {how}, ray {:?}: {got:?} against {:?}",
+                    rays[j],
+                    oracle[j]
+                );
+            }
+        };
+        for (j, ray) in rays.iter().enumerate() {
+            check(j, ray_moments(frame, ray, x), "scalar");
+        }
+        for simd in [true, false] {
+            let mut seen = 0;
+            super::super::lanes::moments(
+                frame,
+                |j| rays[j],
+                x,
+                rays.len(),
+                simd,
+                |j, m| {
+                    assert_eq!(j, seen);
+                    seen += 1;
+                    check(j, m, if simd { "lanes" } else { "no lanes" });
+                },
+            );
+            assert_eq!(seen, rays.len());
         }
     }
 
@@ -745,40 +753,7 @@ mod tests {
                         ),
                     })
                     .collect();
-                let oracle: Vec<_> = rays
-                    .iter()
-                    .map(|r| crossing_moments(&frame, r, &x))
-                    .collect();
-                let check = |j: usize, got: [f64; 2], how: &str| {
-                    for k in 0..2 {
-                        let tol = 1e-11 * (1.0 + r) * (1.0 + oracle[j][k].abs());
-                        assert!(
-                            (got[k] - oracle[j][k]).abs() <= tol,
-                            "grid {nx}x{ny}, {how}, ray {:?}: {got:?} against {:?}",
-                            rays[j],
-                            oracle[j]
-                        );
-                    }
-                };
-                for (j, ray) in rays.iter().enumerate() {
-                    check(j, ray_moments(&frame, ray, &x), "scalar");
-                }
-                for simd in [true, false] {
-                    let mut seen = 0;
-                    super::super::lanes::moments(
-                        &frame,
-                        |j| rays[j],
-                        &x,
-                        n,
-                        simd,
-                        |j, m| {
-                            assert_eq!(j, seen);
-                            seen += 1;
-                            check(j, m, if simd { "lanes" } else { "no lanes" });
-                        },
-                    );
-                    assert_eq!(seen, n);
-                }
+                check_walk(&frame, &rays, &x, 1.0 + r, &format!("grid {nx}x{ny}"));
                 let walks: Vec<_> = rays.iter().map(|r| Walk::new(&frame, r)).collect();
                 in_lanes += walks
                     .chunks_exact(4)

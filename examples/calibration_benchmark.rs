@@ -5,7 +5,7 @@
 //! ```text
 //! cargo run --release --example calibration_benchmark -- [--seeds S] [--families a,b,...]
 //!     [--methods tomocal,paper,...] [--first-seed K] [--records R] [--refine-records F]
-//!     [--refine-factor X] [--paper-data] [--out DIR]
+//!     [--refine-factor X] [--refine-kernel line|joseph] [--paper-data] [--out DIR]
 //! ```
 //!
 //! Families (honest data: exact line integrals of analytic phantoms, a 4x finer grid for images;
@@ -26,7 +26,8 @@
 //! records on a finer grid (2x, from 128 px 1.5x), the angles held until then; `--records`
 //! records, default 16, per view 1.5x, or 0.75x before the refinement from 128 pixels a side;
 //! `--refine-records` those of the refinement stage, default 5; `--refine-factor` its grid's
-//! factor, default `FinerGrid`'s automatic one), `varpro` (variable
+//! factor, default `FinerGrid`'s automatic one; `--refine-kernel` its projectors' kernel, default
+//! `FinerGrid`'s), `varpro` (variable
 //! projection, no acceleration), `varpro-aa` (the same with Anderson), `per-block` (per-block
 //! fits with Anderson), `no-refine` (the default without its refinement stage), `no-defer` (the
 //! default with the angles estimated in the first stage too: `FinerGrid::defer_angles` off),
@@ -53,6 +54,7 @@ use tomocal::calibration::{run_family, Family, SeedOutcome, Summary};
 use tomocal::linear::{GcvWeight, HybridLsqr, HybridLsqrOptions, RegParam};
 use tomocal::nonlinear::ImplicitFiltering;
 use tomocal::problem::{PhantomChoice, TestProblemOptions};
+use tomocal::projector::Kernel;
 use tomocal::{Error, Result};
 
 /// Shepp-Logan, 4 blocks, the default test problem (offsets U(-0.25, 0.25), bounds +-1 image
@@ -366,9 +368,23 @@ fn benchmark() -> Result<()> {
             })
         })
         .transpose()?;
+    // the finer grid's kernel (default: FinerGrid's)
+    let refine_kernel = match flag("--refine-kernel").as_deref() {
+        None => FinerGrid::default().kernel,
+        Some("line") => Kernel::LineIntersection,
+        Some("joseph") => Kernel::Joseph,
+        Some(other) => {
+            return Err(Error::InvalidOption {
+                option: "--refine-kernel",
+                value: other.into(),
+                expected: "line or joseph",
+            })
+        }
+    };
     let refine = Refine::Auto(FinerGrid {
         records: refine_records,
         factor: refine_factor,
+        kernel: refine_kernel,
         ..FinerGrid::default()
     });
     refine.validate()?;

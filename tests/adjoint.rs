@@ -7,7 +7,7 @@ use common::{random_scan, random_vec, rel_diff};
 use proptest::prelude::*;
 use tomocal::geometry::ImageGrid;
 use tomocal::linop::adjoint_defect;
-use tomocal::projector::{CompactProjector, MatrixFreeProjector, SparseProjector};
+use tomocal::projector::{CompactProjector, Kernel, MatrixFreeProjector, SparseProjector};
 use tomocal::{LinearOperator, Par};
 
 #[derive(Debug, Clone)]
@@ -77,6 +77,33 @@ proptest! {
         st.apply_adjoint(&y, &mut b3, Par::Seq);
         st.apply_adjoint(&y, &mut b4, Par::rayon(0));
         prop_assert_eq!(&b3, &b4);
+        prop_assert!(rel_diff(&b1, &b3) <= 1e-12);
+    }
+
+    #[test]
+    fn joseph_projectors_are_adjoint_and_agree(c in cases()) {
+        let grid = ImageGrid::new(c.nx, c.ny, c.pixel_size).unwrap();
+        let scan = random_scan(&grid, c.n_views, c.n_rays, c.flat, c.seed);
+        let mf = MatrixFreeProjector::new(grid, scan.clone()).unwrap().with_kernel(Kernel::Joseph);
+        let sp = SparseProjector::build_with_kernel(grid, &scan, Kernel::Joseph, Par::rayon(0)).unwrap();
+        let st = sp.clone().with_transpose(Par::rayon(0)).unwrap();
+        let x = random_vec(grid.len(), c.seed ^ 1);
+        let y = random_vec(scan.data_len(), c.seed ^ 2);
+        for par in [Par::Seq, Par::rayon(0)] {
+            prop_assert!(adjoint_defect(&mf, &x, &y, par) <= 1e-12);
+            prop_assert!(adjoint_defect(&st, &x, &y, par) <= 1e-12);
+        }
+        let (mut f1, mut f2, mut f3) = (vec![0.0; y.len()], vec![0.0; y.len()], vec![0.0; y.len()]);
+        mf.apply(&x, &mut f1, Par::Seq);
+        mf.apply(&x, &mut f2, Par::rayon(0));
+        sp.apply(&x, &mut f3, Par::rayon(0));
+        prop_assert_eq!(&f1, &f2);
+        prop_assert!(rel_diff(&f1, &f3) <= 1e-12);
+        let (mut b1, mut b2, mut b3) = (vec![0.0; x.len()], vec![0.0; x.len()], vec![0.0; x.len()]);
+        mf.apply_adjoint(&y, &mut b1, Par::Seq);
+        mf.apply_adjoint(&y, &mut b2, Par::rayon(0));
+        st.apply_adjoint(&y, &mut b3, Par::rayon(0));
+        prop_assert_eq!(&b1, &b2);
         prop_assert!(rel_diff(&b1, &b3) <= 1e-12);
     }
 

@@ -6,7 +6,7 @@ mod common;
 use common::{random_scan, random_vec, rel_diff};
 use tomocal::geometry::{Detector, FanBeam, ImageGrid, Ray, ViewParams};
 use tomocal::phantom::{Frame, Phantom};
-use tomocal::projector::{ray_weights, MatrixFreeProjector};
+use tomocal::projector::{ray_weights, Kernel, MatrixFreeProjector, ViewProjector};
 use tomocal::{LinearOperator, Par};
 
 /// Chord of an infinite line through the rectangle `[-w/2, w/2] x [-h/2, h/2]`, from the points
@@ -133,6 +133,10 @@ fn operator_rows_are_the_listed_rays() {
 /// Relative RMS error of the projection of the rasterized Shepp-Logan phantom against its exact
 /// line integrals, at size `n` (unit pixels, phantom filling the image square, 12 views).
 fn shepp_logan_projection_error(n: usize) -> f64 {
+    shepp_logan_projection_error_with(n, Kernel::LineIntersection)
+}
+
+fn shepp_logan_projection_error_with(n: usize, kernel: Kernel) -> f64 {
     let grid = ImageGrid::square(n).unwrap();
     let angles: Vec<f64> = (0..12).map(|k| 7.0 + 30.0 * k as f64).collect();
     let p = (2f64.sqrt() * n as f64).round() as usize;
@@ -141,7 +145,9 @@ fn shepp_logan_projection_error(n: usize) -> f64 {
         FanBeam::from_degrees(&angles, 2.0 * n as f64, Detector::arc(p, fan).unwrap()).unwrap();
     let phantom = Phantom::modified_shepp_logan();
     let x = phantom.rasterize(&grid, Frame::ImageSquare, 1).unwrap();
-    let a = MatrixFreeProjector::new(grid, scan.clone()).unwrap();
+    let a = MatrixFreeProjector::new(grid, scan.clone())
+        .unwrap()
+        .with_kernel(kernel);
     let mut y = vec![0.0; a.nrows()];
     a.apply(&x, &mut y, Par::rayon(0));
     let exact: Vec<f64> = (0..scan.n_views())
@@ -166,6 +172,83 @@ fn shepp_logan_projection_converges_to_line_integrals() {
     for r in &rates {
         assert!(*r > 0.7, "convergence order {r} too low: {e:?}");
     }
+}
+
+#[test]
+fn joseph_projection_converges_to_line_integrals() {
+    let e: Vec<f64> = [64, 128, 256]
+        .iter()
+        .map(|&n| shepp_logan_projection_error_with(n, Kernel::Joseph))
+        .collect();
+    let line: Vec<f64> = [64, 256]
+        .iter()
+        .map(|&n| shepp_logan_projection_error(n))
+        .collect();
+    println!(
+        "Joseph: relative RMS errors at N = 64, 128, 256: {e:?}; line kernel at 64, 256: {line:?}"
+    );
+    assert!(e[0] < 0.1 && e[2] < 0.03, "{e:?}");
+    assert!(e[0] / e[2] > 2.0, "no convergence: {e:?}");
+    // within a factor 2 of the line-intersection model's error at the same size
+    assert!(
+        e[0] < 2.0 * line[0] && e[2] < 2.0 * line[1],
+        "{e:?} vs {line:?}"
+    );
+}
+
+/// Joseph's exact view Jacobian against central differences of its projection, on generic views
+/// (the kernel is differentiable away from pixel centres and 45-degree rays; a random image and
+/// views make those measure-zero).
+#[test]
+fn joseph_view_jacobian_matches_central_differences() {
+    let grid = ImageGrid::new(24, 19, 0.8).unwrap();
+    let vp = ViewProjector::new(grid, Detector::flat(31, 0.9, 60.0).unwrap())
+        .unwrap()
+        .with_kernel(Kernel::Joseph);
+    let x = random_vec(grid.len(), 5);
+    let n = vp.n_rays();
+    let (mut worst, mut checked) = (0.0f64, 0);
+    for k in 0..12 {
+        let v = ViewParams::new(0.37 + 0.53 * k as f64, 31.0 + 0.7 * k as f64);
+        let (mut dt, mut dr) = (vec![0.0; n], vec![0.0; n]);
+        vp.view_jacobian(&v, &x, &mut dt, &mut dr).unwrap();
+        let h = 1e-7;
+        let fd = |dv: ViewParams| {
+            let (mut p, mut m) = (vec![0.0; n], vec![0.0; n]);
+            vp.forward_view(
+                &ViewParams::new(v.angle + dv.angle, v.distance + dv.distance),
+                &x,
+                &mut p,
+            )
+            .unwrap();
+            vp.forward_view(
+                &ViewParams::new(v.angle - dv.angle, v.distance - dv.distance),
+                &x,
+                &mut m,
+            )
+            .unwrap();
+            p.iter()
+                .zip(&m)
+                .map(|(a, b)| (a - b) / (2.0 * h))
+                .collect::<Vec<f64>>()
+        };
+        let (ft, fr) = (fd(ViewParams::new(h, 0.0)), fd(ViewParams::new(0.0, h)));
+        for ray in vp
+            .rays(&v)
+            .iter()
+            .enumerate()
+            .filter(|(_, r)| (r.direction[0].abs() - r.direction[1].abs()).abs() > 0.02)
+        {
+            let j = ray.0;
+            let scale = 1.0 + ft[j].abs() + fr[j].abs();
+            worst = worst
+                .max((dt[j] - ft[j]).abs() / scale)
+                .max((dr[j] - fr[j]).abs() / scale);
+            checked += 1;
+        }
+    }
+    assert!(checked > 300, "{checked}");
+    assert!(worst < 1e-6, "worst relative difference {worst}");
 }
 
 #[test]

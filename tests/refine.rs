@@ -9,7 +9,7 @@ use tomocal::linear::{HybridLsqr, LinearProblem, LinearSolver};
 use tomocal::nonlinear::ImplicitFiltering;
 use tomocal::observe::{from_fn, Control, NoObserver, Observer};
 use tomocal::problem::{TestProblem, TestProblemOptions};
-use tomocal::projector::SparseProjector;
+use tomocal::projector::{Kernel, SparseProjector};
 use tomocal::{Error, Par};
 
 fn driver(options: BcdOptions) -> Bcd<HybridLsqr, ImplicitFiltering, Anderson> {
@@ -92,9 +92,62 @@ fn refinement_brings_per_view_calibration_within_the_criterion() {
 
 #[test]
 fn a_refined_run_reads_as_one_run() {
-    // a whole factor and a fractional one (16 pixels a side refined onto 24)
-    for refine in [always(), always_at(1.5)] {
+    // a whole factor and a fractional one (16 pixels a side refined onto 24), and Joseph's
+    // kernel on the finer grid (the image on the user's grid stays the line kernel's)
+    for refine in [always(), always_at(1.5), always_with(Kernel::Joseph)] {
         reads_as_one_run(refine);
+    }
+}
+
+fn always_with(kernel: Kernel) -> Refine {
+    Refine::Always(FinerGrid {
+        factor: Some(2.0),
+        records: 3,
+        kernel,
+        ..Default::default()
+    })
+}
+
+#[test]
+fn joseph_refinement_calibrates_the_views_along_pixel_rows() {
+    // Shepp-Logan at 64^2 per view (the protocol's pv64 family and default method), draws 5 and
+    // 8: refined with the line-intersection kernel both miss the criterion (image / floor 1.08
+    // and 1.11, views at 6-14 and 168-190 degrees 0.05-0.06 widths short: rays along pixel rows,
+    // where that kernel's projection is a staircase in the ray's position); with Joseph's kernel
+    // on the finer grid both succeed (docs/calibration.md, "The refinement stage's kernel")
+    let family = Family::per_view(64, 0.5);
+    let method = |kernel| {
+        driver(BcdOptions {
+            max_iter: 24,
+            refine: Refine::Auto(FinerGrid {
+                kernel,
+                ..Default::default()
+            }),
+            ..Default::default()
+        })
+    };
+    let (joseph, line) = (method(Kernel::Joseph), method(Kernel::LineIntersection));
+    let both = |bcd: &Bcd<_, _, _>| -> Vec<SeedOutcome> {
+        let (a, b) = rayon::join(
+            || run_seed(bcd, &family, 5).unwrap(),
+            || run_seed(bcd, &family, 8).unwrap(),
+        );
+        vec![a, b]
+    };
+    let ratio = |o: &SeedOutcome| o.image_gauge_free / o.floor_gauge_free;
+    for (j, l) in both(&joseph).iter().zip(&both(&line)) {
+        println!(
+            "seed {}: image / floor {:.3} Joseph, {:.3} line; worst distance error {:.4} vs {:.4} widths",
+            j.seed,
+            ratio(j),
+            ratio(l),
+            j.gauge_distance_abs,
+            l.gauge_distance_abs
+        );
+        assert!(!l.success, "seed {} succeeded with the line kernel", l.seed);
+        assert!(j.success, "seed {} failed with Joseph's kernel", j.seed);
+        assert!(ratio(j) < 0.97 * ratio(l));
+        assert!(j.gauge_distance_abs < 0.6 * l.gauge_distance_abs);
     }
 }
 
@@ -172,19 +225,21 @@ fn reads_as_one_run(refine: Refine) {
 #[test]
 fn refined_runs_are_deterministic_sequential_or_parallel() {
     let p = per_view(16, 36, 4);
-    let run = |par| {
-        driver(short(always(), par))
-            .run(&BcdProblem::from_test(&p), &mut NoObserver)
-            .unwrap()
-    };
-    let (seq, par) = (run(Par::Seq), run(Par::rayon(2)));
-    let close = |a: &[f64], b: &[f64]| {
-        let scale = a.iter().fold(1e-300f64, |m, v| m.max(v.abs()));
-        a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-12 * scale)
-    };
-    assert_eq!(seq.history.len(), par.history.len());
-    assert!(close(&seq.offsets, &par.offsets));
-    assert!(close(&seq.x, &par.x));
+    for refine in [always(), always_with(Kernel::Joseph)] {
+        let run = |par| {
+            driver(short(refine, par))
+                .run(&BcdProblem::from_test(&p), &mut NoObserver)
+                .unwrap()
+        };
+        let (seq, par) = (run(Par::Seq), run(Par::rayon(2)));
+        let close = |a: &[f64], b: &[f64]| {
+            let scale = a.iter().fold(1e-300f64, |m, v| m.max(v.abs()));
+            a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-12 * scale)
+        };
+        assert_eq!(seq.history.len(), par.history.len());
+        assert!(close(&seq.offsets, &par.offsets));
+        assert!(close(&seq.x, &par.x));
+    }
 }
 
 /// Every field of the result that a resumed run must reproduce (times aside).
@@ -246,6 +301,7 @@ fn deferred_angles_wait_for_the_finer_grid() {
         factor: Some(2.0),
         records: 3,
         defer_angles: true,
+        ..Default::default()
     });
     let bcd = driver(short(deferred, Par::Seq));
     let whole = bcd.run(&problem, &mut NoObserver).unwrap();

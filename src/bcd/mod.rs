@@ -48,7 +48,7 @@ use crate::linop::{norm2, AdjointCheck, LinearOperator};
 use crate::nonlinear::{BoundedLeastSquares, Residuals};
 use crate::observe::{Control, NoObserver, Observer, ProgressEvent, Stage};
 use crate::problem::{DataModel, TestProblem};
-use crate::projector::{MatrixFreeProjector, SparseProjector, ViewProjector};
+use crate::projector::{Kernel, MatrixFreeProjector, SparseProjector, ViewProjector};
 use crate::Par;
 use rayon::prelude::*;
 use record::ErrorTracker;
@@ -208,6 +208,7 @@ pub enum ImageOperator {
 /// | `adjoint_check` | none | a dot test of every operator an image or geometry step solves with |
 /// | `first_image` | image step | the first record's image: the image step, or FBP ([`FirstImage`]) |
 /// | `refine` | auto (per view, up to 512 pixels a side after refining) | last records on a 2x (from 128 px a side 1.5x) finer grid ([`Refine`]) |
+/// | `kernel` | line intersection | how the projectors sample the image ([`Kernel`]; the refinement stage takes [`FinerGrid::kernel`]) |
 /// | `par` | all threads | parallelism of the geometry fits and the projections |
 ///
 /// # Example
@@ -260,6 +261,9 @@ pub struct BcdOptions {
     pub first_image: FirstImage,
     /// Whether the run ends with records on a finer pixel grid.
     pub refine: Refine,
+    /// How every projector of the run samples the image (the refinement stage's is
+    /// [`FinerGrid::kernel`]).
+    pub kernel: Kernel,
     /// Parallelism.
     pub par: Par,
 }
@@ -302,6 +306,7 @@ impl Default for BcdOptions {
             adjoint_check: None,
             first_image: FirstImage::ImageStep,
             refine: Refine::default(),
+            kernel: Kernel::LineIntersection,
             par: Par::rayon(0),
         }
     }
@@ -1626,15 +1631,16 @@ where
         let views = self.problem.layout.apply(self.problem.nominal.views(), p)?;
         let scan = self.problem.nominal.with_views(views)?;
         let a: Arc<dyn LinearOperator> = match self.options.operator {
-            ImageOperator::MatrixFree => {
-                Arc::new(MatrixFreeProjector::new(self.problem.grid, scan)?)
-            }
+            ImageOperator::MatrixFree => Arc::new(
+                MatrixFreeProjector::new(self.problem.grid, scan)?.with_kernel(self.options.kernel),
+            ),
             ImageOperator::Sparse => {
                 let par = self.options.par;
                 let a = Arc::new(SparseProjector::rebuilt(
                     old,
                     self.problem.grid,
                     &scan,
+                    self.options.kernel,
                     par,
                 )?);
                 self.last_sparse = Some(Arc::clone(&a));
@@ -1714,7 +1720,8 @@ where
         let par = self.options.par;
         let layout = problem.layout;
         let views = layout.apply(problem.nominal.views(), &self.p)?;
-        let kernel = ViewProjector::new(problem.grid, *problem.nominal.detector())?;
+        let kernel = ViewProjector::new(problem.grid, *problem.nominal.detector())?
+            .with_kernel(self.options.kernel);
         let r_mean = views.iter().map(|v| v.distance).sum::<f64>() / views.len() as f64;
         let steps = varpro::fd_steps(&problem.grid, r_mean, options.fd_pixels);
         let block_views: Vec<_> = (0..layout.n_blocks()).map(|k| layout.views_of(k)).collect();
@@ -1757,7 +1764,8 @@ where
     fn search_outliers(&mut self, x: &[f64], search: &OutlierSearch) -> Result<()> {
         let problem = self.problem;
         let layout = problem.layout;
-        let kernel = ViewProjector::new(problem.grid, *problem.nominal.detector())?;
+        let kernel = ViewProjector::new(problem.grid, *problem.nominal.detector())?
+            .with_kernel(self.options.kernel);
         let misfit = |k: usize, q: [f64; 2]| -> Result<f64> {
             let res = block_residuals(problem, &kernel, x, k);
             let mut r = vec![0.0; res.b.len()];
@@ -1882,7 +1890,8 @@ where
     fn fit_blocks(&mut self, x: &[f64]) -> Result<()> {
         let problem = self.problem;
         let layout = problem.layout;
-        let kernel = ViewProjector::new(problem.grid, *problem.nominal.detector())?;
+        let kernel = ViewProjector::new(problem.grid, *problem.nominal.detector())?
+            .with_kernel(self.options.kernel);
         let p_old = &self.p;
         let nonlinear = &self.bcd.nonlinear;
         let fit = |k: usize| -> Result<(Vec<f64>, usize)> {
@@ -1962,7 +1971,8 @@ where
             .layout
             .apply(self.problem.nominal.views(), &p)?;
         let a =
-            MatrixFreeProjector::new(self.problem.grid, self.problem.nominal.with_views(views)?)?;
+            MatrixFreeProjector::new(self.problem.grid, self.problem.nominal.with_views(views)?)?
+                .with_kernel(self.options.kernel);
         let mut r = vec![0.0; a.nrows()];
         a.apply(x, &mut r, self.options.par);
         r.iter_mut()

@@ -12,6 +12,7 @@
 use super::{BcdOptions, BcdProblem};
 use crate::bounds::Bounds;
 use crate::geometry::ImageGrid;
+use crate::projector::Kernel;
 use crate::{Error, Result};
 
 /// The longest side (pixels) of the finer grid up to which [`Refine::Auto`] refines.
@@ -75,6 +76,8 @@ pub struct FinerGrid {
     /// 10/10 each as before with lower median errors, and 25-40% less time
     /// (`docs/calibration.md`, "Per-view angles").
     pub defer_angles: bool,
+    /// How the finer grid's projectors sample the image ([`Kernel`]).
+    pub kernel: Kernel,
 }
 
 impl Default for FinerGrid {
@@ -83,6 +86,7 @@ impl Default for FinerGrid {
             factor: None,
             records: 5,
             defer_angles: true,
+            kernel: Kernel::LineIntersection,
         }
     }
 }
@@ -263,6 +267,7 @@ pub(crate) fn stage_options(options: &BcdOptions, f: FinerGrid) -> BcdOptions {
     BcdOptions {
         max_iter: f.records,
         refine: Refine::Off,
+        kernel: f.kernel,
         ..*options
     }
 }

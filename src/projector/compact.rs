@@ -1,6 +1,7 @@
 use super::siddon::GridFrame;
 use super::sparse::{row_counts, sorted_rows};
 use super::transpose::{column_groups, for_each_group, group_count, tile_width, RowSource};
+use super::Kernel;
 use super::{deterministic_adjoint, SparseProjector, ViewProjector};
 use crate::error::{Error, Result};
 use crate::geometry::{FanBeam, ImageGrid, Ray, VecScan};
@@ -575,14 +576,20 @@ impl CompactProjector {
         par: Par,
     ) -> Result<Self> {
         let frame = GridFrame::new(&grid);
-        let (counts, nnz) = row_counts(&frame, n_views, &rays_of, par)?;
+        let (counts, nnz) = row_counts(&frame, Kernel::LineIntersection, n_views, &rays_of, par)?;
         let matrix = CompactCsr::encode_blocks(grid.len(), &counts, nnz, par, |i, enc| {
             let mut result = Ok(());
-            sorted_rows(&frame, &rays_of(i), &counts[i], |cols, vals| {
-                if result.is_ok() {
-                    result = enc.push_row(cols, vals);
-                }
-            });
+            sorted_rows(
+                &frame,
+                Kernel::LineIntersection,
+                &rays_of(i),
+                &counts[i],
+                |cols, vals| {
+                    if result.is_ok() {
+                        result = enc.push_row(cols, vals);
+                    }
+                },
+            );
             result
         })?;
         Ok(Self {

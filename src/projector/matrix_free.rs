@@ -44,6 +44,12 @@ impl MatrixFreeProjector {
         })
     }
 
+    /// The same projector with `kernel` (see [`super::Kernel`]).
+    pub fn with_kernel(mut self, kernel: super::Kernel) -> Self {
+        self.kernel = self.kernel.with_kernel(kernel);
+        self
+    }
+
     /// The scan (views and detector).
     pub fn scan(&self) -> &FanBeam {
         &self.scan

@@ -46,6 +46,7 @@
 //! ```
 
 mod derivative;
+mod joseph;
 mod lanes;
 pub mod siddon;
 
@@ -73,6 +74,44 @@ use faer::Par;
 use rayon::prelude::*;
 use siddon::GridFrame;
 
+/// How a ray samples the pixel image: the projector's discretization.
+///
+/// # Example
+/// ```
+/// use tomocal::geometry::{Detector, ImageGrid, ViewParams};
+/// use tomocal::projector::{Kernel, ViewProjector};
+/// let grid = ImageGrid::square(8)?;
+/// // one detector pixel: the central ray, vertical along x = 0 in a view at 0 degrees
+/// let line = ViewProjector::new(grid, Detector::flat(1, 1.0, 40.0)?)?;
+/// let joseph = line.clone().with_kernel(Kernel::Joseph);
+/// let v = ViewParams::from_degrees(0.0, 20.0);
+/// let mut out = [0.0];
+/// // a constant image: both give the chord, 8 pixels
+/// for vp in [&line, &joseph] {
+///     vp.forward_view(&v, &vec![1.0; 64], &mut out)?;
+///     assert!((out[0] - 8.0).abs() < 1e-12);
+/// }
+/// // column 3 alone (x in [-1, 0]): x = 0 is half way between the centres of columns 3 and 4,
+/// // so Joseph's kernel takes half of each of its 8 pixels
+/// let column: Vec<f64> = (0..64).map(|i| if i % 8 == 3 { 1.0 } else { 0.0 }).collect();
+/// joseph.forward_view(&v, &column, &mut out)?;
+/// assert!((out[0] - 4.0).abs() < 1e-12);
+/// # Ok::<(), tomocal::Error>(())
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Kernel {
+    /// The exact length of the ray in each pixel (pixels as indicator functions): AIR Tools',
+    /// IR Tools' and ASTRA's `line_fanflat` model. The default, and the only kernel of the
+    /// lanes, the strips and [`VecProjector`].
+    #[default]
+    LineIntersection,
+    /// Joseph's method: pixel values as samples at their centres, interpolated linearly across
+    /// the ray, one sample per pixel column (rows for steep rays) weighted by the ray's length
+    /// per column (the model of ASTRA's GPU projectors). Its projection is continuous in the
+    /// ray's position, where the line-intersection model's is a staircase along pixel rows.
+    Joseph,
+}
+
 /// Projection of single views with arbitrary parameters on a fixed grid and detector.
 ///
 /// # Example
@@ -93,6 +132,7 @@ pub struct ViewProjector {
     detector: Detector,
     frame: GridFrame,
     reference: Vec<[f64; 2]>,
+    kernel: Kernel,
 }
 
 impl ViewProjector {
@@ -107,7 +147,19 @@ impl ViewProjector {
             detector,
             frame: GridFrame::new(&grid),
             reference: detector.reference_directions(),
+            kernel: Kernel::default(),
         })
+    }
+
+    /// The same projector with `kernel`.
+    pub fn with_kernel(mut self, kernel: Kernel) -> Self {
+        self.kernel = kernel;
+        self
+    }
+
+    /// The kernel (how rays sample the image).
+    pub fn kernel(&self) -> Kernel {
+        self.kernel
     }
 
     /// The image grid.
@@ -160,7 +212,14 @@ impl ViewProjector {
     #[inline]
     pub(crate) fn forward_view_unchecked(&self, view: &ViewParams, x: &[f64], out: &mut [f64]) {
         let ray = self.ray_of(view);
-        lanes::forward(&self.frame, ray, x, out, true);
+        match self.kernel {
+            Kernel::LineIntersection => lanes::forward(&self.frame, ray, x, out, true),
+            Kernel::Joseph => {
+                for (j, o) in out.iter_mut().enumerate() {
+                    *o = joseph::ray_sum(&self.frame, &ray(j), x);
+                }
+            }
+        }
     }
 
     /// Ray `j` of a view with parameters `view` (the rotated reference direction from its source).
@@ -176,8 +235,9 @@ impl ViewProjector {
 
     /// The exact derivatives of one view's projection of `x` in its angle and its distance:
     /// `d_theta[j] = ∂(A(view) x)_j / ∂theta`, `d_r[j] = ∂(A(view) x)_j / ∂R` (sequential).
-    /// Exact for the line-intersection model wherever it is differentiable (everywhere but on
-    /// rays through pixel corners); see `docs/geometry-models.md`.
+    /// Exact for either [`Kernel`] wherever it is differentiable (the line-intersection model
+    /// everywhere but on rays through pixel corners, Joseph's but where a sample line meets a
+    /// pixel centre and at 45 degrees); see `docs/geometry-models.md`.
     ///
     /// # Errors
     /// As [`ViewProjector::forward_view`].
@@ -230,23 +290,32 @@ impl ViewProjector {
         let ray = self.ray_of(view);
         let s = view.source();
         let r = s[0].hypot(s[1]);
-        lanes::moments(&self.frame, &ray, x, self.n_rays(), true, |j, m| {
-            [d_theta[j], d_r[j]] = rigid_fan_gradient(m, &ray(j), r);
-        });
+        match self.kernel {
+            Kernel::LineIntersection => {
+                lanes::moments(&self.frame, &ray, x, self.n_rays(), true, |j, m| {
+                    [d_theta[j], d_r[j]] = rigid_fan_gradient(m, &ray(j), r);
+                })
+            }
+            Kernel::Joseph => {
+                for j in 0..self.n_rays() {
+                    let rj = ray(j);
+                    let m = joseph::ray_moments(&self.frame, &rj, x);
+                    [d_theta[j], d_r[j]] = rigid_fan_gradient(m, &rj, r);
+                }
+            }
+        }
     }
 
     /// `out = sum_v A(views[v])^T y_v` (`y` view-major), by image strips (see `strips`).
     pub(crate) fn adjoint_views(&self, views: &[ViewParams], y: &[f64], out: &mut [f64], par: Par) {
         let n = self.n_rays();
-        strips::adjoint(
-            &self.frame,
-            views.len(),
-            n,
-            |v| self.ray_of(&views[v]),
-            y,
-            out,
-            par,
-        );
+        let rays_of = |v: usize| self.ray_of(&views[v]);
+        match self.kernel {
+            Kernel::LineIntersection => {
+                strips::adjoint(&self.frame, views.len(), n, rays_of, y, out, par)
+            }
+            Kernel::Joseph => joseph::adjoint(&self.frame, views.len(), n, rays_of, y, out, par),
+        }
     }
 }
 

@@ -2,7 +2,7 @@ use super::siddon::GridFrame;
 use super::transpose::{
     column_pointers, group_count, tile_width, transpose_csr, Csr, CsrTranspose,
 };
-use super::{count_ray, deterministic_adjoint, trace_ray_into, ViewProjector};
+use super::{count_ray, deterministic_adjoint, trace_ray_into, Kernel, ViewProjector};
 use crate::error::{Error, Result};
 use crate::geometry::{FanBeam, ImageGrid, Ray, VecScan};
 use crate::limits::refilled;
@@ -93,7 +93,37 @@ impl SparseProjector {
     /// [`Error::InvalidOption`] if the matrix would have more than `u32::MAX` nonzeros, rows or
     /// columns.
     pub fn build(grid: ImageGrid, scan: &FanBeam, par: Par) -> Result<Self> {
-        Self::build_in(grid, scan, par, Spare::default()).map(|(a, _)| a)
+        Self::build_with_kernel(grid, scan, Kernel::default(), par)
+    }
+
+    /// [`build`](Self::build) with `kernel`'s weights.
+    ///
+    /// # Errors
+    /// As [`SparseProjector::build`].
+    ///
+    /// # Example
+    /// ```
+    /// use tomocal::geometry::{Detector, FanBeam, ImageGrid};
+    /// use tomocal::projector::{Kernel, MatrixFreeProjector, SparseProjector};
+    /// use tomocal::{LinearOperator, Par};
+    /// let grid = ImageGrid::square(8)?;
+    /// let scan = FanBeam::from_degrees(&[10.0, 100.0], 20.0, Detector::arc(11, 0.8)?)?;
+    /// let a = SparseProjector::build_with_kernel(grid, &scan, Kernel::Joseph, Par::Seq)?;
+    /// let b = MatrixFreeProjector::new(grid, scan)?.with_kernel(Kernel::Joseph);
+    /// let x: Vec<f64> = (0..64).map(|i| (i % 5) as f64).collect();
+    /// let (mut ya, mut yb) = (vec![0.0; 22], vec![0.0; 22]);
+    /// a.apply(&x, &mut ya, Par::Seq);
+    /// b.apply(&x, &mut yb, Par::Seq);
+    /// assert!(ya.iter().zip(&yb).all(|(u, v)| (u - v).abs() < 1e-12));
+    /// # Ok::<(), tomocal::Error>(())
+    /// ```
+    pub fn build_with_kernel(
+        grid: ImageGrid,
+        scan: &FanBeam,
+        kernel: Kernel,
+        par: Par,
+    ) -> Result<Self> {
+        Self::build_in(grid, scan, kernel, par, Spare::default()).map(|(a, _)| a)
     }
 
     /// [`build`](Self::build) followed by [`with_transpose`](Self::with_transpose), written into
@@ -104,10 +134,11 @@ impl SparseProjector {
         old: Option<Self>,
         grid: ImageGrid,
         scan: &FanBeam,
+        kernel: Kernel,
         par: Par,
     ) -> Result<Self> {
         let spare = old.map(Self::into_spare).unwrap_or_default();
-        let (mut a, transpose) = Self::build_in(grid, scan, par, spare)?;
+        let (mut a, transpose) = Self::build_in(grid, scan, kernel, par, spare)?;
         a.transpose = Some(transpose_of(&a.matrix, par, transpose)?);
         Ok(a)
     }
@@ -125,18 +156,20 @@ impl SparseProjector {
     fn build_in(
         grid: ImageGrid,
         scan: &FanBeam,
+        kernel: Kernel,
         par: Par,
         spare: Spare,
     ) -> Result<(Self, Transpose)> {
         scan.validate_for(&grid)?;
         Self::check_sizes(&grid, scan.data_len())?;
-        let kernel = ViewProjector::new(grid, *scan.detector())?;
+        let vp = ViewProjector::new(grid, *scan.detector())?;
         let views = scan.views();
         let a = Self::assemble(
             grid,
+            kernel,
             scan.n_views(),
             scan.n_rays(),
-            |i| kernel.rays(&views[i]),
+            |i| vp.rays(&views[i]),
             par,
             (spare.indices, spare.data),
         )?;
@@ -167,6 +200,7 @@ impl SparseProjector {
         Self::check_sizes(&grid, scan.data_len())?;
         Self::assemble(
             grid,
+            Kernel::LineIntersection,
             scan.n_views(),
             scan.n_pixels(),
             |i| scan.view_rays(i),
@@ -197,6 +231,7 @@ impl SparseProjector {
     /// memory of `spare`, column indices and values, see [`refilled`]).
     fn assemble(
         grid: ImageGrid,
+        kernel: Kernel,
         n_views: usize,
         n_rays: usize,
         rays_of: impl Fn(usize) -> Vec<Ray> + Sync,
@@ -204,7 +239,7 @@ impl SparseProjector {
         spare: (Vec<u32>, Vec<f64>),
     ) -> Result<Self> {
         let frame = GridFrame::new(&grid);
-        let (counts, nnz) = row_counts(&frame, n_views, &rays_of, par)?;
+        let (counts, nnz) = row_counts(&frame, kernel, n_views, &rays_of, par)?;
         let mut indptr = Vec::with_capacity(n_views * n_rays + 1);
         indptr.push(0u32);
         let mut acc = 0u32;
@@ -226,7 +261,7 @@ impl SparseProjector {
         }
         let fill_view = |(i, c, idx, val): (usize, &Vec<u32>, &mut [u32], &mut [f64])| {
             let mut start = 0;
-            sorted_rows(&frame, &rays_of(i), c, |ri, rv| {
+            sorted_rows(&frame, kernel, &rays_of(i), c, |ri, rv| {
                 let k = ri.len();
                 idx[start..start + k].copy_from_slice(ri);
                 val[start..start + k].copy_from_slice(rv);
@@ -420,16 +455,17 @@ impl LinearOperator for SparseProjector {
 /// total, which must fit in `u32`.
 pub(super) fn row_counts(
     frame: &GridFrame,
+    kernel: Kernel,
     n_views: usize,
     rays_of: &(impl Fn(usize) -> Vec<Ray> + Sync),
     par: Par,
 ) -> Result<(Vec<Vec<u32>>, usize)> {
-    let count_view = |i: usize| -> Vec<u32> {
-        rays_of(i)
-            .iter()
-            .map(|ray| count_ray(frame, ray) as u32)
-            .collect()
+    let count = |ray: &Ray| match kernel {
+        Kernel::LineIntersection => count_ray(frame, ray),
+        Kernel::Joseph => super::joseph::count(frame, ray),
     };
+    let count_view =
+        |i: usize| -> Vec<u32> { rays_of(i).iter().map(|r| count(r) as u32).collect() };
     let counts: Vec<Vec<u32>> = match par {
         Par::Seq => (0..n_views).map(count_view).collect(),
         Par::Rayon(_) => (0..n_views).into_par_iter().map(count_view).collect(),
@@ -449,6 +485,7 @@ pub(super) fn row_counts(
 /// order, then handed to `row(columns, lengths)`, rays in order (`counts` from pass 1).
 pub(super) fn sorted_rows(
     frame: &GridFrame,
+    kernel: Kernel,
     rays: &[Ray],
     counts: &[u32],
     mut row: impl FnMut(&[u32], &[f64]),
@@ -457,7 +494,18 @@ pub(super) fn sorted_rows(
     for (ray, &k) in rays.iter().zip(counts) {
         let k = k as usize;
         // the same trace as in pass 1, so the same k entries
-        let written = trace_ray_into(frame, ray, &mut row_idx, &mut row_val);
+        let written = match kernel {
+            Kernel::LineIntersection => trace_ray_into(frame, ray, &mut row_idx, &mut row_val),
+            Kernel::Joseph => {
+                row_idx.clear();
+                row_val.clear();
+                super::joseph::trace(frame, ray, |p, w| {
+                    row_idx.push(p as u32);
+                    row_val.push(w);
+                });
+                row_idx.len()
+            }
+        };
         assert_eq!(written, k, "pass 1 and pass 2 disagree (internal error)");
         let (ri, rv) = (&mut row_idx[..k], &mut row_val[..k]);
         sort_row(ri, rv);
@@ -598,12 +646,28 @@ mod tests {
                 SparseProjector::build(ImageGrid::square(6).unwrap(), &scan_of(3, 40.0), Par::Seq)
                     .unwrap(),
             ),
-            Some(SparseProjector::rebuilt(None, grid, &scan_of(40, 33.0), Par::Seq).unwrap()),
+            Some(
+                SparseProjector::rebuilt(
+                    None,
+                    grid,
+                    &scan_of(40, 33.0),
+                    Kernel::LineIntersection,
+                    Par::Seq,
+                )
+                .unwrap(),
+            ),
             Some(want.clone()),
         ];
         for (k, old) in spares.into_iter().enumerate() {
             for par in [Par::Seq, Par::rayon(2)] {
-                let got = SparseProjector::rebuilt(old.clone(), grid, &scan, par).unwrap();
+                let got = SparseProjector::rebuilt(
+                    old.clone(),
+                    grid,
+                    &scan,
+                    Kernel::LineIntersection,
+                    par,
+                )
+                .unwrap();
                 assert_eq!(got.matrix(), want.matrix(), "spare {k}");
                 assert_eq!(got.transpose, want.transpose, "spare {k}");
                 assert_eq!((got.n_views, got.n_rays), (want.n_views, want.n_rays));
@@ -611,7 +675,14 @@ mod tests {
         }
         // bad geometry is refused as by build
         let near = FanBeam::from_degrees(&[0.0], 5.0, Detector::arc(31, 0.9).unwrap()).unwrap();
-        assert!(SparseProjector::rebuilt(Some(want), grid, &near, Par::Seq).is_err());
+        assert!(SparseProjector::rebuilt(
+            Some(want),
+            grid,
+            &near,
+            Kernel::LineIntersection,
+            Par::Seq
+        )
+        .is_err());
     }
 
     #[test]

@@ -8,6 +8,7 @@
 //! cargo run --release --example geometry_models -- tilt 3 --same-grid   # data from the pixel image (inverse crime)
 //! cargo run --release --example geometry_models -- tilt 3 --fine 2      # reconstruct on a 2x finer grid
 //! cargo run --release --example geometry_models -- tilt 3 --fista       # image step FISTA, x >= 0
+//! cargo run --release --example geometry_models -- tilt 3 --kernel joseph   # Joseph's kernel
 //! (and `--records R` for longer runs, `--history` for each record on stderr)
 //! cargo run --release --example geometry_models -- ranking     # why geometries are ranked at a fixed effort
 //! cargo run --release --example geometry_models -- htc         # HTC 2022 scan, stated offset hidden
@@ -32,7 +33,7 @@ use tomocal::linear::{
 use tomocal::linop::norm2;
 use tomocal::model::{DetectorShift, DetectorTilt, GeometryModel, RigidMotion, Sharing};
 use tomocal::phantom::{Frame, Phantom};
-use tomocal::projector::VecProjector;
+use tomocal::projector::{Kernel, VecProjector};
 use tomocal::Bounds;
 use tomocal::{LinearOperator, Par};
 
@@ -76,6 +77,23 @@ fn run() -> tomocal::Result<()> {
         LinearMethod::Fista(Fista::new(FistaOptions::default())?)
     } else {
         LinearMethod::default()
+    };
+    // `--kernel joseph`: the projectors sample the image with Joseph's kernel
+    let kernel = match args
+        .iter()
+        .position(|a| a == "--kernel")
+        .and_then(|i| args.get(i + 1))
+    {
+        None => Kernel::LineIntersection,
+        Some(k) if k == "line" => Kernel::LineIntersection,
+        Some(k) if k == "joseph" => Kernel::Joseph,
+        Some(k) => {
+            return Err(tomocal::Error::InvalidOption {
+                option: "--kernel",
+                value: k.clone(),
+                expected: "line or joseph",
+            })
+        }
     };
     let angles: Vec<f64> = (0..180).map(|i| 2.0 * i as f64).collect();
     let r = 2.0 * n as f64;
@@ -121,6 +139,7 @@ fn run() -> tomocal::Result<()> {
         };
         let options = ModelOptions {
             records,
+            kernel,
             ..Default::default()
         };
         let res = calibrate_model(&image_step, &problem, &options)?;
@@ -143,6 +162,7 @@ fn run() -> tomocal::Result<()> {
             &at_truth,
             &ModelOptions {
                 records: 1,
+                kernel,
                 ..Default::default()
             },
         )?;

@@ -6,8 +6,11 @@ mod common;
 use common::{random_scan, random_vec, rel_diff};
 use proptest::prelude::*;
 use tomocal::geometry::ImageGrid;
+use tomocal::geometry::VecScan;
 use tomocal::linop::adjoint_defect;
-use tomocal::projector::{CompactProjector, Kernel, MatrixFreeProjector, SparseProjector};
+use tomocal::projector::{
+    CompactProjector, Kernel, MatrixFreeProjector, SparseProjector, VecProjector,
+};
 use tomocal::{LinearOperator, Par};
 
 #[derive(Debug, Clone)]
@@ -105,6 +108,33 @@ proptest! {
         st.apply_adjoint(&y, &mut b3, Par::rayon(0));
         prop_assert_eq!(&b1, &b2);
         prop_assert!(rel_diff(&b1, &b3) <= 1e-12);
+    }
+
+    #[test]
+    fn joseph_vector_projectors_are_the_fan_beam_ones(c in cases()) {
+        // flat detectors only: the vector form has no arc
+        let grid = ImageGrid::new(c.nx, c.ny, c.pixel_size).unwrap();
+        let scan = random_scan(&grid, c.n_views, c.n_rays, true, c.seed);
+        let vs = VecScan::from_fan_beam(&scan).unwrap();
+        let fan = MatrixFreeProjector::new(grid, scan).unwrap().with_kernel(Kernel::Joseph);
+        let vp = VecProjector::new(grid, vs.clone()).unwrap().with_kernel(Kernel::Joseph);
+        let sp = SparseProjector::from_vec_scan_with_kernel(grid, &vs, Kernel::Joseph, Par::Seq).unwrap();
+        let x = random_vec(grid.len(), c.seed ^ 1);
+        let y = random_vec(fan.nrows(), c.seed ^ 2);
+        for par in [Par::Seq, Par::rayon(0)] {
+            prop_assert!(adjoint_defect(&vp, &x, &y, par) <= 1e-12);
+        }
+        let (mut f1, mut f2, mut f3) = (vec![0.0; y.len()], vec![0.0; y.len()], vec![0.0; y.len()]);
+        fan.apply(&x, &mut f1, Par::Seq);
+        vp.apply(&x, &mut f2, Par::rayon(0));
+        sp.apply(&x, &mut f3, Par::Seq);
+        // the two forms build their rays differently (rotation vs detector points): rounding only
+        prop_assert!(rel_diff(&f1, &f2) <= 1e-10);
+        prop_assert!(rel_diff(&f2, &f3) <= 1e-12);
+        let (mut b1, mut b2) = (vec![0.0; x.len()], vec![0.0; x.len()]);
+        vp.apply_adjoint(&y, &mut b1, Par::Seq);
+        vp.apply_adjoint(&y, &mut b2, Par::rayon(0));
+        prop_assert_eq!(&b1, &b2);
     }
 
     #[test]

@@ -251,6 +251,53 @@ fn joseph_view_jacobian_matches_central_differences() {
     assert!(worst < 1e-6, "worst relative difference {worst}");
 }
 
+/// The vector projector's six row derivatives with Joseph's kernel against central differences
+/// of its projection (the source and the detector centre moved along x and y, the detector axis
+/// stretched).
+#[test]
+fn joseph_row_gradients_match_central_differences() {
+    use tomocal::geometry::VecScan;
+    use tomocal::projector::VecProjector;
+    let grid = ImageGrid::new(20, 17, 0.9).unwrap();
+    let x = random_vec(grid.len(), 8);
+    let mut worst = 0.0f64;
+    for k in 0..8 {
+        let scan = FanBeam::from_degrees(
+            &[13.0 + 41.0 * k as f64],
+            29.0 + k as f64,
+            Detector::flat(23, 1.1, 55.0).unwrap(),
+        )
+        .unwrap();
+        let vs = VecScan::from_fan_beam(&scan).unwrap();
+        let a = VecProjector::new(grid, vs.clone())
+            .unwrap()
+            .with_kernel(Kernel::Joseph);
+        let row = vs.rows()[0];
+        let mut g = vec![[0.0; 6]; 23];
+        a.row_gradients(&row, &x, &mut g).unwrap();
+        let h = 1e-7;
+        for c in 0..6 {
+            let project = |d: f64| {
+                let mut v = row.to_array();
+                v[c] += d;
+                let mut y = vec![0.0; 23];
+                a.forward_row(&tomocal::geometry::FanFlatVec::from_array(v), &x, &mut y)
+                    .unwrap();
+                y
+            };
+            let (p, m) = (project(h), project(-h));
+            for (j, ray) in a.scan().view_rays(0).iter().enumerate() {
+                if (ray.direction[0].abs() - ray.direction[1].abs()).abs() < 0.02 {
+                    continue; // the sampling axis flips at 45 degrees
+                }
+                let fd = (p[j] - m[j]) / (2.0 * h);
+                worst = worst.max((g[j][c] - fd).abs() / (1.0 + fd.abs()));
+            }
+        }
+    }
+    assert!(worst < 1e-6, "worst relative difference {worst}");
+}
+
 #[test]
 fn rotating_the_source_by_90_degrees_equals_rotating_the_image() {
     let n = 20;

@@ -29,7 +29,7 @@ use crate::linop::{norm2, LinearOperator};
 use crate::model::{GeometryModel, ViewJacobian};
 use crate::observe::{Control, NoObserver, Observer};
 use crate::projector::siddon::GridFrame;
-use crate::projector::{SparseProjector, VecProjector};
+use crate::projector::{Kernel, SparseProjector, VecProjector};
 use crate::Par;
 use faer::linalg::solvers::Solve;
 use faer::{Mat, Side};
@@ -131,6 +131,8 @@ pub struct ModelOptions {
     /// Take a variable-projection step first in each record (the image re-solved with the
     /// geometry, see [`super::VarProOptions`] for the idea), falling back to the fixed-image fit.
     pub variable_projection: bool,
+    /// How the projectors sample the image (the line-intersection model by default).
+    pub kernel: Kernel,
 }
 
 impl Default for ModelOptions {
@@ -145,6 +147,7 @@ impl Default for ModelOptions {
             variable_projection: true,
             global_scan: 17,
             judge_iterations: 30,
+            kernel: Kernel::LineIntersection,
         }
     }
 }
@@ -603,10 +606,17 @@ impl<L: LinearSolver> Run<'_, L> {
         let scan = self.problem.model.scan(p)?;
         let grid = self.problem.grid;
         Ok(match self.options.operator {
-            ImageOperator::MatrixFree => Box::new(VecProjector::new(grid, scan)?),
+            ImageOperator::MatrixFree => {
+                Box::new(VecProjector::new(grid, scan)?.with_kernel(self.options.kernel))
+            }
             ImageOperator::Sparse => Box::new(
-                SparseProjector::from_vec_scan(grid, &scan, self.options.par)?
-                    .with_transpose(self.options.par)?,
+                SparseProjector::from_vec_scan_with_kernel(
+                    grid,
+                    &scan,
+                    self.options.kernel,
+                    self.options.par,
+                )?
+                .with_transpose(self.options.par)?,
             ),
         })
     }
@@ -646,7 +656,9 @@ impl<L: LinearSolver> Run<'_, L> {
     /// `||A(p) x - b||^2`, or `None` when `p` gives no valid geometry.
     fn cost(&self, p: &[f64], x: &[f64]) -> Option<f64> {
         let scan = self.problem.model.scan(p).ok()?;
-        let a = VecProjector::new(self.problem.grid, scan).ok()?;
+        let a = VecProjector::new(self.problem.grid, scan)
+            .ok()?
+            .with_kernel(self.options.kernel);
         let mut y = vec![0.0; a.nrows()];
         a.apply(x, &mut y, self.options.par);
         Some(
@@ -669,7 +681,8 @@ impl<L: LinearSolver> Run<'_, L> {
     fn jacobians(&self, p: &[f64], x: &[f64]) -> Vec<ViewJacobian> {
         let model = self.problem.model;
         let frame = GridFrame::new(&self.problem.grid);
-        let per_view = |i: usize| model.view_jacobian_unchecked(&frame, i, p, x);
+        let kernel = self.options.kernel;
+        let per_view = |i: usize| model.view_jacobian_unchecked(&frame, kernel, i, p, x);
         let n_views = model.nominal().n_views();
         match self.options.par {
             Par::Seq => (0..n_views).map(per_view).collect(),
@@ -680,7 +693,8 @@ impl<L: LinearSolver> Run<'_, L> {
     /// The Gauss-Newton matrix `J^T J` and gradient `J^T r` at `(p, x)`, summed view by view in
     /// view order (so the result does not depend on the thread count).
     fn normal_equations(&self, p: &[f64], x: &[f64]) -> Result<(Mat<f64>, Vec<f64>)> {
-        let a = VecProjector::new(self.problem.grid, self.problem.model.scan(p)?)?;
+        let a = VecProjector::new(self.problem.grid, self.problem.model.scan(p)?)?
+            .with_kernel(self.options.kernel);
         let mut r = vec![0.0; a.nrows()];
         a.apply(x, &mut r, self.options.par);
         r.iter_mut().zip(self.problem.b).for_each(|(u, v)| *u -= v);

@@ -47,8 +47,8 @@ pub use transforms::{
 
 use crate::error::{Error, Result};
 use crate::geometry::{FanFlatVec, ImageGrid, VecScan};
-use crate::projector::row_gradients;
 use crate::projector::siddon::GridFrame;
+use crate::projector::{row_gradients, Kernel};
 use faer::Mat;
 use std::ops::Range;
 use std::sync::Arc;
@@ -525,12 +525,13 @@ impl GeometryModel {
         }
         let row = self.row_unchecked(view, p);
         VecScan::new(vec![row], self.nominal.n_pixels())?.validate_for(grid)?;
-        Ok(self.view_jacobian_unchecked(&GridFrame::new(grid), view, p, x))
+        Ok(self.view_jacobian_unchecked(&GridFrame::new(grid), Kernel::default(), view, p, x))
     }
 
     pub(crate) fn view_jacobian_unchecked(
         &self,
         frame: &GridFrame,
+        kernel: Kernel,
         view: usize,
         p: &[f64],
         x: &[f64],
@@ -538,7 +539,7 @@ impl GeometryModel {
         let n = self.nominal.n_pixels();
         let (row, tangents) = self.row_tangents(view, p);
         let mut g = vec![[0.0; 6]; n];
-        row_gradients(frame, &row, x, &mut g);
+        row_gradients(frame, kernel, &row, x, &mut g);
         let values = Mat::from_fn(n, tangents.len(), |j, k| {
             (0..6).map(|a| g[j][a] * tangents[k][a]).sum()
         });

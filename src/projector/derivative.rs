@@ -415,13 +415,26 @@ fn edge_family(
 /// The derivative of every ray of `row` (detector pixel `j` at `c_j` steps from the centre) with
 /// respect to the row's six numbers `[srcX, srcY, dX, dY, uX, uY]`, written to `out[j]`.
 /// The row's rays go through [`super::lanes::moments`] (four at a time in the lanes).
-pub(crate) fn row_gradients(frame: &GridFrame, row: &FanFlatVec, x: &[f64], out: &mut [[f64; 6]]) {
+pub(crate) fn row_gradients(
+    frame: &GridFrame,
+    kernel: super::Kernel,
+    row: &FanFlatVec,
+    x: &[f64],
+    out: &mut [[f64; 6]],
+) {
     let n = out.len();
     let ray =
         |j: usize| crate::geometry::row_segment(row, crate::geometry::pixel_coordinate(j, n)).0;
-    super::lanes::moments(frame, ray, x, n, true, |j, m| {
-        out[j] = ray_gradient(row, j, n, m)
-    });
+    match kernel {
+        super::Kernel::LineIntersection => super::lanes::moments(frame, ray, x, n, true, |j, m| {
+            out[j] = ray_gradient(row, j, n, m)
+        }),
+        super::Kernel::Joseph => {
+            for (j, g) in out.iter_mut().enumerate() {
+                *g = ray_gradient(row, j, n, super::joseph::ray_moments(frame, &ray(j), x));
+            }
+        }
+    }
 }
 
 /// [`row_gradients`] for any object whose rays' moments `moments(ray)` gives (an analytic

@@ -196,11 +196,24 @@ impl SparseProjector {
     /// assert!(ya.iter().zip(&yb).all(|(u, v)| (u - v).abs() < 1e-12));
     /// ```
     pub fn from_vec_scan(grid: ImageGrid, scan: &VecScan, par: Par) -> Result<Self> {
+        Self::from_vec_scan_with_kernel(grid, scan, Kernel::default(), par)
+    }
+
+    /// [`from_vec_scan`](Self::from_vec_scan) with `kernel`'s weights.
+    ///
+    /// # Errors
+    /// As [`SparseProjector::build`].
+    pub fn from_vec_scan_with_kernel(
+        grid: ImageGrid,
+        scan: &VecScan,
+        kernel: Kernel,
+        par: Par,
+    ) -> Result<Self> {
         scan.validate_for(&grid)?;
         Self::check_sizes(&grid, scan.data_len())?;
         Self::assemble(
             grid,
-            Kernel::LineIntersection,
+            kernel,
             scan.n_views(),
             scan.n_pixels(),
             |i| scan.view_rays(i),

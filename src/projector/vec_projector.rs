@@ -1,6 +1,6 @@
 use super::lanes;
 use super::siddon::GridFrame;
-use super::{for_each_view, strips};
+use super::{for_each_view, joseph, strips, Kernel};
 use crate::error::Result;
 use crate::geometry::{pixel_coordinate, row_ray, FanFlatVec, ImageGrid, VecScan};
 use crate::linop::{check_len, LinearOperator};
@@ -30,6 +30,7 @@ pub struct VecProjector {
     grid: ImageGrid,
     frame: GridFrame,
     scan: VecScan,
+    kernel: Kernel,
 }
 
 impl VecProjector {
@@ -43,7 +44,14 @@ impl VecProjector {
             grid,
             frame: GridFrame::new(&grid),
             scan,
+            kernel: Kernel::default(),
         })
+    }
+
+    /// The same projector with `kernel` (see [`Kernel`]).
+    pub fn with_kernel(mut self, kernel: Kernel) -> Self {
+        self.kernel = kernel;
+        self
     }
 
     /// The scan.
@@ -76,12 +84,19 @@ impl VecProjector {
     pub(crate) fn forward_row_unchecked(&self, row: &FanFlatVec, x: &[f64], out: &mut [f64]) {
         let n = out.len();
         let ray = |j| row_ray(row, pixel_coordinate(j, n));
-        lanes::forward(&self.frame, ray, x, out, true);
+        match self.kernel {
+            Kernel::LineIntersection => lanes::forward(&self.frame, ray, x, out, true),
+            Kernel::Joseph => {
+                for (j, o) in out.iter_mut().enumerate() {
+                    *o = joseph::ray_sum(&self.frame, &ray(j), x);
+                }
+            }
+        }
     }
 
     /// The derivative of every ray of `row` in image `x` with respect to the row's six numbers
-    /// (`[srcX, srcY, dX, dY, uX, uY]`, see [`FanFlatVec::to_array`]): exact for the
-    /// line-intersection model wherever it is differentiable (`docs/geometry-models.md`).
+    /// (`[srcX, srcY, dX, dY, uX, uY]`, see [`FanFlatVec::to_array`]): exact for either
+    /// [`Kernel`] wherever it is differentiable (`docs/geometry-models.md`).
     ///
     /// # Errors
     /// As [`VecProjector::forward_row`].
@@ -120,7 +135,7 @@ impl VecProjector {
         check_len("x", self.grid.len(), x.len());
         check_len("out", self.scan.n_pixels(), out.len());
         VecScan::new(vec![*row], out.len())?.validate_for(&self.grid)?;
-        super::row_gradients(&self.frame, row, x, out);
+        super::row_gradients(&self.frame, self.kernel, row, x, out);
         Ok(())
     }
 }
@@ -151,6 +166,11 @@ impl LinearOperator for VecProjector {
         let rows = self.scan.rows();
         let n = self.scan.n_pixels();
         let rays_of = |i: usize| move |j| row_ray(&rows[i], pixel_coordinate(j, n));
-        strips::adjoint(&self.frame, rows.len(), n, rays_of, y, out, par);
+        match self.kernel {
+            Kernel::LineIntersection => {
+                strips::adjoint(&self.frame, rows.len(), n, rays_of, y, out, par)
+            }
+            Kernel::Joseph => joseph::adjoint(&self.frame, rows.len(), n, rays_of, y, out, par),
+        }
     }
 }

@@ -27,7 +27,7 @@
 //! records, default 16, per view 1.5x, or 0.75x before the refinement from 128 pixels a side;
 //! `--refine-records` those of the refinement stage, default 5; `--refine-factor` its grid's
 //! factor, default `FinerGrid`'s automatic one; `--refine-kernel` its projectors' kernel, default
-//! `FinerGrid`'s), `varpro` (variable
+//! `FinerGrid`'s automatic one: Joseph's below 128 pixels, the line kernel from there), `varpro` (variable
 //! projection, no acceleration), `varpro-aa` (the same with Anderson), `per-block` (per-block
 //! fits with Anderson), `no-refine` (the default without its refinement stage), `no-defer` (the
 //! default with the angles estimated in the first stage too: `FinerGrid::defer_angles` off),
@@ -368,11 +368,11 @@ fn benchmark() -> Result<()> {
             })
         })
         .transpose()?;
-    // the finer grid's kernel (default: FinerGrid's)
+    // the finer grid's kernel (default: FinerGrid's automatic one, Joseph's below 128 pixels)
     let refine_kernel = match flag("--refine-kernel").as_deref() {
-        None => FinerGrid::default().kernel,
-        Some("line") => Kernel::LineIntersection,
-        Some("joseph") => Kernel::Joseph,
+        None => None,
+        Some("line") => Some(Kernel::LineIntersection),
+        Some("joseph") => Some(Kernel::Joseph),
         Some(other) => {
             return Err(Error::InvalidOption {
                 option: "--refine-kernel",

@@ -103,7 +103,7 @@ fn always_with(kernel: Kernel) -> Refine {
     Refine::Always(FinerGrid {
         factor: Some(2.0),
         records: 3,
-        kernel,
+        kernel: Some(kernel),
         ..Default::default()
     })
 }
@@ -120,7 +120,7 @@ fn joseph_refinement_calibrates_the_views_along_pixel_rows() {
         driver(BcdOptions {
             max_iter: 24,
             refine: Refine::Auto(FinerGrid {
-                kernel,
+                kernel: Some(kernel),
                 ..Default::default()
             }),
             ..Default::default()

@@ -207,8 +207,8 @@ pub enum ImageOperator {
 /// | `operator` | sparse | how the image step applies `A(p)` (assembled once per geometry) |
 /// | `adjoint_check` | none | a dot test of every operator an image or geometry step solves with |
 /// | `first_image` | image step | the first record's image: the image step, or FBP ([`FirstImage`]) |
-/// | `refine` | auto (per view, up to 512 pixels a side after refining) | last records on a 2x (from 128 px a side 1.5x) finer grid ([`Refine`]) |
-/// | `kernel` | line intersection | how the projectors sample the image ([`Kernel`]; the refinement stage takes [`FinerGrid::kernel`]) |
+/// | `refine` | auto (per view, up to 512 pixels a side after refining) | last records on a 2x (from 128 px a side 1.5x) finer grid, Joseph's kernel below 128 px ([`Refine`]) |
+/// | `kernel` | line intersection | how the projectors sample the image ([`Kernel`]; the refinement stage's is [`FinerGrid::kernel_for`]: Joseph's below 128 px a side) |
 /// | `par` | all threads | parallelism of the geometry fits and the projections |
 ///
 /// # Example
@@ -261,8 +261,8 @@ pub struct BcdOptions {
     pub first_image: FirstImage,
     /// Whether the run ends with records on a finer pixel grid.
     pub refine: Refine,
-    /// How every projector of the run samples the image (the refinement stage's is
-    /// [`FinerGrid::kernel`]).
+    /// How every projector of the run samples the image, the final image step's included (the
+    /// refinement stage's is [`FinerGrid::kernel_for`]).
     pub kernel: Kernel,
     /// Parallelism.
     pub par: Par,
@@ -968,7 +968,7 @@ where
             x_true: x_true.as_deref(),
             ..*problem
         };
-        let options = refine::stage_options(&self.options, f);
+        let options = refine::stage_options(&self.options, f, &problem.grid);
         let first = run.history.len();
         let mut staged = Staged {
             to: observer,

@@ -37,10 +37,15 @@ pub const AUTO_REFINE_SIDE: usize = 512;
 /// use tomocal::bcd::{FinerGrid, AUTO_VARPRO_SIDE};
 /// use tomocal::geometry::ImageGrid;
 /// let f = FinerGrid::default();
-/// assert_eq!((f.factor, f.records, f.defer_angles), (None, 5, true));
-/// // automatic factor: 2 below AUTO_VARPRO_SIDE pixels a side, 1.5 from there
-/// assert_eq!(f.factor_for(&ImageGrid::square(64)?), 2.0);
-/// assert_eq!(f.factor_for(&ImageGrid::square(AUTO_VARPRO_SIDE)?), 1.5);
+/// use tomocal::projector::Kernel;
+/// assert_eq!((f.factor, f.records, f.defer_angles, f.kernel), (None, 5, true, None));
+/// // automatic factor and kernel: 2 and Joseph's below AUTO_VARPRO_SIDE pixels a side, 1.5 and
+/// // the line-intersection kernel from there
+/// let (small, large) = (ImageGrid::square(64)?, ImageGrid::square(AUTO_VARPRO_SIDE)?);
+/// assert_eq!((f.factor_for(&small), f.kernel_for(&small)), (2.0, Kernel::Joseph));
+/// assert_eq!((f.factor_for(&large), f.kernel_for(&large)), (1.5, Kernel::LineIntersection));
+/// let line = FinerGrid { kernel: Some(Kernel::LineIntersection), ..f };
+/// assert_eq!(line.kernel_for(&small), Kernel::LineIntersection);
 /// assert!(FinerGrid { factor: Some(1.0), ..f }.validate().is_err());
 /// assert!(FinerGrid { factor: Some(f64::NAN), ..f }.validate().is_err());
 /// assert!(FinerGrid { records: 0, ..f }.validate().is_err());
@@ -76,8 +81,16 @@ pub struct FinerGrid {
     /// 10/10 each as before with lower median errors, and 25-40% less time
     /// (`docs/calibration.md`, "Per-view angles").
     pub defer_angles: bool,
-    /// How the finer grid's projectors sample the image ([`Kernel`]).
-    pub kernel: Kernel,
+    /// How the finer grid's projectors sample the image; `None`, the default, picks it from the
+    /// user's grid ([`FinerGrid::kernel_for`]): Joseph's kernel below
+    /// [`super::AUTO_VARPRO_SIDE`] pixels a side, the line-intersection kernel from there. Why:
+    /// along rays that run with the pixel rows the line kernel's projection is a staircase in the
+    /// ray's position, and per view at N = 64 the views near 0 and 180 degrees fitted it with
+    /// their distances 0.02-0.06 widths short (Shepp-Logan 42/50); with Joseph's kernel, whose
+    /// projection is continuous, 50/50 (camera 50/50 -> 48/50, grass and retina 50/50 both).
+    /// From 128 pixels the line kernel already succeeds on every family (`docs/calibration.md`,
+    /// "The refinement stage's kernel").
+    pub kernel: Option<Kernel>,
 }
 
 impl Default for FinerGrid {
@@ -86,7 +99,7 @@ impl Default for FinerGrid {
             factor: None,
             records: 5,
             defer_angles: true,
-            kernel: Kernel::LineIntersection,
+            kernel: None,
         }
     }
 }
@@ -127,6 +140,17 @@ impl FinerGrid {
             })
     }
 
+    /// The kernel used on the finer grid of `grid`: [`FinerGrid::kernel`], or the automatic one
+    /// when it is `None`.
+    pub fn kernel_for(&self, grid: &ImageGrid) -> Kernel {
+        self.kernel
+            .unwrap_or(if grid.nx().max(grid.ny()) < super::AUTO_VARPRO_SIDE {
+                Kernel::Joseph
+            } else {
+                Kernel::LineIntersection
+            })
+    }
+
     /// The finer grid over `grid`'s rectangle: pixel size `grid`'s over [`FinerGrid::factor_for`],
     /// each side the user's times the factor rounded up (so it covers the user's rectangle,
     /// centred on it; exactly when the product is whole).
@@ -162,8 +186,9 @@ impl FinerGrid {
 ///
 /// The refinement stage starts from the geometry the run reached (on the user's grid) and makes
 /// [`FinerGrid::records`] more records on a grid [`FinerGrid::factor_for`] times finer (2 below
-/// 128 pixels a side, 1.5 from there, by default), with the same method (the geometry step
-/// chosen for the finer grid's size); the returned image is the image step on the user's grid at
+/// 128 pixels a side, 1.5 from there, by default) with the kernel [`FinerGrid::kernel_for`]
+/// (Joseph's below 128 pixels, the line-intersection kernel from there, by default), with the
+/// same method (the geometry step chosen for the finer grid's size); the returned image is the image step on the user's grid at
 /// the final geometry. Its records follow the run's in [`super::BcdResult::history`], their
 /// image errors measured against the true image sampled onto the finer grid.
 ///
@@ -263,11 +288,11 @@ pub(crate) fn angles_held(bounds: &Bounds, start: &[f64]) -> Result<Bounds> {
 
 /// The options of the refinement stage: the run's, for `f.records` records, without another
 /// refinement.
-pub(crate) fn stage_options(options: &BcdOptions, f: FinerGrid) -> BcdOptions {
+pub(crate) fn stage_options(options: &BcdOptions, f: FinerGrid, grid: &ImageGrid) -> BcdOptions {
     BcdOptions {
         max_iter: f.records,
         refine: Refine::Off,
-        kernel: f.kernel,
+        kernel: f.kernel_for(grid),
         ..*options
     }
 }

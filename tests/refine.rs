@@ -55,8 +55,9 @@ fn always() -> Refine {
 fn refinement_brings_per_view_calibration_within_the_criterion() {
     // Shepp-Logan at 64^2 per view (the protocol's pv64 family, its default method: 24 records,
     // Anderson), draws 0 and 1: on the user's grid alone both miss the criterion (gauge-free image
-    // error 1.13 and 1.15 times the floor, a view 0.06 widths off); the refinement stage brings
-    // them to 1.03 and 1.03 (docs/calibration.md, "Refinement on a finer grid").
+    // error 1.13 and 1.15 times the floor, a view 0.06 widths off); the refinement stage (2x grid,
+    // Joseph's kernel) brings them to 0.97 and 0.98 (docs/calibration.md, "Refinement on a finer
+    // grid" and "The refinement stage's kernel").
     let family = Family::per_view(64, 0.5);
     let method = |refine| {
         driver(BcdOptions {

@@ -6,6 +6,7 @@
 //! cargo run --release --example calibration_diagnostics -- gauge N SEED
 //! cargo run --release --example calibration_diagnostics -- grids N SEED
 //! cargo run --release --example calibration_diagnostics -- angles N SEED [IMAGE]
+//! cargo run --release --example calibration_diagnostics -- kernels N SEED
 //! ```
 //!
 //! `truth`: for seeds FIRST..LAST of FAMILY (`pv64`, `pv128`: per-view U(-0.25, 0.25); `sl256`:
@@ -38,6 +39,12 @@
 //! with `j` the view's angle derivative of the projection of the final image). Then BCD started
 //! at the true offsets (12 records) for the honest data and for data made on the same grid (the
 //! inverse crime): how far the angles drift from the truth.
+//!
+//! `kernels`: Shepp-Logan per view at size N (U(+-0.25), exact line integrals), draw SEED. Runs
+//! the default BCD with the line-intersection kernel on the finer grid (session 16's default),
+//! then prints, for each kernel on the 2x grid, the data misfit (image re-solved by hybrid LSQR
+//! with that kernel) at the truth moved by the gauge fit and at the estimate
+//! (docs/calibration.md, "The refinement stage's kernel").
 
 #[path = "common/mod.rs"]
 mod common;
@@ -53,7 +60,7 @@ use tomocal::nonlinear::ImplicitFiltering;
 use tomocal::observe::NoObserver;
 use tomocal::phantom::{Frame, Phantom};
 use tomocal::problem::{PhantomChoice, TestProblem, TestProblemOptions};
-use tomocal::projector::MatrixFreeProjector;
+use tomocal::projector::{Kernel, MatrixFreeProjector};
 use tomocal::{Error, LinearOperator, Par, Result};
 
 fn bad(option: &'static str, value: &str, expected: &'static str) -> Error {
@@ -181,7 +188,18 @@ fn resolved_misfit(p: &TestProblem, views: Vec<ViewParams>, b: &[f64]) -> Result
 
 /// [`resolved_misfit`] with the pixel model on `grid`.
 fn misfit_on(grid: ImageGrid, p: &TestProblem, views: Vec<ViewParams>, b: &[f64]) -> Result<f64> {
-    let a = MatrixFreeProjector::new(grid, p.truth.with_views(views)?)?;
+    misfit_with(grid, Kernel::LineIntersection, p, views, b)
+}
+
+/// [`misfit_on`] with `kernel`.
+fn misfit_with(
+    grid: ImageGrid,
+    kernel: Kernel,
+    p: &TestProblem,
+    views: Vec<ViewParams>,
+    b: &[f64],
+) -> Result<f64> {
+    let a = MatrixFreeProjector::new(grid, p.truth.with_views(views)?)?.with_kernel(kernel);
     let x = HybridLsqr::default()
         .solve(&LinearProblem::new(&a, b), &mut NoObserver)?
         .x;
@@ -276,6 +294,55 @@ fn grids(args: &[String]) -> Result<()> {
             grid.ny(),
             grid.len()
         );
+    }
+    Ok(())
+}
+
+fn kernels(args: &[String]) -> Result<()> {
+    let number = |i: usize, option: &'static str| arg_number(args, i, option);
+    let (n, seed) = (number(0, "N")? as usize, number(1, "SEED")?);
+    let p = TestProblemOptions {
+        seed,
+        ..Family::per_view(n, 0.5).options
+    }
+    .build()?;
+    let line = FinerGrid {
+        kernel: Some(Kernel::LineIntersection),
+        ..Default::default()
+    };
+    let bcd = Bcd::new(
+        HybridLsqr::default(),
+        ImplicitFiltering::default(),
+        Anderson::default(),
+    )
+    .with_options(BcdOptions {
+        max_iter: 24,
+        refine: Refine::Auto(line),
+        ..Default::default()
+    });
+    let res = bcd.run(&BcdProblem::from_test(&p), &mut NoObserver)?;
+    let g = gauge_fit(p.truth.views(), &res.views)?;
+    let moved: Vec<ViewParams> = p
+        .truth
+        .views()
+        .iter()
+        .map(|v| ViewParams::new(v.angle + g.rotation, g.scale * v.distance))
+        .collect();
+    let worst = g
+        .distance_residual
+        .iter()
+        .fold(0.0f64, |m, d| m.max(d.abs()))
+        / p.width();
+    println!("Shepp-Logan per view, N = {n}, seed {seed}, refined with the line kernel: worst distance error {worst:.4} widths (gauge-free)\n");
+    println!("| kernel on the 2x grid | misfit at the truth (gauge-moved) | at the estimate |\n|---|---|---|");
+    let grid = line.grid_for(&p.grid)?;
+    for (name, kernel) in [
+        ("line intersection", Kernel::LineIntersection),
+        ("Joseph", Kernel::Joseph),
+    ] {
+        let truth = misfit_with(grid, kernel, &p, moved.clone(), &p.b)?;
+        let estimate = misfit_with(grid, kernel, &p, res.views.clone(), &p.b)?;
+        println!("| {name} | {truth:.5} | {estimate:.5} |");
     }
     Ok(())
 }
@@ -412,11 +479,12 @@ fn main() -> Result<()> {
         Some("gauge") => gauge(&args[1..]),
         Some("grids") => grids(&args[1..]),
         Some("angles") => angles(&args[1..]),
+        Some("kernels") => kernels(&args[1..]),
         other => Err(bad(
             "command",
             other.unwrap_or("(missing)"),
             "truth FAMILY FIRST LAST [RECORDS], operator SEEDS, gauge N SEED, grids N SEED or \
-             angles N SEED [IMAGE]",
+             angles N SEED [IMAGE] or kernels N SEED",
         )),
     }
 }

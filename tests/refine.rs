@@ -192,8 +192,19 @@ fn reads_as_one_run(refine: Refine) {
     assert!(res.history.windows(2).all(|w| w[0].elapsed <= w[1].elapsed));
     assert_eq!(res.stop, BcdStop::MaxIter);
     assert!(p.bounds.contains(&res.offsets));
-    // the image is the image step on the user's grid at the returned views (oracle: the solver
-    // on an independently assembled matrix)
+    assert_image_is_the_step_at_its_views(&p, &res);
+    // the refinement stage moved the geometry: its records are not the first stage's
+    let plain = driver(short(Refine::Off, Par::Seq))
+        .run(&BcdProblem::from_test(&p), &mut NoObserver)
+        .unwrap();
+    assert_eq!(plain.history.len(), 3);
+    assert_ne!(plain.offsets, res.offsets, "{refine:?}");
+    assert_eq!(plain.x_initial, res.x_initial);
+}
+
+/// The image of `res` is the image step on the user's grid at `res`'s views (oracle: the solver on
+/// an independently assembled matrix).
+fn assert_image_is_the_step_at_its_views(p: &TestProblem, res: &BcdResult) {
     let scan = p.nominal.with_views(res.views.clone()).unwrap();
     let a = SparseProjector::build(p.grid, &scan, Par::Seq)
         .unwrap()
@@ -214,13 +225,6 @@ fn reads_as_one_run(refine: Refine) {
         .zip(&x)
         .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
     assert!(worst <= 1e-12 * scale, "{worst:e}");
-    // the refinement stage moved the geometry: its records are not the first stage's
-    let plain = driver(short(Refine::Off, Par::Seq))
-        .run(&BcdProblem::from_test(&p), &mut NoObserver)
-        .unwrap();
-    assert_eq!(plain.history.len(), 3);
-    assert_ne!(plain.offsets, res.offsets, "{refine:?}");
-    assert_eq!(plain.x_initial, res.x_initial);
 }
 
 #[test]
@@ -266,6 +270,12 @@ fn cancelled_refined_runs_resume_to_the_uninterrupted_result() {
     assert_eq!(whole.history.len(), 6);
     for cancel_at in [2, 5] {
         assert_resumes(&bcd, &problem, &whole, cancel_at);
+    }
+    // a run cancelled in either stage returns the reconstruction at its geometry (record 3's
+    // image is an accelerated one, not that reconstruction: returning it fails here)
+    for cancel_at in [3, 5] {
+        let part = bcd.run(&problem, &mut stop_at(cancel_at)).unwrap();
+        assert_image_is_the_step_at_its_views(&p, &part);
     }
 }
 

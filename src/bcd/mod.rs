@@ -865,6 +865,7 @@ where
             &mut staged,
             &self.options,
             self.checkpoints.as_ref(),
+            stage.is_none(),
         )?;
         self.refined(problem, run, stage, staged.to)
     }
@@ -918,6 +919,7 @@ where
             &mut staged,
             &self.options,
             self.checkpoints.as_ref(),
+            stage.is_none(),
         )?;
         self.refined(problem, run, stage, staged.to)
     }
@@ -979,7 +981,7 @@ where
         // an interruption in the refinement stage names its record in the whole run and carries
         // the first stage's final state: resuming from it runs the refinement again
         let fine = self
-            .drive(&fine_problem, None, &mut staged, &options, None)
+            .drive(&fine_problem, None, &mut staged, &options, None, false)
             .map_err(|e| match e {
                 Error::Interrupted {
                     stage,
@@ -995,9 +997,9 @@ where
                 other => other,
             })?;
         let k = first + fine.history.len();
-        let x = if fine.offsets == run.offsets {
-            run.x
-        } else {
+        // the first stage returned its last record's image, not the reconstruction (unless it
+        // was cancelled, handled above): the image step on the user's grid at the final offsets
+        let x = {
             let last = &run.last;
             let mut sweep = Sweep::new(self, self.options, problem, &mut *staged.to);
             sweep.record_no = k;
@@ -1048,6 +1050,10 @@ where
             .finish()
     }
 
+    /// One stage of a run. `image_needed`: whether the caller uses the returned image; when it
+    /// does not (the first stage of a refined run, whose image the refinement stage re-solves,
+    /// and the refinement stage, whose finer image is not returned) and the run was not
+    /// cancelled, the last record's image is returned instead of the final image step's.
     fn drive(
         &self,
         problem: &BcdProblem,
@@ -1055,6 +1061,7 @@ where
         observer: &mut dyn Observer<BcdRecord>,
         options: &BcdOptions,
         checkpoints: Option<&Checkpointing>,
+        image_needed: bool,
     ) -> Result<BcdResult> {
         options.validate()?;
         problem.validate()?;
@@ -1240,7 +1247,8 @@ where
         let stop = stop.expect("the loop ends with a stop reason");
         save_checkpoint(checkpoints, &last, true)?;
         // The image returned is the reconstruction at the returned geometry.
-        if !x_plain {
+        let image_needed = image_needed || stop == BcdStop::Cancelled;
+        if !x_plain && image_needed {
             let k = history.len();
             x = within("final image step", k, &last, || state.solve_image(&p, None))?;
         }
@@ -1259,7 +1267,7 @@ where
             let at_start = within("final comparison", k, &last, || judge(&start_p))?;
             if at_start < at_end {
                 (p, x, kept_start) = (start_p, x_initial.clone(), true);
-                if options.first_image != FirstImage::ImageStep {
+                if options.first_image != FirstImage::ImageStep && image_needed {
                     // the start's reconstruction, not its quick first image
                     x = within("final image step", k, &last, || state.solve_image(&p, None))?;
                 }

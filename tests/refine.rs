@@ -167,6 +167,7 @@ fn reads_as_one_run(refine: Refine) {
         starts: usize,
         finishes: usize,
         records: Vec<usize>,
+        elapsed: Vec<std::time::Duration>,
     }
     impl Observer<BcdRecord> for Seen {
         fn on_start(&mut self, _: &str) {
@@ -174,6 +175,7 @@ fn reads_as_one_run(refine: Refine) {
         }
         fn on_iter(&mut self, r: &BcdRecord) -> Control {
             self.records.push(r.iter);
+            self.elapsed.push(r.elapsed);
             Control::Continue
         }
         fn on_finish(&mut self, _: &dyn std::fmt::Display) {
@@ -190,6 +192,9 @@ fn reads_as_one_run(refine: Refine) {
     assert!(res.history.iter().enumerate().all(|(i, r)| r.iter == i + 1));
     assert!(res.history.iter().all(|r| r.errors.is_some()));
     assert!(res.history.windows(2).all(|w| w[0].elapsed <= w[1].elapsed));
+    // the observer saw the history's records, times included
+    let times: Vec<_> = res.history.iter().map(|r| r.elapsed).collect();
+    assert_eq!(seen.elapsed, times);
     assert_eq!(res.stop, BcdStop::MaxIter);
     assert!(p.bounds.contains(&res.offsets));
     assert_image_is_the_step_at_its_views(&p, &res);

@@ -975,6 +975,7 @@ where
         let mut staged = Staged {
             to: observer,
             by: first,
+            after: run.elapsed,
             start: false,
             finish: false,
         };
@@ -1350,6 +1351,9 @@ struct Staged<'s> {
     to: &'s mut dyn Observer<BcdRecord>,
     /// Added to the stage's record numbers.
     by: usize,
+    /// Added to the stage's elapsed times (the earlier stages' time), so that the observer sees
+    /// the times the result's history holds.
+    after: Duration,
     /// Whether the stage's start and finish are passed on.
     start: bool,
     finish: bool,
@@ -1361,6 +1365,7 @@ impl<'s> Staged<'s> {
         Self {
             to,
             by: 0,
+            after: Duration::ZERO,
             start: true,
             finish: !refined,
         }
@@ -1379,6 +1384,7 @@ impl Observer<BcdRecord> for Staged<'_> {
         }
         let mut r = *record;
         r.iter += self.by;
+        r.elapsed += self.after;
         self.to.on_iter(&r)
     }
     fn on_finish(&mut self, stop: &dyn std::fmt::Display) {

@@ -188,8 +188,8 @@ impl FinerGrid {
 /// [`FinerGrid::records`] more records on a grid [`FinerGrid::factor_for`] times finer (2 below
 /// 128 pixels a side, 1.5 from there, by default) with the kernel [`FinerGrid::kernel_for`]
 /// (Joseph's below 128 pixels, the line-intersection kernel from there, by default), with the
-/// same method (the geometry step chosen for the finer grid's size); the returned image is the image step on the user's grid at
-/// the final geometry. Its records follow the run's in [`super::BcdResult::history`], their
+/// same method (the geometry step chosen for the finer grid's size); the returned image is the
+/// image step on the user's grid at the final geometry. Its records follow the run's in [`super::BcdResult::history`], their
 /// image errors measured against the true image sampled onto the finer grid.
 ///
 /// # Example

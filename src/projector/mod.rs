@@ -2,7 +2,8 @@
 //!
 //! Both share one exact ray kernel ([`siddon`]): entry `(i * n_rays + j, pixel)` of `A` is the
 //! length (world units) of ray `j` of view `i` inside `pixel`, the line-intersection model of AIR
-//! Tools and ASTRA's `line_fanflat`. Rows are view-major, columns follow the image's row-major
+//! Tools and ASTRA's `line_fanflat`; [`Kernel::Joseph`] selects Joseph's interpolating kernel
+//! instead (`with_kernel`, `build_with_kernel`). Rows are view-major, columns follow the image's row-major
 //! pixel order ([`crate::geometry::ImageGrid`]).
 //!
 //! - [`MatrixFreeProjector`]: forward and exact adjoint traced on the fly, rayon-parallel over
@@ -101,8 +102,8 @@ use siddon::GridFrame;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Kernel {
     /// The exact length of the ray in each pixel (pixels as indicator functions): AIR Tools',
-    /// IR Tools' and ASTRA's `line_fanflat` model. The default, and the only kernel of the
-    /// lanes, the strips and [`VecProjector`].
+    /// IR Tools' and ASTRA's `line_fanflat` model. The default, and the only kernel of
+    /// [`CompactProjector`] and of the AVX2 lanes (Joseph's kernel runs scalar).
     #[default]
     LineIntersection,
     /// Joseph's method: pixel values as samples at their centres, interpolated linearly across

@@ -254,6 +254,20 @@ fn gauge(args: &[String]) -> Result<()> {
     Ok(())
 }
 
+/// The protocol's default method per view below 128 pixels (24 records, Anderson) with `refine`.
+fn per_view_default(refine: Refine) -> Bcd<HybridLsqr, ImplicitFiltering, Anderson> {
+    Bcd::new(
+        HybridLsqr::default(),
+        ImplicitFiltering::default(),
+        Anderson::default(),
+    )
+    .with_options(BcdOptions {
+        max_iter: 24,
+        refine,
+        ..Default::default()
+    })
+}
+
 fn grids(args: &[String]) -> Result<()> {
     let number = |i: usize, option: &'static str| arg_number(args, i, option);
     let (n, seed) = (number(0, "N")? as usize, number(1, "SEED")?);
@@ -262,17 +276,7 @@ fn grids(args: &[String]) -> Result<()> {
         ..Family::per_view(n, 0.5).options
     }
     .build()?;
-    let bcd = Bcd::new(
-        HybridLsqr::default(),
-        ImplicitFiltering::default(),
-        Anderson::default(),
-    )
-    .with_options(BcdOptions {
-        max_iter: 24,
-        refine: Refine::Off,
-        ..Default::default()
-    });
-    let res = bcd.run(&BcdProblem::from_test(&p), &mut NoObserver)?;
+    let res = per_view_default(Refine::Off).run(&BcdProblem::from_test(&p), &mut NoObserver)?;
     println!("Shepp-Logan per view, N = {n}, seed {seed}: relative misfit, image re-solved at each geometry\n");
     println!("| pixel grid | unknowns | at the true geometry | at the estimate (no refinement) |\n|---|---|---|---|");
     for factor in [1, 2, 4] {
@@ -310,17 +314,8 @@ fn kernels(args: &[String]) -> Result<()> {
         kernel: Some(Kernel::LineIntersection),
         ..Default::default()
     };
-    let bcd = Bcd::new(
-        HybridLsqr::default(),
-        ImplicitFiltering::default(),
-        Anderson::default(),
-    )
-    .with_options(BcdOptions {
-        max_iter: 24,
-        refine: Refine::Auto(line),
-        ..Default::default()
-    });
-    let res = bcd.run(&BcdProblem::from_test(&p), &mut NoObserver)?;
+    let res =
+        per_view_default(Refine::Auto(line)).run(&BcdProblem::from_test(&p), &mut NoObserver)?;
     let g = gauge_fit(p.truth.views(), &res.views)?;
     let moved: Vec<ViewParams> = p
         .truth

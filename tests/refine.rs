@@ -51,6 +51,33 @@ fn always() -> Refine {
     })
 }
 
+/// The protocol's default method for the pv64 family (24 records, Anderson) with `refine`.
+fn pv64_method(refine: Refine) -> Bcd<HybridLsqr, ImplicitFiltering, Anderson> {
+    driver(BcdOptions {
+        max_iter: 24,
+        refine,
+        ..Default::default()
+    })
+}
+
+/// Two draws of the pv64 family (Shepp-Logan per view at 64^2), run side by side.
+fn pv64_seeds(
+    bcd: &Bcd<HybridLsqr, ImplicitFiltering, Anderson>,
+    [s0, s1]: [u64; 2],
+) -> Vec<SeedOutcome> {
+    let family = Family::per_view(64, 0.5);
+    let (a, b) = rayon::join(
+        || run_seed(bcd, &family, s0).unwrap(),
+        || run_seed(bcd, &family, s1).unwrap(),
+    );
+    vec![a, b]
+}
+
+/// Gauge-free image error over the floor.
+fn ratio(o: &SeedOutcome) -> f64 {
+    o.image_gauge_free / o.floor_gauge_free
+}
+
 #[test]
 fn refinement_brings_per_view_calibration_within_the_criterion() {
     // Shepp-Logan at 64^2 per view (the protocol's pv64 family, its default method: 24 records,
@@ -58,24 +85,11 @@ fn refinement_brings_per_view_calibration_within_the_criterion() {
     // error 1.13 and 1.15 times the floor, a view 0.06 widths off); the refinement stage (2x grid,
     // Joseph's kernel) brings them to 0.97 and 0.98 (docs/calibration.md, "Refinement on a finer
     // grid" and "The refinement stage's kernel").
-    let family = Family::per_view(64, 0.5);
-    let method = |refine| {
-        driver(BcdOptions {
-            max_iter: 24,
-            refine,
-            ..Default::default()
-        })
-    };
-    let (refined, plain) = (method(Refine::default()), method(Refine::Off));
-    let both = |bcd: &Bcd<_, _, _>| -> Vec<SeedOutcome> {
-        let (a, b) = rayon::join(
-            || run_seed(bcd, &family, 0).unwrap(),
-            || run_seed(bcd, &family, 1).unwrap(),
-        );
-        vec![a, b]
-    };
-    let ratio = |o: &SeedOutcome| o.image_gauge_free / o.floor_gauge_free;
-    for (r, p) in both(&refined).iter().zip(&both(&plain)) {
+    let (refined, plain) = (pv64_method(Refine::default()), pv64_method(Refine::Off));
+    for (r, p) in pv64_seeds(&refined, [0, 1])
+        .iter()
+        .zip(&pv64_seeds(&plain, [0, 1]))
+    {
         println!(
             "seed {}: image / floor {:.3} refined, {:.3} not; worst distance error {:.4} vs {:.4} widths",
             r.seed,
@@ -116,27 +130,17 @@ fn joseph_refinement_calibrates_the_views_along_pixel_rows() {
     // and 1.11, views at 6-14 and 168-190 degrees 0.05-0.06 widths short: rays along pixel rows,
     // where that kernel's projection is a staircase in the ray's position); with Joseph's kernel
     // on the finer grid both succeed (docs/calibration.md, "The refinement stage's kernel")
-    let family = Family::per_view(64, 0.5);
     let method = |kernel| {
-        driver(BcdOptions {
-            max_iter: 24,
-            refine: Refine::Auto(FinerGrid {
-                kernel: Some(kernel),
-                ..Default::default()
-            }),
+        pv64_method(Refine::Auto(FinerGrid {
+            kernel: Some(kernel),
             ..Default::default()
-        })
+        }))
     };
     let (joseph, line) = (method(Kernel::Joseph), method(Kernel::LineIntersection));
-    let both = |bcd: &Bcd<_, _, _>| -> Vec<SeedOutcome> {
-        let (a, b) = rayon::join(
-            || run_seed(bcd, &family, 5).unwrap(),
-            || run_seed(bcd, &family, 8).unwrap(),
-        );
-        vec![a, b]
-    };
-    let ratio = |o: &SeedOutcome| o.image_gauge_free / o.floor_gauge_free;
-    for (j, l) in both(&joseph).iter().zip(&both(&line)) {
+    for (j, l) in pv64_seeds(&joseph, [5, 8])
+        .iter()
+        .zip(&pv64_seeds(&line, [5, 8]))
+    {
         println!(
             "seed {}: image / floor {:.3} Joseph, {:.3} line; worst distance error {:.4} vs {:.4} widths",
             j.seed,

@@ -161,6 +161,7 @@ fn run(o: &Options) -> Result<()> {
     let mut json = serde_json::Map::new();
     let mut put = |key: &str, v: serde_json::Value| json.insert(key.to_string(), v);
     put("n", o.n.into());
+    put("simd_lanes", tomocal::projector::simd_lanes().into());
     put("reps", o.reps.into());
     let fanflat = serde_json::json!({"det_width": ff.det_width, "det_count": ff.det_count,
         "source_origin": ff.source_origin, "origin_det": ff.origin_det, "n_angles": ff.angles.len()});

@@ -1,24 +1,30 @@
-//! The rays of a view traced four at a time, in the lanes of an AVX2 register.
+//! The rays of a view traced several at a time, in the lanes of an AVX2 (four) or AVX-512
+//! (eight) register.
 //!
 //! Neighbouring rays of a fan usually walk the image the same way (same major axis, same
-//! directions: the same [`Walk::layout`]) over almost the same bands. Four such rays are traced
-//! together over the bands they share: one band per step, each lane doing exactly the scalar
-//! interior arithmetic ([`Walk::interior`]: the same operations in the same order, no fused
+//! directions: the same [`Walk::layout`]) over almost the same bands. Four or eight such rays are
+//! traced together over the bands they share: one band per step, each lane doing exactly the
+//! scalar interior arithmetic ([`Walk::interior`]: the same operations in the same order, no fused
 //! multiply-add), and the two pixel values of each lane fetched together (one 16-byte load along
-//! a row, two scalar loads along a column). The bands before and after the shared range go
-//! through the scalar code, lane by lane. So every ray sum equals the
-//! scalar kernel's bit for bit, and the adjoint (by image strips, `super::strips`) adds to every
-//! pixel the same numbers in the same order (the lanes of a band are scattered in ray order; a
-//! pixel lies in one band only).
+//! a row, two scalar loads or a gather along a column). The bands before and after the shared
+//! range go through the scalar code, lane by lane. So every ray sum equals the scalar kernel's
+//! bit for bit, whatever the width, and the adjoint (by image strips, `super::strips`) adds to
+//! every pixel the same numbers in the same order (the lanes of a band are scattered in ray
+//! order; a pixel lies in one band only).
 //!
-//! Without AVX2 (checked once at run time), or with the environment variable `TOMOCAL_NO_SIMD`
-//! set, everything takes the scalar path; [`simd_enabled`] tells which.
+//! The width is the widest the processor has (checked once at run time): eight lanes with
+//! AVX-512 (F and DQ), four with AVX2, else the scalar path. The environment variable
+//! `TOMOCAL_NO_SIMD` selects the scalar path, `TOMOCAL_NO_AVX512` at most four lanes (for
+//! measurements); [`simd_enabled`] and [`simd_lanes`] tell which runs.
 
 use super::derivative::{Jumps, MomentWalk};
 use super::siddon::{GridFrame, Walk};
 use super::strips::Scatter;
 use crate::geometry::Ray;
 use std::sync::OnceLock;
+
+#[cfg(target_arch = "x86_64")]
+mod avx512;
 
 /// Whether the projectors trace rays in SIMD lanes on this machine (AVX2 found at run time and
 /// `TOMOCAL_NO_SIMD` not set). Both paths give bit-identical projections; only the speed
@@ -38,8 +44,78 @@ use std::sync::OnceLock;
 /// }
 /// ```
 pub fn simd_enabled() -> bool {
-    static ON: OnceLock<bool> = OnceLock::new();
-    *ON.get_or_init(|| std::env::var_os("TOMOCAL_NO_SIMD").is_none() && has_avx2())
+    Width::best() > Width::Scalar
+}
+
+/// How many rays the line-intersection projectors trace at once here: 8 (AVX-512), 4 (AVX2)
+/// or 1 (scalar), under the switches `TOMOCAL_NO_SIMD` and `TOMOCAL_NO_AVX512`. Every width
+/// gives the same projections bit for bit.
+///
+/// # Example
+/// ```
+/// let lanes = tomocal::projector::simd_lanes();
+/// assert!([1, 4, 8].contains(&lanes));
+/// assert_eq!(lanes > 1, tomocal::projector::simd_enabled());
+/// ```
+pub fn simd_lanes() -> usize {
+    Width::best().lanes()
+}
+
+/// How many rays the lanes take at once.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub(crate) enum Width {
+    Scalar,
+    Four,
+    Eight,
+}
+
+impl Width {
+    /// The widest the processor runs, ignoring the switches.
+    fn hardware() -> Self {
+        static HW: OnceLock<Width> = OnceLock::new();
+        *HW.get_or_init(|| {
+            if has_avx512() {
+                Width::Eight
+            } else if has_avx2() {
+                Width::Four
+            } else {
+                Width::Scalar
+            }
+        })
+    }
+
+    /// The width the projectors use: the hardware's, under the environment switches.
+    pub(crate) fn best() -> Self {
+        static BEST: OnceLock<Width> = OnceLock::new();
+        *BEST.get_or_init(|| {
+            let cap = if std::env::var_os("TOMOCAL_NO_SIMD").is_some() {
+                Width::Scalar
+            } else if std::env::var_os("TOMOCAL_NO_AVX512").is_some() {
+                Width::Four
+            } else {
+                Width::Eight
+            };
+            Width::hardware().min(cap)
+        })
+    }
+
+    /// Rays per group.
+    pub(crate) fn lanes(self) -> usize {
+        match self {
+            Width::Scalar => 1,
+            Width::Four => 4,
+            Width::Eight => 8,
+        }
+    }
+
+    /// Every width this processor runs, narrowest first (the tests compare them).
+    #[cfg(test)]
+    pub(crate) fn available() -> Vec<Self> {
+        [Width::Scalar, Width::Four, Width::Eight]
+            .into_iter()
+            .filter(|&w| w <= Width::hardware())
+            .collect()
+    }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -52,11 +128,24 @@ fn has_avx2() -> bool {
     false
 }
 
+#[cfg(target_arch = "x86_64")]
+fn has_avx512() -> bool {
+    has_avx2()
+        && std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx512dq")
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn has_avx512() -> bool {
+    false
+}
+
 /// Fewest shared bands for which four rays are traced together (below it the lanes' set-up
 /// costs more than it saves).
 const MIN_SHARED: isize = 4;
 
-/// `out[j] = h * sum_k x[pixel_k] * length_k` along `ray(j)`, for every `j < out.len()`.
+/// `out[j] = h * sum_k x[pixel_k] * length_k` along `ray(j)`, for every `j < out.len()`,
+/// `width` rays at a time (at most the hardware's).
 ///
 /// # Panics
 /// If `x` is shorter than the grid.
@@ -65,19 +154,22 @@ pub(crate) fn forward(
     ray: impl Fn(usize) -> Ray,
     x: &[f64],
     out: &mut [f64],
-    simd: bool,
+    width: Width,
 ) {
     assert!(
         x.len() >= frame.nx * frame.ny,
         "image shorter than the grid"
     );
     #[cfg(target_arch = "x86_64")]
-    if simd && simd_enabled() {
-        // SAFETY: AVX2 was detected at run time; x covers the grid (asserted above).
-        unsafe { avx2::forward(frame, &ray, x, out) };
-        return;
+    match width.min(Width::hardware()) {
+        // SAFETY: AVX-512 F and DQ (with AVX2) were detected at run time; x covers the grid
+        // (asserted above).
+        Width::Eight => return unsafe { avx512::forward(frame, &ray, x, out) },
+        // SAFETY: AVX2 was detected at run time; x covers the grid.
+        Width::Four => return unsafe { avx2::forward(frame, &ray, x, out) },
+        Width::Scalar => {}
     }
-    let _ = simd;
+    let _ = width;
     for (j, o) in out.iter_mut().enumerate() {
         *o = scalar_sum(frame, Walk::new(frame, &ray(j)).as_ref(), x);
     }
@@ -159,34 +251,51 @@ pub(crate) unsafe fn scatter_bands(walk: &Walk, wh: f64, b0: isize, b1: isize, o
     });
 }
 
-/// Scatters four consecutive rays of a strip (each with its band window), in their order:
-/// through the lanes over the bands they share when AVX2 is on, else one after another.
+/// Scatters consecutive rays of a strip (each with its band window), in their order: eight
+/// or four at a time through the lanes over the bands they share (a group of eight that shares
+/// too little goes as two fours), else one after another.
 ///
 /// # Safety
-/// As [`scatter_bands`] for each of the four.
+/// As [`scatter_bands`] for each ray.
 pub(crate) unsafe fn scatter_group(
-    group: &[(Scatter, isize, isize); 4],
+    group: &[(Scatter, isize, isize)],
     out: &mut [f64],
-    simd: bool,
+    width: Width,
 ) {
     #[cfg(target_arch = "x86_64")]
-    if simd && simd_enabled() {
-        if let Some((start, end)) = shared_window(group) {
-            // SAFETY: AVX2 was detected at run time; the bands lie inside `out` (the caller's
-            // contract).
-            unsafe { avx2::scatter_group(group, start, end, out) };
+    match (width.min(Width::hardware()), group.len()) {
+        (Width::Eight, 8) => {
+            if let Some((start, end)) = shared_window(group) {
+                // SAFETY: AVX-512 was detected at run time; the bands lie inside `out` (the
+                // caller's contract).
+                unsafe { avx512::scatter_group(group, start, end, out) };
+            } else {
+                for four in group.chunks_exact(4) {
+                    // SAFETY: the caller's contract
+                    unsafe { scatter_group(four, out, Width::Four) };
+                }
+            }
             return;
         }
+        (Width::Eight | Width::Four, 4) => {
+            if let Some((start, end)) = shared_window(group) {
+                // SAFETY: AVX2 was detected at run time; the bands lie inside `out` (the caller's
+                // contract).
+                unsafe { avx2::scatter_group(group, start, end, out) };
+                return;
+            }
+        }
+        _ => {}
     }
-    let _ = simd;
+    let _ = width;
     for (s, b0, b1) in group {
         // SAFETY: the caller's contract
         unsafe { scatter_bands(&s.walk, s.wh, *b0, *b1, out) };
     }
 }
 
-/// The interior bands that four walks with one layout and one band window share, or `None`.
-fn shared_window(group: &[(Scatter, isize, isize); 4]) -> Option<(isize, isize)> {
+/// The interior bands that walks with one layout and one band window share, or `None`.
+fn shared_window(group: &[(Scatter, isize, isize)]) -> Option<(isize, isize)> {
     let (first, b0, b1) = (&group[0].0.walk, group[0].1, group[0].2);
     let (mut start, mut end) = (b0, b1);
     for (s, c0, c1) in group {
@@ -200,12 +309,19 @@ fn shared_window(group: &[(Scatter, isize, isize); 4]) -> Option<(isize, isize)>
     (end - start >= MIN_SHARED).then_some((start, end))
 }
 
-/// Four walks that can share lanes over bands `start..end`, or `None`.
-pub(crate) fn shared_bands(walks: &[Option<Walk>; 4]) -> Option<(isize, isize)> {
-    match walks {
-        [Some(a), Some(b), Some(c), Some(d)] => shared_of([a, b, c, d]),
-        _ => None,
+/// Walks (four or eight) that can share lanes over bands `start..end`, or `None`.
+pub(crate) fn shared_bands(walks: &[Option<Walk>]) -> Option<(isize, isize)> {
+    let first = walks.first()?.as_ref()?;
+    let (mut start, mut end) = (isize::MIN, isize::MAX);
+    for w in walks {
+        let w = w.as_ref()?;
+        if !w.has_interior() || w.layout() != first.layout() {
+            return None;
+        }
+        start = start.max(w.j0 + 1);
+        end = end.min(w.jl);
     }
+    (end - start >= MIN_SHARED).then_some((start, end))
 }
 
 /// [`shared_bands`] of four walks there are.
@@ -389,54 +505,70 @@ mod avx2 {
         for (g, o) in groups.by_ref().enumerate() {
             let walks: [Option<Walk>; 4] =
                 std::array::from_fn(|k| Walk::new(frame, &ray(4 * g + k)));
-            let Some((start, end)) = shared_bands(&walks) else {
-                for (o, w) in o.iter_mut().zip(&walks) {
-                    *o = scalar_sum(frame, w.as_ref(), x);
-                }
-                continue;
-            };
-            let walks = walks.map(|w| w.expect("shared_bands checked every walk"));
-            let (mut acc, mut ta) = ([0.0f64; 4], [0.0f64; 4]);
-            for k in 0..4 {
-                let w = &walks[k];
-                let mut a = 0.0;
-                let mut emit = |pa: usize, la: f64, pb: usize, lb: f64| {
-                    // SAFETY: walks emit indices inside the grid, which x covers
-                    a += unsafe { x.get_unchecked(pa) * la + x.get_unchecked(pb) * lb };
-                };
-                let t = w.general(w.j0, w.t_in, &mut emit);
-                ta[k] = w.interior(w.j0 + 1, start, t, &mut emit);
-                acc[k] = a;
-            }
-            let lanes = Lanes::of(walks.each_ref());
-            let mut tav = _mm256_loadu_pd(ta.as_ptr());
-            let mut accv = _mm256_loadu_pd(acc.as_ptr());
-            for j in start..end {
-                let b = lanes.band(j, tav);
-                // SAFETY: interior cells c and c + 1 lie inside the grid, which x covers
-                let (xa, xb) = lanes.fetch(x, &b);
-                let sum = _mm256_add_pd(_mm256_mul_pd(xa, b.la), _mm256_mul_pd(xb, b.lb));
-                accv = _mm256_add_pd(accv, sum);
-                tav = b.tb;
-            }
-            _mm256_storeu_pd(ta.as_mut_ptr(), tav);
-            _mm256_storeu_pd(acc.as_mut_ptr(), accv);
-            for k in 0..4 {
-                let w = &walks[k];
-                let mut a = acc[k];
-                let mut emit = |pa: usize, la: f64, pb: usize, lb: f64| {
-                    // SAFETY: as above
-                    a += unsafe { x.get_unchecked(pa) * la + x.get_unchecked(pb) * lb };
-                };
-                let t = w.interior(end, w.jl, ta[k], &mut emit);
-                w.tail(w.jl, t, &mut emit);
-                o[k] = a * frame.h;
-            }
+            forward_four(frame, &walks, x, o);
         }
         let rest = groups.into_remainder();
         let done = n - rest.len();
         for (j, o) in rest.iter_mut().enumerate() {
             *o = scalar_sum(frame, Walk::new(frame, &ray(done + j)).as_ref(), x);
+        }
+    }
+
+    /// The sums of four rays' walks into `o`: in the lanes over the bands they share, the
+    /// rest the scalar way.
+    ///
+    /// # Safety
+    /// AVX2 must be available and `x` must cover the grid.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn forward_four(
+        frame: &GridFrame,
+        walks: &[Option<Walk>],
+        x: &[f64],
+        o: &mut [f64],
+    ) {
+        let Some((start, end)) = shared_bands(walks) else {
+            for (o, w) in o.iter_mut().zip(walks) {
+                *o = scalar_sum(frame, w.as_ref(), x);
+            }
+            return;
+        };
+        let walks: [Walk; 4] =
+            std::array::from_fn(|k| walks[k].expect("shared_bands checked every walk"));
+        let (mut acc, mut ta) = ([0.0f64; 4], [0.0f64; 4]);
+        for k in 0..4 {
+            let w = &walks[k];
+            let mut a = 0.0;
+            let mut emit = |pa: usize, la: f64, pb: usize, lb: f64| {
+                // SAFETY: walks emit indices inside the grid, which x covers
+                a += unsafe { x.get_unchecked(pa) * la + x.get_unchecked(pb) * lb };
+            };
+            let t = w.general(w.j0, w.t_in, &mut emit);
+            ta[k] = w.interior(w.j0 + 1, start, t, &mut emit);
+            acc[k] = a;
+        }
+        let lanes = Lanes::of(walks.each_ref());
+        let mut tav = _mm256_loadu_pd(ta.as_ptr());
+        let mut accv = _mm256_loadu_pd(acc.as_ptr());
+        for j in start..end {
+            let b = lanes.band(j, tav);
+            // SAFETY: interior cells c and c + 1 lie inside the grid, which x covers
+            let (xa, xb) = lanes.fetch(x, &b);
+            let sum = _mm256_add_pd(_mm256_mul_pd(xa, b.la), _mm256_mul_pd(xb, b.lb));
+            accv = _mm256_add_pd(accv, sum);
+            tav = b.tb;
+        }
+        _mm256_storeu_pd(ta.as_mut_ptr(), tav);
+        _mm256_storeu_pd(acc.as_mut_ptr(), accv);
+        for k in 0..4 {
+            let w = &walks[k];
+            let mut a = acc[k];
+            let mut emit = |pa: usize, la: f64, pb: usize, lb: f64| {
+                // SAFETY: as above
+                a += unsafe { x.get_unchecked(pa) * la + x.get_unchecked(pb) * lb };
+            };
+            let t = w.interior(end, w.jl, ta[k], &mut emit);
+            w.tail(w.jl, t, &mut emit);
+            o[k] = a * frame.h;
         }
     }
 
@@ -556,7 +688,7 @@ mod avx2 {
     /// AVX2 must be available and every band of every window must lie inside `out`.
     #[target_feature(enable = "avx2")]
     pub(super) unsafe fn scatter_group(
-        group: &[(Scatter, isize, isize); 4],
+        group: &[(Scatter, isize, isize)],
         start: isize,
         end: isize,
         out: &mut [f64],
@@ -564,7 +696,7 @@ mod avx2 {
         for (s, b0, _) in group {
             scatter_bands(&s.walk, s.wh, *b0, start, out);
         }
-        let walks = group.map(|(s, _, _)| s.walk);
+        let walks: [Walk; 4] = std::array::from_fn(|k| group[k].0.walk);
         let lanes = Lanes::of(walks.each_ref());
         let whv = _mm256_setr_pd(group[0].0.wh, group[1].0.wh, group[2].0.wh, group[3].0.wh);
         let ta: [f64; 4] = std::array::from_fn(|k| walks[k].start_of(start));
@@ -635,25 +767,34 @@ pub(crate) mod tests {
             eprintln!("no AVX2 here (or TOMOCAL_NO_SIMD set): both paths are scalar");
         }
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-        let mut grouped = 0;
+        let (mut grouped, mut grouped8) = (0, 0);
         for (frame, rays) in fans(11) {
             let n_pix = frame.nx * frame.ny;
             let x: Vec<f64> = (0..n_pix).map(|_| rng.random_range(-1.0..2.0)).collect();
             let ray = |j: usize| rays[j];
-            let (mut fast, mut slow) = (vec![0.0; rays.len()], vec![0.0; rays.len()]);
-            forward(&frame, ray, &x, &mut fast, true);
-            forward(&frame, ray, &x, &mut slow, false);
-            for (j, (a, b)) in fast.iter().zip(&slow).enumerate() {
-                assert_eq!(a.to_bits(), b.to_bits(), "ray {j}: {a} vs {b}");
+            let mut slow = vec![0.0; rays.len()];
+            forward(&frame, ray, &x, &mut slow, Width::Scalar);
+            for width in Width::available() {
+                let mut fast = vec![0.0; rays.len()];
+                forward(&frame, ray, &x, &mut fast, width);
+                for (j, (a, b)) in fast.iter().zip(&slow).enumerate() {
+                    assert_eq!(a.to_bits(), b.to_bits(), "ray {j}, {width:?}: {a} vs {b}");
+                }
             }
             let walks: Vec<_> = rays.iter().map(|r| Walk::new(&frame, r)).collect();
-            grouped += walks
-                .chunks_exact(4)
-                .filter(|w| shared_bands(&[w[0], w[1], w[2], w[3]]).is_some())
-                .count();
+            for (lanes, count) in [(4, &mut grouped), (8, &mut grouped8)] {
+                *count += walks
+                    .chunks_exact(lanes)
+                    .filter(|w| shared_bands(w).is_some())
+                    .count();
+            }
         }
         // the test means something only if many groups took the lanes
-        assert!(grouped > 500, "only {grouped} groups shared bands");
+        assert!(grouped > 500, "only {grouped} groups of four shared bands");
+        assert!(
+            grouped8 > 200,
+            "only {grouped8} groups of eight shared bands"
+        );
     }
 
     #[test]
@@ -662,7 +803,7 @@ pub(crate) mod tests {
         for (frame, rays) in fans(5) {
             let x = vec![1.0; frame.nx * frame.ny];
             let mut out = vec![0.0; rays.len()];
-            forward(&frame, |j| rays[j], &x, &mut out, true);
+            forward(&frame, |j| rays[j], &x, &mut out, Width::best());
             let (w, h) = (frame.nx as f64 * frame.h, frame.ny as f64 * frame.h);
             for (r, &got) in rays.iter().zip(&out) {
                 let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);

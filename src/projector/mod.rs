@@ -16,10 +16,11 @@
 //! - [`ViewProjector`]: the projection of one view with any [`ViewParams`], no matrix: the call the
 //!   geometry fits make tens of thousands of times per sweep.
 //!
-//! The matrix-free projectors trace neighbouring rays of a view four at a time in AVX2 lanes
-//! where the processor has them (checked at run time; [`simd_enabled`]), with the scalar
-//! kernel's operations in its order: results are bit for bit those of the scalar path, which
-//! `TOMOCAL_NO_SIMD=1` selects (for measurements, or to rule the lanes out).
+//! The matrix-free projectors trace neighbouring rays of a view eight at a time in AVX-512 lanes,
+//! or four in AVX2 lanes, where the processor has them (checked at run time; [`simd_enabled`],
+//! [`simd_lanes`]), with the scalar kernel's operations in its order: results are bit for bit
+//! those of the scalar path, which `TOMOCAL_NO_SIMD=1` selects (`TOMOCAL_NO_AVX512=1` caps the
+//! lanes at four; for measurements, or to rule the lanes out).
 //!
 //! # Example
 //! ```
@@ -63,7 +64,7 @@ pub use derivative::line_sensitivity;
 #[cfg(test)]
 pub(crate) use derivative::row_gradients_with;
 pub(crate) use derivative::{rigid_fan_gradient, row_gradients};
-pub use lanes::simd_enabled;
+pub use lanes::{simd_enabled, simd_lanes};
 pub use matrix_free::MatrixFreeProjector;
 pub use sparse::SparseProjector;
 pub use vec_projector::VecProjector;
@@ -103,7 +104,7 @@ use siddon::GridFrame;
 pub enum Kernel {
     /// The exact length of the ray in each pixel (pixels as indicator functions): AIR Tools',
     /// IR Tools' and ASTRA's `line_fanflat` model. The default, and the only kernel of
-    /// [`CompactProjector`] and of the AVX2 lanes (Joseph's kernel runs scalar).
+    /// [`CompactProjector`] and of the SIMD lanes (Joseph's kernel runs scalar).
     #[default]
     LineIntersection,
     /// Joseph's method: pixel values as samples at their centres, interpolated linearly across
@@ -214,7 +215,9 @@ impl ViewProjector {
     pub(crate) fn forward_view_unchecked(&self, view: &ViewParams, x: &[f64], out: &mut [f64]) {
         let ray = self.ray_of(view);
         match self.kernel {
-            Kernel::LineIntersection => lanes::forward(&self.frame, ray, x, out, true),
+            Kernel::LineIntersection => {
+                lanes::forward(&self.frame, ray, x, out, lanes::Width::best())
+            }
             Kernel::Joseph => {
                 for (j, o) in out.iter_mut().enumerate() {
                     *o = joseph::ray_sum(&self.frame, &ray(j), x);

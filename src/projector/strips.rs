@@ -47,10 +47,11 @@ pub(crate) fn adjoint<F, R>(
     F: Fn(usize) -> R + Sync,
     R: Fn(usize) -> Ray,
 {
-    adjoint_in_strips(frame, n_views, n_rays, rays_of, y, out, par, true, None);
+    let width = lanes::Width::best();
+    adjoint_in_strips(frame, n_views, n_rays, rays_of, y, out, par, width, None);
 }
 
-/// [`adjoint`] with the lanes optional and, if given, `rows` rows per strip (tests).
+/// [`adjoint`] with the lanes' width given and, if given, `rows` rows per strip (tests).
 #[allow(clippy::too_many_arguments)]
 fn adjoint_in_strips<F, R>(
     frame: &GridFrame,
@@ -60,7 +61,7 @@ fn adjoint_in_strips<F, R>(
     y: &[f64],
     out: &mut [f64],
     par: Par,
-    simd: bool,
+    width: lanes::Width,
     rows: Option<usize>,
 ) where
     F: Fn(usize) -> R + Sync,
@@ -77,11 +78,12 @@ fn adjoint_in_strips<F, R>(
         Par::Rayon(n) if nx * ny > SMALL_IMAGE => n.get(),
         _ => 1,
     };
+    let lanes = width;
     let phase = |steep: bool, buf: &mut [f64], width: usize| {
         let height = buf.len() / width;
         let rows = rows.unwrap_or(height.div_ceil(strips)).max(1);
         let strip = |(s, chunk): (usize, &mut [f64])| {
-            let mut sink = Sink::new(width, s * rows, chunk, simd);
+            let mut sink = Sink::new(width, s * rows, chunk, lanes);
             for v in 0..n_views {
                 let ray = rays_of(v);
                 for (j, &w) in y[v * n_rays..(v + 1) * n_rays].iter().enumerate() {
@@ -118,20 +120,21 @@ fn adjoint_in_strips<F, R>(
     add_transposed(out, &transposed, nx, ny, par);
 }
 
-/// Collects the rays of one strip four at a time for the lanes, in the order they come.
+/// Collects the rays of one strip in groups for the lanes (eight or four), in the order they
+/// come.
 struct Sink<'a> {
     width: usize,
     r0: usize,
     r1: usize,
     chunk: &'a mut [f64],
-    group: [(Scatter, isize, isize); 4],
+    group: [(Scatter, isize, isize); 8],
     len: usize,
-    simd: bool,
+    lanes: lanes::Width,
 }
 
 impl<'a> Sink<'a> {
     /// A sink for rows `r0..` of a buffer `width` pixels wide; `chunk` holds those rows.
-    fn new(width: usize, r0: usize, chunk: &'a mut [f64], simd: bool) -> Self {
+    fn new(width: usize, r0: usize, chunk: &'a mut [f64], lanes: lanes::Width) -> Self {
         let empty = Scatter {
             walk: Walk::EMPTY,
             wh: 0.0,
@@ -141,9 +144,9 @@ impl<'a> Sink<'a> {
             r0,
             r1: r0 + chunk.len() / width,
             chunk,
-            group: [(empty, 0, 0); 4],
+            group: [(empty, 0, 0); 8],
             len: 0,
-            simd,
+            lanes,
         }
     }
 
@@ -158,15 +161,16 @@ impl<'a> Sink<'a> {
         walk.base -= (self.r0 * self.width) as isize;
         self.group[self.len] = (Scatter { walk, wh }, b0, b1);
         self.len += 1;
-        if self.len == 4 {
+        if self.len == self.lanes.lanes().max(4) {
             // SAFETY: bands b0..b1 are rows r0..r1 of the buffer, which `chunk` holds, and a
             // walk's cells lie inside its row (see `Sink::push`'s window)
-            unsafe { lanes::scatter_group(&self.group, self.chunk, self.simd) };
+            let group = &self.group[..self.len];
+            unsafe { lanes::scatter_group(group, self.chunk, self.lanes) };
             self.len = 0;
         }
     }
 
-    /// Scatters what is left (fewer than four rays).
+    /// Scatters what is left (fewer than a group).
     fn finish(&mut self) {
         for (s, b0, b1) in &self.group[..self.len] {
             // SAFETY: as in `push`
@@ -273,7 +277,7 @@ mod tests {
                 .collect();
             let want = reference(&frame, &rays, &y);
             let n = rays.len();
-            for simd in [true, false] {
+            for width in lanes::Width::available() {
                 for rows in [Some(1), Some(3), Some(17), None] {
                     for par in [Par::Seq, Par::rayon(0)] {
                         let mut got = vec![0.5; frame.nx * frame.ny];
@@ -286,7 +290,7 @@ mod tests {
                                 &y,
                                 &mut got,
                                 par,
-                                simd,
+                                width,
                                 rows,
                             )
                         });
@@ -294,7 +298,7 @@ mod tests {
                             assert_eq!(
                                 a.to_bits(),
                                 b.to_bits(),
-                                "pixel {p} ({}x{}, simd {simd}, rows {rows:?}): {a} vs {b}",
+                                "pixel {p} ({}x{}, {width:?}, rows {rows:?}): {a} vs {b}",
                                 frame.nx,
                                 frame.ny
                             );

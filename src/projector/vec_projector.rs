@@ -85,7 +85,9 @@ impl VecProjector {
         let n = out.len();
         let ray = |j| row_ray(row, pixel_coordinate(j, n));
         match self.kernel {
-            Kernel::LineIntersection => lanes::forward(&self.frame, ray, x, out, true),
+            Kernel::LineIntersection => {
+                lanes::forward(&self.frame, ray, x, out, lanes::Width::best())
+            }
             Kernel::Joseph => {
                 for (j, o) in out.iter_mut().enumerate() {
                     *o = joseph::ray_sum(&self.frame, &ray(j), x);

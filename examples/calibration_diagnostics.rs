@@ -7,6 +7,7 @@
 //! cargo run --release --example calibration_diagnostics -- grids N SEED
 //! cargo run --release --example calibration_diagnostics -- angles N SEED [IMAGE]
 //! cargo run --release --example calibration_diagnostics -- kernels N SEED
+//! cargo run --release --example calibration_diagnostics -- gcv-stop SEED[,SEED...]
 //! ```
 //!
 //! `truth`: for seeds FIRST..LAST of FAMILY (`pv64`, `pv128`: per-view U(-0.25, 0.25); `sl256`:
@@ -45,6 +46,12 @@
 //! then prints, for each kernel on the 2x grid, the data misfit (image re-solved by hybrid LSQR
 //! with that kernel) at the truth moved by the gauge fit and at the estimate
 //! (docs/calibration.md, "The refinement stage's kernel").
+//!
+//! `gcv-stop`: Shepp-Logan per view at N = 64 (U(+-0.25), exact line integrals), draw SEED, at the
+//! true geometry on the refinement's 2x grid with Joseph's kernel: hybrid LSQR's iterations, stop
+//! reason and misfit with the matrix-free operator, the CSR matrix and the CSR matrix with its
+//! stored transpose, without and with full reorthogonalization (docs/parameter-choice.md, "The
+//! stopping decision and the operator's rounding").
 
 #[path = "common/mod.rs"]
 mod common;
@@ -54,13 +61,13 @@ use tomocal::accel::{Anderson, NoAcceleration};
 use tomocal::bcd::{Bcd, BcdOptions, BcdProblem, FinerGrid, ImageOperator, Refine};
 use tomocal::calibration::{gauge_fit, Family};
 use tomocal::geometry::{ImageGrid, ViewParams};
-use tomocal::linear::{HybridLsqr, LinearProblem, LinearSolver};
+use tomocal::linear::{HybridLsqr, HybridLsqrOptions, LinearProblem, LinearSolver};
 use tomocal::linop::norm2;
 use tomocal::nonlinear::ImplicitFiltering;
 use tomocal::observe::NoObserver;
 use tomocal::phantom::{Frame, Phantom};
 use tomocal::problem::{PhantomChoice, TestProblem, TestProblemOptions};
-use tomocal::projector::{Kernel, MatrixFreeProjector};
+use tomocal::projector::{Kernel, MatrixFreeProjector, SparseProjector};
 use tomocal::{Error, LinearOperator, Par, Result};
 
 fn bad(option: &'static str, value: &str, expected: &'static str) -> Error {
@@ -302,6 +309,49 @@ fn grids(args: &[String]) -> Result<()> {
     Ok(())
 }
 
+fn gcv_stop(args: &[String]) -> Result<()> {
+    let seeds = args
+        .first()
+        .ok_or_else(|| bad("SEEDS", "(missing)", "a list like 5,6,7"))?;
+    println!("| seed | reorthogonalization | matrix-free | CSR | CSR + stored transpose |\n|---|---|---|---|---|");
+    for seed in seeds.split(',') {
+        let seed: u64 = seed
+            .parse()
+            .map_err(|_| bad("SEED", seed, "a non-negative integer"))?;
+        let p = TestProblemOptions {
+            seed,
+            ..Family::per_view(64, 0.5).options
+        }
+        .build()?;
+        let grid = FinerGrid::default().grid_for(&p.grid)?;
+        let joseph = Kernel::Joseph;
+        let csr = SparseProjector::build_with_kernel(grid, &p.truth, joseph, Par::Seq)?;
+        let ops: [Box<dyn LinearOperator>; 3] = [
+            Box::new(MatrixFreeProjector::new(grid, p.truth.clone())?.with_kernel(joseph)),
+            Box::new(csr.clone()),
+            Box::new(csr.with_transpose(Par::Seq)?),
+        ];
+        for reorth in [false, true] {
+            let solver = HybridLsqr::new(HybridLsqrOptions {
+                reorth,
+                ..Default::default()
+            })?;
+            let mut row = format!("| {seed} | {} |", if reorth { "on" } else { "off" });
+            for a in &ops {
+                let problem = LinearProblem::new(a.as_ref(), &p.b).with_par(Par::Seq);
+                let s = solver.solve(&problem, &mut NoObserver)?;
+                let mut r = vec![0.0; a.nrows()];
+                a.apply(&s.x, &mut r, Par::Seq);
+                r.iter_mut().zip(&p.b).for_each(|(ri, bi)| *ri -= bi);
+                let misfit = norm2(&r) / norm2(&p.b);
+                row += &format!(" {} {:?}, {misfit:.5} |", s.info.iterations, s.info.stop);
+            }
+            println!("{row}");
+        }
+    }
+    Ok(())
+}
+
 fn kernels(args: &[String]) -> Result<()> {
     let number = |i: usize, option: &'static str| arg_number(args, i, option);
     let (n, seed) = (number(0, "N")? as usize, number(1, "SEED")?);
@@ -475,11 +525,12 @@ fn main() -> Result<()> {
         Some("grids") => grids(&args[1..]),
         Some("angles") => angles(&args[1..]),
         Some("kernels") => kernels(&args[1..]),
+        Some("gcv-stop") => gcv_stop(&args[1..]),
         other => Err(bad(
             "command",
             other.unwrap_or("(missing)"),
-            "truth FAMILY FIRST LAST [RECORDS], operator SEEDS, gauge N SEED, grids N SEED or \
-             angles N SEED [IMAGE] or kernels N SEED",
+            "truth FAMILY FIRST LAST [RECORDS], operator SEEDS, gauge N SEED, grids N SEED, \
+             angles N SEED [IMAGE], kernels N SEED or gcv-stop SEEDS",
         )),
     }
 }

@@ -1284,3 +1284,58 @@ fn weighted_gcv_does_not_diverge_on_inconsistent_data() {
         assert!(e < 1.15 * best, "{w:?}: {e} vs best iterate {best}");
     }
 }
+
+/// The GCV stopping decision of a long hybrid LSQR run is a knife edge for the Golub-Kahan
+/// recurrences without reorthogonalization: operators equal to rounding (matrix-free, CSR, CSR
+/// with a stored transpose) lose orthogonality differently and stopped after 46, 41 and 54
+/// iterations on this problem (docs/parameter-choice.md). With full reorthogonalization the basis
+/// is what the operator says it is, and all three stop at the same iteration for the same reason.
+#[test]
+fn reorthogonalized_gcv_stop_does_not_depend_on_the_operator_storage() {
+    use tomocal::bcd::FinerGrid;
+    use tomocal::calibration::Family;
+    use tomocal::problem::TestProblemOptions;
+    use tomocal::projector::{Kernel, MatrixFreeProjector, SparseProjector};
+    // per view at N = 64, seed 7, on the refinement's 2x grid with Joseph's kernel: more
+    // unknowns than data, so GCV runs for dozens of iterations on a flat plateau
+    let p = TestProblemOptions {
+        seed: 7,
+        ..Family::per_view(64, 0.5).options
+    }
+    .build()
+    .unwrap();
+    let grid = FinerGrid::default().grid_for(&p.grid).unwrap();
+    let joseph = Kernel::Joseph;
+    let mf = MatrixFreeProjector::new(grid, p.truth.clone())
+        .unwrap()
+        .with_kernel(joseph);
+    let csr = SparseProjector::build_with_kernel(grid, &p.truth, joseph, Par::Seq).unwrap();
+    let csr_t = csr.clone().with_transpose(Par::Seq).unwrap();
+    let solver = HybridLsqr::new(HybridLsqrOptions {
+        reorth: true,
+        ..Default::default()
+    })
+    .unwrap();
+    let solve = |a: &dyn LinearOperator| {
+        let problem = LinearProblem::new(a, &p.b).with_par(Par::Seq);
+        solver.solve(&problem, &mut NoObserver).unwrap()
+    };
+    let runs = [solve(&mf), solve(&csr), solve(&csr_t)];
+    let first = &runs[0];
+    assert!(first.info.iterations > 20, "{}", first.info.iterations);
+    for run in &runs[1..] {
+        assert_eq!(
+            (run.info.iterations, run.info.stop),
+            (first.info.iterations, first.info.stop)
+        );
+        let diff: f64 = run
+            .x
+            .iter()
+            .zip(&first.x)
+            .map(|(a, b)| (a - b) * (a - b))
+            .sum::<f64>()
+            .sqrt();
+        let norm = first.x.iter().map(|a| a * a).sum::<f64>().sqrt();
+        assert!(diff < 1e-8 * norm, "images differ by {:.2e}", diff / norm);
+    }
+}

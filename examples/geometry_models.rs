@@ -11,6 +11,7 @@
 //! cargo run --release --example geometry_models -- tilt 3 --kernel joseph   # Joseph's kernel
 //! (and `--records R` for longer runs, `--history` for each record on stderr)
 //! cargo run --release --example geometry_models -- ranking     # why geometries are ranked at a fixed effort
+//! cargo run --release --example geometry_models -- bound motion 64 0   # Cramer-Rao bounds, image known and unknown
 //! cargo run --release --example geometry_models -- htc         # HTC 2022 scan, stated offset hidden
 //!                                                               # (writes out/geometry_models/htc_side_by_side.png)
 //! ```
@@ -53,6 +54,9 @@ fn run() -> tomocal::Result<()> {
     }
     if which == "ranking" {
         return ranking();
+    }
+    if which == "bound" {
+        return bounds(&args[2..]);
     }
     let n = 128;
     // `--fine K`: reconstruct on a K times finer grid (pixel 1/K; K may be fractional, the side
@@ -275,6 +279,185 @@ fn cramer_rao(
     let mut inv = faer::Mat::<f64>::identity(n, n);
     llt.solve_in_place(&mut inv);
     Ok((0..n).map(|i| sigma * inv[(i, i)].sqrt()).collect())
+}
+
+/// `bound FAMILY N SEED`: the family's draw on an N x N grid (the 128 setup scaled: source at
+/// 2N, round(200 N / 128) detector pixels of width 2, magnification 2), and the Cramer-Rao bounds
+/// of its parameters with the image known ([`cramer_rao`]) and with the pixel image unknown too:
+/// the Fisher information of geometry and pixels together, `[A G]^T [A G] / sigma^2`, whose Schur
+/// complement on the geometry is `G^T (I - A (A^T A)^-1 A^T) G / sigma^2` (dense `A^T A`: N <= 64
+/// or so). A per-view motion's mean (the image's own position) is projected out. No unbiased
+/// estimator of the geometry that must also find an unregularized image does better on average.
+fn bounds(args: &[String]) -> tomocal::Result<()> {
+    use faer::linalg::solvers::Solve;
+    use tomocal::projector::SparseProjector;
+    let which = args.first().map_or("motion", |s| s.as_str());
+    let n: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(64);
+    let seed: u64 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(0);
+    let grid = ImageGrid::square(n)?;
+    let r = 2.0 * n as f64;
+    let angles: Vec<f64> = (0..180).map(|i| 2.0 * i as f64).collect();
+    let n_det = (200.0 * n as f64 / 128.0).round() as usize;
+    let scan = FanBeam::from_degrees(&angles, r, Detector::flat(n_det, 2.0, 2.0 * r)?)?;
+    let nominal = VecScan::from_fan_beam(&scan)?;
+    let x =
+        Phantom::modified_shepp_logan()
+            .moved(0.9, 0.3)?
+            .rasterize(&grid, Frame::ImageSquare, 4)?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let (model, p, _) = family(which, &nominal, &mut rng)?;
+    let truth = model.scan(&p)?;
+    let a = SparseProjector::from_vec_scan(grid, &truth, Par::rayon(0))?;
+    let mut b = vec![0.0; a.nrows()];
+    a.apply(&x, &mut b, Par::rayon(0));
+    // 1% noise as in the runs: sigma per datum = 0.01 ||b|| / sqrt(m)
+    let sigma = 0.01 * norm2(&b) / (b.len() as f64).sqrt();
+    let (np, q) = (grid.len(), model.n_params());
+    // G (data x parameters), view by view
+    let n_rays = truth.n_pixels();
+    let mut g = faer::Mat::<f64>::zeros(b.len(), q);
+    for view in 0..truth.n_views() {
+        let jac = model.view_jacobian(&grid, view, &p, &x)?;
+        for (c, &k) in jac.params.iter().enumerate() {
+            for (j, &v) in jac.values.col(c).iter().enumerate() {
+                g[(view * n_rays + j, k)] = v;
+            }
+        }
+    }
+    // A^T A and A^T G from the rows of A
+    let (mut ata, mut atg) = (
+        faer::Mat::<f64>::zeros(np, np),
+        faer::Mat::<f64>::zeros(np, q),
+    );
+    for (row, vec) in a.matrix().outer_iterator().enumerate() {
+        let entries: Vec<(usize, f64)> = vec.iter().map(|(i, &w)| (i, w)).collect();
+        for &(i, wi) in &entries {
+            for &(j, wj) in &entries {
+                ata[(i, j)] += wi * wj;
+            }
+            for k in 0..q {
+                let gk = g[(row, k)];
+                if gk != 0.0 {
+                    atg[(i, k)] += wi * gk;
+                }
+            }
+        }
+    }
+    let gtg = g.transpose() * &g;
+    let known = cramer_rao(&model, &grid, &p, &x, sigma)?;
+    // a ridge far below the data's scale keeps the unseen pixel combinations defined
+    let top = (0..np).map(|i| ata[(i, i)]).fold(0.0f64, f64::max);
+    (0..np).for_each(|i| ata[(i, i)] += 1e-10 * top);
+    let llt = ata
+        .llt(faer::Side::Lower)
+        .map_err(|e| tomocal::Error::InvalidOption {
+            option: "A^T A",
+            value: format!("{e:?}"),
+            expected: "a positive definite matrix",
+        })?;
+    let mut sol = atg.clone();
+    llt.solve_in_place(&mut sol);
+    let schur = &gtg - atg.transpose() * &sol;
+    // the per-view motion's mean is a gauge: work on the zero-mean subspace of each component
+    let per_view = which.starts_with("motion");
+    let nv = truth.n_views();
+    let z = if per_view {
+        let cols = q - 3;
+        let mut z = faer::Mat::<f64>::zeros(q, cols);
+        // component k, views 1..nv: e_(i, k) - e_(0, k), orthonormalized below by the solve's
+        // projection (Z (Z^T S Z)^-1 Z^T does not depend on the basis of the subspace)
+        for k in 0..3 {
+            for i in 1..nv {
+                let c = k * (nv - 1) + i - 1;
+                z[(3 * i + k, c)] = 1.0;
+                z[(k, c)] = -1.0;
+            }
+        }
+        z
+    } else {
+        faer::Mat::<f64>::identity(q, q)
+    };
+    let covariance = |h: &faer::Mat<f64>| -> tomocal::Result<faer::Mat<f64>> {
+        let hz = z.transpose() * h * &z;
+        let llt = hz
+            .llt(faer::Side::Lower)
+            .map_err(|e| tomocal::Error::InvalidOption {
+                option: "reduced Fisher information",
+                value: format!("{e:?}"),
+                expected: "a positive definite matrix",
+            })?;
+        let mut inv = faer::Mat::<f64>::identity(hz.nrows(), hz.nrows());
+        llt.solve_in_place(&mut inv);
+        Ok(&z * inv * z.transpose() * (sigma * sigma))
+    };
+    let unknown = covariance(&schur)?;
+    let known_full = covariance(&gtg)?;
+    println!(
+        "{which}, N = {n}, seed {seed}: {q} parameters, {} data, {np} pixels, sigma {sigma:.3e}",
+        b.len()
+    );
+    if per_view {
+        let split = |c: &faer::Mat<f64>| {
+            let (mut along, mut across, mut tx, mut ty, mut phi) = (0.0, 0.0, 0.0, 0.0, 0.0);
+            for (i, row) in nominal.rows().iter().enumerate() {
+                let d = [
+                    row.detector_centre[0] - row.source[0],
+                    row.detector_centre[1] - row.source[1],
+                ];
+                let l = d[0].hypot(d[1]);
+                let (u, w) = ([d[0] / l, d[1] / l], [-d[1] / l, d[0] / l]);
+                let v = |e: [f64; 2]| {
+                    let (a, b) = (3 * i, 3 * i + 1);
+                    e[0] * e[0] * c[(a, a)]
+                        + 2.0 * e[0] * e[1] * c[(a, b)]
+                        + e[1] * e[1] * c[(b, b)]
+                };
+                along += v(u);
+                across += v(w);
+                tx += c[(3 * i, 3 * i)];
+                ty += c[(3 * i + 1, 3 * i + 1)];
+                phi += c[(3 * i + 2, 3 * i + 2)];
+            }
+            let rms = |s: f64| (s / nv as f64).sqrt();
+            format!(
+                "rms tx {:.4}, ty {:.4} px, phi {:.4} deg; along / across the central ray {:.4} / {:.4} px",
+                rms(tx),
+                rms(ty),
+                rms(phi).to_degrees(),
+                rms(along),
+                rms(across)
+            )
+        };
+        println!("| bound | per-view motion |\n|---|---|");
+        let rms =
+            |k: usize| ((0..nv).map(|i| known[3 * i + k].powi(2)).sum::<f64>() / nv as f64).sqrt();
+        println!(
+            "| image known (the run's table: no gauge removed) | rms {:.4}, {:.4} px, {:.4} deg |",
+            rms(0),
+            rms(1),
+            rms(2).to_degrees()
+        );
+        println!("| image known, mean removed | {} |", split(&known_full));
+        println!("| image unknown, mean removed | {} |", split(&unknown));
+    } else {
+        let show = |c: &faer::Mat<f64>| {
+            (0..q)
+                .map(|k| format!("{:.5}", c[(k, k)].sqrt()))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        println!("parameters in the model's units (px, rad)");
+        println!("image known: {}", show(&known_full));
+        println!("image unknown: {}", show(&unknown));
+        if which == "tilt" {
+            println!(
+                "tilt in degrees: image known {:.5}, unknown {:.5}",
+                known_full[(1, 1)].sqrt().to_degrees(),
+                unknown[(1, 1)].sqrt().to_degrees()
+            );
+        }
+    }
+    Ok(())
 }
 
 /// A model, its true parameters and the half-widths of the bounds (centred on the nominal).

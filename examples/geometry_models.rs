@@ -9,6 +9,7 @@
 //! cargo run --release --example geometry_models -- tilt 3 --fine 2      # reconstruct on a 2x finer grid
 //! cargo run --release --example geometry_models -- tilt 3 --fista       # image step FISTA, x >= 0
 //! cargo run --release --example geometry_models -- tilt 3 --kernel joseph   # Joseph's kernel
+//! cargo run --release --example geometry_models -- motion 1 --from-truth    # started at the truth
 //! (and `--records R` for longer runs, `--history` for each record on stderr)
 //! cargo run --release --example geometry_models -- ranking     # why geometries are ranked at a fixed effort
 //! cargo run --release --example geometry_models -- bound motion 64 0   # Cramer-Rao bounds, image known and unknown
@@ -49,6 +50,8 @@ fn run() -> tomocal::Result<()> {
     let which = args.get(1).map(|s| s.as_str()).unwrap_or("shift");
     let seeds: u64 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(3);
     let same_grid = args.iter().any(|a| a == "--same-grid");
+    // `--from-truth`: start at the true parameters (does the run stay there?)
+    let from_truth = args.iter().any(|a| a == "--from-truth");
     if which == "htc" {
         return htc();
     }
@@ -139,7 +142,7 @@ fn run() -> tomocal::Result<()> {
             model: &model,
             b: &b,
             bounds: Bounds::around(&vec![0.0; model.n_params()], &half)?,
-            p0: None,
+            p0: from_truth.then(|| p_true.clone()),
         };
         let options = ModelOptions {
             records,

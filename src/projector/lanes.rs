@@ -6,7 +6,7 @@
 //! traced together over the bands they share: one band per step, each lane doing exactly the
 //! scalar interior arithmetic ([`Walk::interior`]: the same operations in the same order, no fused
 //! multiply-add), and the two pixel values of each lane fetched together (one 16-byte load along
-//! a row, two scalar loads or a gather along a column). The bands before and after the shared
+//! a row, two scalar loads along a column). The bands before and after the shared
 //! range go through the scalar code, lane by lane. So every ray sum equals the scalar kernel's
 //! bit for bit, whatever the width, and the adjoint (by image strips, `super::strips`) adds to
 //! every pixel the same numbers in the same order (the lanes of a band are scattered in ray
@@ -140,7 +140,7 @@ fn has_avx512() -> bool {
     false
 }
 
-/// Fewest shared bands for which four rays are traced together (below it the lanes' set-up
+/// Fewest shared bands for which a group of rays is traced together (below it the lanes' set-up
 /// costs more than it saves).
 const MIN_SHARED: isize = 4;
 

@@ -47,8 +47,8 @@ pub(crate) fn adjoint<F, R>(
     F: Fn(usize) -> R + Sync,
     R: Fn(usize) -> Ray,
 {
-    let width = lanes::Width::best();
-    adjoint_in_strips(frame, n_views, n_rays, rays_of, y, out, par, width, None);
+    let lanes = lanes::Width::best();
+    adjoint_in_strips(frame, n_views, n_rays, rays_of, y, out, par, lanes, None);
 }
 
 /// [`adjoint`] with the lanes' width given and, if given, `rows` rows per strip (tests).
@@ -61,7 +61,7 @@ fn adjoint_in_strips<F, R>(
     y: &[f64],
     out: &mut [f64],
     par: Par,
-    width: lanes::Width,
+    lanes: lanes::Width,
     rows: Option<usize>,
 ) where
     F: Fn(usize) -> R + Sync,
@@ -78,7 +78,6 @@ fn adjoint_in_strips<F, R>(
         Par::Rayon(n) if nx * ny > SMALL_IMAGE => n.get(),
         _ => 1,
     };
-    let lanes = width;
     let phase = |steep: bool, buf: &mut [f64], width: usize| {
         let height = buf.len() / width;
         let rows = rows.unwrap_or(height.div_ceil(strips)).max(1);

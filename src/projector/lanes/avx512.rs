@@ -100,7 +100,7 @@ impl Lanes {
     }
 
     /// `(x[pa], x[pb])` of every lane: along a row (stride +-1) one 16-byte load per lane,
-    /// along a column two gathers.
+    /// along a column two scalar loads.
     ///
     /// # Safety
     /// Every lane's `pa` and `pb` must index `x` (interior cells do).

@@ -221,6 +221,39 @@ fn scalar_walk_moments(mw: &MomentWalk, x: &[f64]) -> [f64; 2] {
     mw.rest(x, mw.walk.j0 + 1, ta, jumps)
 }
 
+/// A walk's sum over its bands before `start` (the scalar way) and where band `start` begins:
+/// what a group's lanes take over.
+///
+/// # Safety
+/// `x` must cover the walk's grid.
+#[inline(always)]
+unsafe fn sum_head(w: &Walk, x: &[f64], start: isize) -> (f64, f64) {
+    let mut a = 0.0;
+    let mut emit = |pa: usize, la: f64, pb: usize, lb: f64| {
+        // SAFETY: walks emit indices inside the grid, which x covers (the caller's contract)
+        a += unsafe { x.get_unchecked(pa) * la + x.get_unchecked(pb) * lb };
+    };
+    let t = w.general(w.j0, w.t_in, &mut emit);
+    let ta = w.interior(w.j0 + 1, start, t, &mut emit);
+    (a, ta)
+}
+
+/// `acc` plus the walk's sum over its bands from `end` on (entered at `ta`), the scalar way.
+///
+/// # Safety
+/// `x` must cover the walk's grid.
+#[inline(always)]
+unsafe fn sum_tail(w: &Walk, x: &[f64], end: isize, ta: f64, acc: f64) -> f64 {
+    let mut a = acc;
+    let mut emit = |pa: usize, la: f64, pb: usize, lb: f64| {
+        // SAFETY: as in `sum_head`
+        a += unsafe { x.get_unchecked(pa) * la + x.get_unchecked(pb) * lb };
+    };
+    let t = w.interior(end, w.jl, ta, &mut emit);
+    w.tail(w.jl, t, &mut emit);
+    a
+}
+
 /// One ray's sum, the scalar way (the oracle of the lanes).
 #[inline(always)]
 fn scalar_sum(frame: &GridFrame, walk: Option<&Walk>, x: &[f64]) -> f64 {
@@ -536,15 +569,7 @@ mod avx2 {
             std::array::from_fn(|k| walks[k].expect("shared_bands checked every walk"));
         let (mut acc, mut ta) = ([0.0f64; 4], [0.0f64; 4]);
         for k in 0..4 {
-            let w = &walks[k];
-            let mut a = 0.0;
-            let mut emit = |pa: usize, la: f64, pb: usize, lb: f64| {
-                // SAFETY: walks emit indices inside the grid, which x covers
-                a += unsafe { x.get_unchecked(pa) * la + x.get_unchecked(pb) * lb };
-            };
-            let t = w.general(w.j0, w.t_in, &mut emit);
-            ta[k] = w.interior(w.j0 + 1, start, t, &mut emit);
-            acc[k] = a;
+            (acc[k], ta[k]) = super::sum_head(&walks[k], x, start);
         }
         let lanes = Lanes::of(walks.each_ref());
         let mut tav = _mm256_loadu_pd(ta.as_ptr());
@@ -560,15 +585,7 @@ mod avx2 {
         _mm256_storeu_pd(ta.as_mut_ptr(), tav);
         _mm256_storeu_pd(acc.as_mut_ptr(), accv);
         for k in 0..4 {
-            let w = &walks[k];
-            let mut a = acc[k];
-            let mut emit = |pa: usize, la: f64, pb: usize, lb: f64| {
-                // SAFETY: as above
-                a += unsafe { x.get_unchecked(pa) * la + x.get_unchecked(pb) * lb };
-            };
-            let t = w.interior(end, w.jl, ta[k], &mut emit);
-            w.tail(w.jl, t, &mut emit);
-            o[k] = a * frame.h;
+            o[k] = super::sum_tail(&walks[k], x, end, ta[k], acc[k]) * frame.h;
         }
     }
 

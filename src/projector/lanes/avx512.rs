@@ -2,7 +2,9 @@
 //! `super::avx2` at twice the width, operation for operation (so the same numbers, bit for bit).
 //! A group of eight rays that shares too few bands goes as two groups of four.
 
-use super::{scalar_sum, scatter_bands, shared_bands, GridFrame, Ray, Scatter, Walk};
+use super::{
+    scalar_sum, scatter_bands, shared_bands, sum_head, sum_tail, GridFrame, Ray, Scatter, Walk,
+};
 use crate::projector::siddon::MIN_SEGMENT;
 use std::arch::x86_64::*;
 
@@ -185,15 +187,8 @@ pub(super) unsafe fn forward(
         let walks = walks.map(|w| w.expect("shared_bands checked every walk"));
         let (mut acc, mut ta) = ([0.0f64; 8], [0.0f64; 8]);
         for k in 0..8 {
-            let w = &walks[k];
-            let mut a = 0.0;
-            let mut emit = |pa: usize, la: f64, pb: usize, lb: f64| {
-                // SAFETY: walks emit indices inside the grid, which x covers
-                a += unsafe { x.get_unchecked(pa) * la + x.get_unchecked(pb) * lb };
-            };
-            let t = w.general(w.j0, w.t_in, &mut emit);
-            ta[k] = w.interior(w.j0 + 1, start, t, &mut emit);
-            acc[k] = a;
+            // SAFETY: x covers the grid (the caller's contract)
+            (acc[k], ta[k]) = unsafe { sum_head(&walks[k], x, start) };
         }
         let lanes = Lanes::of(walks.each_ref());
         let mut tav = _mm512_loadu_pd(ta.as_ptr());
@@ -209,15 +204,8 @@ pub(super) unsafe fn forward(
         _mm512_storeu_pd(ta.as_mut_ptr(), tav);
         _mm512_storeu_pd(acc.as_mut_ptr(), accv);
         for k in 0..8 {
-            let w = &walks[k];
-            let mut a = acc[k];
-            let mut emit = |pa: usize, la: f64, pb: usize, lb: f64| {
-                // SAFETY: as above
-                a += unsafe { x.get_unchecked(pa) * la + x.get_unchecked(pb) * lb };
-            };
-            let t = w.interior(end, w.jl, ta[k], &mut emit);
-            w.tail(w.jl, t, &mut emit);
-            o[k] = a * frame.h;
+            // SAFETY: as above
+            o[k] = unsafe { sum_tail(&walks[k], x, end, ta[k], acc[k]) } * frame.h;
         }
     }
     let rest = groups.into_remainder();

@@ -210,10 +210,24 @@ fn misfit_with(
     let x = HybridLsqr::default()
         .solve(&LinearProblem::new(&a, b), &mut NoObserver)?
         .x;
+    Ok(relative_misfit(&a, &x, b))
+}
+
+/// `||a x - b|| / ||b||`.
+fn relative_misfit(a: &dyn LinearOperator, x: &[f64], b: &[f64]) -> f64 {
     let mut r = vec![0.0; a.nrows()];
-    a.apply(&x, &mut r, Par::rayon(0));
+    a.apply(x, &mut r, Par::rayon(0));
     r.iter_mut().zip(b).for_each(|(ri, bi)| *ri -= bi);
-    Ok(norm2(&r) / norm2(b))
+    norm2(&r) / norm2(b)
+}
+
+/// Shepp-Logan per view at size `n` (U(+-0.25), exact line integrals), draw `seed`.
+fn per_view_problem(n: usize, seed: u64) -> Result<TestProblem> {
+    TestProblemOptions {
+        seed,
+        ..Family::per_view(n, 0.5).options
+    }
+    .build()
 }
 
 fn gauge(args: &[String]) -> Result<()> {
@@ -278,11 +292,7 @@ fn per_view_default(refine: Refine) -> Bcd<HybridLsqr, ImplicitFiltering, Anders
 fn grids(args: &[String]) -> Result<()> {
     let number = |i: usize, option: &'static str| arg_number(args, i, option);
     let (n, seed) = (number(0, "N")? as usize, number(1, "SEED")?);
-    let p = TestProblemOptions {
-        seed,
-        ..Family::per_view(n, 0.5).options
-    }
-    .build()?;
+    let p = per_view_problem(n, seed)?;
     let res = per_view_default(Refine::Off).run(&BcdProblem::from_test(&p), &mut NoObserver)?;
     println!("Shepp-Logan per view, N = {n}, seed {seed}: relative misfit, image re-solved at each geometry\n");
     println!("| pixel grid | unknowns | at the true geometry | at the estimate (no refinement) |\n|---|---|---|---|");
@@ -318,11 +328,7 @@ fn gcv_stop(args: &[String]) -> Result<()> {
         let seed: u64 = seed
             .parse()
             .map_err(|_| bad("SEED", seed, "a non-negative integer"))?;
-        let p = TestProblemOptions {
-            seed,
-            ..Family::per_view(64, 0.5).options
-        }
-        .build()?;
+        let p = per_view_problem(64, seed)?;
         let grid = FinerGrid::default().grid_for(&p.grid)?;
         let joseph = Kernel::Joseph;
         let csr = SparseProjector::build_with_kernel(grid, &p.truth, joseph, Par::Seq)?;
@@ -340,10 +346,7 @@ fn gcv_stop(args: &[String]) -> Result<()> {
             for a in &ops {
                 let problem = LinearProblem::new(a.as_ref(), &p.b).with_par(Par::Seq);
                 let s = solver.solve(&problem, &mut NoObserver)?;
-                let mut r = vec![0.0; a.nrows()];
-                a.apply(&s.x, &mut r, Par::Seq);
-                r.iter_mut().zip(&p.b).for_each(|(ri, bi)| *ri -= bi);
-                let misfit = norm2(&r) / norm2(&p.b);
+                let misfit = relative_misfit(a.as_ref(), &s.x, &p.b);
                 row += &format!(" {} {:?}, {misfit:.5} |", s.info.iterations, s.info.stop);
             }
             println!("{row}");
@@ -355,11 +358,7 @@ fn gcv_stop(args: &[String]) -> Result<()> {
 fn kernels(args: &[String]) -> Result<()> {
     let number = |i: usize, option: &'static str| arg_number(args, i, option);
     let (n, seed) = (number(0, "N")? as usize, number(1, "SEED")?);
-    let p = TestProblemOptions {
-        seed,
-        ..Family::per_view(n, 0.5).options
-    }
-    .build()?;
+    let p = per_view_problem(n, seed)?;
     let line = FinerGrid {
         kernel: Some(Kernel::LineIntersection),
         ..Default::default()

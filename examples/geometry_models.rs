@@ -251,7 +251,6 @@ fn cramer_rao(
     x: &[f64],
     sigma: f64,
 ) -> tomocal::Result<Vec<f64>> {
-    use faer::linalg::solvers::Solve;
     let n = model.n_params();
     let mut h = faer::Mat::<f64>::zeros(n, n);
     for view in 0..model.nominal().n_views() {
@@ -272,16 +271,26 @@ fn cramer_rao(
     // factorization defined and leaves the other directions as they are
     let scale = (0..n).map(|i| h[(i, i)]).fold(0.0f64, f64::max);
     (0..n).for_each(|i| h[(i, i)] += 1e-9 * scale);
+    let inv = spd_solve(&h, faer::Mat::identity(n, n), "Fisher information")?;
+    Ok((0..n).map(|i| sigma * inv[(i, i)].sqrt()).collect())
+}
+
+/// `h^-1 rhs` for a symmetric positive definite `h` (Cholesky), or an error naming `what`.
+fn spd_solve(
+    h: &faer::Mat<f64>,
+    mut rhs: faer::Mat<f64>,
+    what: &'static str,
+) -> tomocal::Result<faer::Mat<f64>> {
+    use faer::linalg::solvers::Solve;
     let llt = h
         .llt(faer::Side::Lower)
         .map_err(|e| tomocal::Error::InvalidOption {
-            option: "Fisher information",
+            option: what,
             value: format!("{e:?}"),
             expected: "a positive definite matrix",
         })?;
-    let mut inv = faer::Mat::<f64>::identity(n, n);
-    llt.solve_in_place(&mut inv);
-    Ok((0..n).map(|i| sigma * inv[(i, i)].sqrt()).collect())
+    llt.solve_in_place(&mut rhs);
+    Ok(rhs)
 }
 
 /// `bound FAMILY N SEED`: the family's draw on an N x N grid (the 128 setup scaled: source at
@@ -292,7 +301,6 @@ fn cramer_rao(
 /// or so). A per-view motion's mean (the image's own position) is projected out. No unbiased
 /// estimator of the geometry that must also find an unregularized image does better on average.
 fn bounds(args: &[String]) -> tomocal::Result<()> {
-    use faer::linalg::solvers::Solve;
     use tomocal::projector::SparseProjector;
     let which = args.first().map_or("motion", |s| s.as_str());
     let n: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(64);
@@ -351,15 +359,7 @@ fn bounds(args: &[String]) -> tomocal::Result<()> {
     // a ridge far below the data's scale keeps the unseen pixel combinations defined
     let top = (0..np).map(|i| ata[(i, i)]).fold(0.0f64, f64::max);
     (0..np).for_each(|i| ata[(i, i)] += 1e-10 * top);
-    let llt = ata
-        .llt(faer::Side::Lower)
-        .map_err(|e| tomocal::Error::InvalidOption {
-            option: "A^T A",
-            value: format!("{e:?}"),
-            expected: "a positive definite matrix",
-        })?;
-    let mut sol = atg.clone();
-    llt.solve_in_place(&mut sol);
+    let sol = spd_solve(&ata, atg.clone(), "A^T A")?;
     let schur = &gtg - atg.transpose() * &sol;
     // the per-view motion's mean is a gauge: work on the zero-mean subspace of each component
     let per_view = which.starts_with("motion");
@@ -367,8 +367,8 @@ fn bounds(args: &[String]) -> tomocal::Result<()> {
     let z = if per_view {
         let cols = q - 3;
         let mut z = faer::Mat::<f64>::zeros(q, cols);
-        // component k, views 1..nv: e_(i, k) - e_(0, k), orthonormalized below by the solve's
-        // projection (Z (Z^T S Z)^-1 Z^T does not depend on the basis of the subspace)
+        // component k, views 1..nv: e_(i, k) - e_(0, k); any basis of the zero-mean subspace
+        // will do, as Z (Z^T S Z)^-1 Z^T does not depend on it
         for k in 0..3 {
             for i in 1..nv {
                 let c = k * (nv - 1) + i - 1;
@@ -382,15 +382,8 @@ fn bounds(args: &[String]) -> tomocal::Result<()> {
     };
     let covariance = |h: &faer::Mat<f64>| -> tomocal::Result<faer::Mat<f64>> {
         let hz = z.transpose() * h * &z;
-        let llt = hz
-            .llt(faer::Side::Lower)
-            .map_err(|e| tomocal::Error::InvalidOption {
-                option: "reduced Fisher information",
-                value: format!("{e:?}"),
-                expected: "a positive definite matrix",
-            })?;
-        let mut inv = faer::Mat::<f64>::identity(hz.nrows(), hz.nrows());
-        llt.solve_in_place(&mut inv);
+        let identity = faer::Mat::identity(hz.nrows(), hz.nrows());
+        let inv = spd_solve(&hz, identity, "reduced Fisher information")?;
         Ok(&z * inv * z.transpose() * (sigma * sigma))
     };
     let unknown = covariance(&schur)?;
